@@ -1,0 +1,36 @@
+//! The mathematics of Flotilla, with no I/O: no clock, no network, no files.
+//!
+//! Everything a formation-control experiment computes lives here, so that the in-process
+//! Monte Carlo, the distributed services and the analysis tools all run the same code:
+//!
+//! - [`plant`]: the unicycle model (eq. 1 of Dai et al.), its integrators and input noise;
+//! - [`formation`] and [`waypoint`]: the leader–waypoint–follower geometry (eq. 2) for a
+//!   validated formation graph;
+//! - [`control`]: the error posture (eq. 3) and the stable tracking law (eq. 5) in the
+//!   paper's and Kanayama's forms, with curvature-preserving velocity limits;
+//! - [`ekf`] and [`sensor`]: the EKF baseline and the measurements it corrects from;
+//! - [`rng`]: seeded, splittable randomness, one stream per run, robot and purpose;
+//! - [`stats`]: streaming RMS statistics and the two aggregations of Table 1;
+//! - [`sim`]: one deterministic run of a whole fleet, tick by tick.
+//!
+//! Time is always passed in as a tick count and a step `dt`; randomness is always passed
+//! in as a seeded stream. The same inputs give the same bits.
+
+pub mod angle;
+pub mod control;
+pub mod ekf;
+pub mod formation;
+pub mod plant;
+pub mod pose;
+pub mod rng;
+pub mod sensor;
+pub mod sim;
+pub mod stats;
+pub mod waypoint;
+
+pub use angle::wrap_angle;
+pub use control::{ErrorPosture, Gains, StableTracking, TrackingLaw, VelocityLimits};
+pub use formation::{FollowerSlot, Formation, FormationError, FormationSpec, RobotId};
+pub use plant::{InputNoise, Integrator, NoiseScaling};
+pub use pose::{Pose, Velocity};
+pub use waypoint::ReferenceVelocity;

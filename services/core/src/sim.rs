@@ -1,0 +1,600 @@
+//! One deterministic run of a whole fleet, tick by tick, in-process.
+//!
+//! The tick protocol is the one the distributed fleet follows, so a lockstep run over the
+//! network can reproduce this one bit for bit:
+//!
+//! 1. At tick `k` every robot has a true pose and the velocity the plant applied during the
+//!    previous step (at `k = 0`, the leader's nominal velocity).
+//! 2. The leader's command is its motion profile at `t = k dt`. Each follower reads its
+//!    leader's state at `k` (pose and last applied velocity), computes its waypoint (eq. 2),
+//!    and commands the tracking law on its own pose: the true one (stable tracking) or its
+//!    EKF estimate (EKF baseline). The error sample of tick `k` is waypoint minus true pose.
+//! 3. The plant adds input noise to every command and integrates every robot to `k + 1`.
+//!
+//! Randomness per robot comes from [`SeedTree`] streams addressed by the run and the
+//! robot's name, and is drawn in the same amounts whatever the method or noise level.
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::control::{ErrorPosture, StableTracking};
+use crate::ekf::{DelayedEkf, Ekf, EkfConfig, Estimate, StampedMeasurement};
+use crate::formation::Formation;
+use crate::plant::{InputNoise, Integrator};
+use crate::pose::{Pose, Velocity};
+use crate::rng::{NoiseStream, Purpose, SeedTree};
+use crate::waypoint::{ReferenceVelocity, waypoint};
+
+/// How the fleet leader's angular velocity varies with time.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum OmegaProfile {
+    /// `ω(t) = omega`.
+    Constant {
+        /// rad/s.
+        omega: f64,
+    },
+    /// `ω(t) = amplitude · sin(2π t / period + phase)`: "changed smoothly".
+    Sine {
+        /// rad/s.
+        amplitude: f64,
+        /// Seconds.
+        period: f64,
+        /// Radians.
+        #[serde(default)]
+        phase: f64,
+    },
+}
+
+/// The fleet leader's motion: constant speed, angular velocity from a profile.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LeaderMotion {
+    /// Linear velocity, m/s.
+    pub speed: f64,
+    /// Angular velocity profile.
+    pub omega: OmegaProfile,
+}
+
+impl LeaderMotion {
+    /// The paper's leader: `v = 0.3 m/s`, with the given smooth turn profile.
+    #[must_use]
+    pub fn command_at(&self, t: f64) -> Velocity {
+        let omega = match self.omega {
+            OmegaProfile::Constant { omega } => omega,
+            OmegaProfile::Sine { amplitude, period, phase } => {
+                amplitude * (std::f64::consts::TAU * t / period + phase).sin()
+            }
+        };
+        Velocity::new(self.speed, omega)
+    }
+}
+
+/// How each follower localises itself.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum Localisation {
+    /// It knows its true pose (the stable tracking method as the paper simulates it).
+    TruePose,
+    /// It estimates its pose with an EKF (the baseline).
+    Ekf(EkfConfig),
+}
+
+/// What a follower runs: tracking law, reference velocity and localisation.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FollowerConfig {
+    /// Tracking law, gains and limits.
+    pub tracking: StableTracking,
+    /// Which reference velocity the law is given.
+    pub reference: ReferenceVelocity,
+    /// True pose or EKF estimate.
+    pub localisation: Localisation,
+}
+
+/// Where followers start, relative to their waypoint at `t = 0`, in the waypoint's frame.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StartOffset {
+    /// Metres ahead of the waypoint (negative: behind).
+    pub along: f64,
+    /// Metres to the waypoint's left.
+    #[serde(default)]
+    pub left: f64,
+    /// Radians of heading offset.
+    #[serde(default)]
+    pub heading: f64,
+}
+
+/// Everything one run needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimConfig {
+    /// Step, seconds.
+    pub dt: f64,
+    /// Number of ticks (error samples per follower).
+    pub ticks: u64,
+    /// Plant integrator.
+    pub integrator: Integrator,
+    /// Noise on every robot's commanded input.
+    pub noise: InputNoise,
+    /// The leader's motion.
+    pub leader_motion: LeaderMotion,
+    /// The leader's pose at `t = 0`.
+    pub leader_start: Pose,
+    /// Where followers start relative to their waypoints.
+    pub start_offset: StartOffset,
+    /// The formation.
+    pub formation: Formation,
+    /// One configuration per follower, in the formation's follower order.
+    pub followers: Vec<FollowerConfig>,
+}
+
+/// Why a [`SimConfig`] cannot be run.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum SimConfigError {
+    /// `dt` is not a positive finite number.
+    #[error("dt must be positive and finite, got {0}")]
+    BadStep(f64),
+    /// A number in the configuration is not finite.
+    #[error("{0} must be finite")]
+    NonFinite(&'static str),
+    /// A noise standard deviation is negative.
+    #[error("{0} must be non-negative")]
+    NegativeSigma(&'static str),
+    /// The follower configurations do not match the formation.
+    #[error("{configs} follower configurations for {followers} followers")]
+    FollowerCount {
+        /// Configurations given.
+        configs: usize,
+        /// Followers in the formation.
+        followers: usize,
+    },
+    /// An EKF configuration is unusable.
+    #[error("follower `{robot}`: {reason}")]
+    BadEkf {
+        /// The follower.
+        robot: String,
+        /// What is wrong.
+        reason: &'static str,
+    },
+}
+
+impl SimConfig {
+    /// Checks the configuration as a whole (the formation is already valid by type).
+    pub fn validate(&self) -> Result<(), SimConfigError> {
+        if !(self.dt.is_finite() && self.dt > 0.0) {
+            return Err(SimConfigError::BadStep(self.dt));
+        }
+        let finite = [
+            ("noise.sigma_v", self.noise.sigma_v),
+            ("noise.sigma_omega", self.noise.sigma_omega),
+            ("leader.speed", self.leader_motion.speed),
+            ("leader_start", self.leader_start.x + self.leader_start.y + self.leader_start.theta),
+            ("start_offset", self.start_offset.along + self.start_offset.left + self.start_offset.heading),
+        ];
+        for (name, value) in finite {
+            if !value.is_finite() {
+                return Err(SimConfigError::NonFinite(name));
+            }
+        }
+        for (name, value) in
+            [("noise.sigma_v", self.noise.sigma_v), ("noise.sigma_omega", self.noise.sigma_omega)]
+        {
+            if value < 0.0 {
+                return Err(SimConfigError::NegativeSigma(name));
+            }
+        }
+        let omega_ok = match self.leader_motion.omega {
+            OmegaProfile::Constant { omega } => omega.is_finite(),
+            OmegaProfile::Sine { amplitude, period, phase } => {
+                amplitude.is_finite() && phase.is_finite() && period.is_finite() && period > 0.0
+            }
+        };
+        if !omega_ok {
+            return Err(SimConfigError::NonFinite("leader.omega (period must also be positive)"));
+        }
+        if self.followers.len() != self.formation.followers().len() {
+            return Err(SimConfigError::FollowerCount {
+                configs: self.followers.len(),
+                followers: self.formation.followers().len(),
+            });
+        }
+        for (slot, config) in self.formation.followers().iter().zip(&self.followers) {
+            if let Localisation::Ekf(ekf) = config.localisation {
+                let bad = |reason| SimConfigError::BadEkf { robot: slot.id.to_string(), reason };
+                if ekf.period_ticks == 0 {
+                    return Err(bad("measurement period must be at least one tick"));
+                }
+                if !ekf.measurement.is_valid() {
+                    return Err(bad("measurement standard deviations must be positive and finite"));
+                }
+                let sigmas = [
+                    ekf.process_noise.sigma_v,
+                    ekf.process_noise.sigma_omega,
+                    ekf.initial_sigma_xy,
+                    ekf.initial_sigma_theta,
+                ];
+                if sigmas.iter().any(|s| !(s.is_finite() && *s >= 0.0)) {
+                    return Err(bad(
+                        "process and initial standard deviations must be finite and non-negative",
+                    ));
+                }
+                if ekf.latency_ticks > 1 << 16 {
+                    return Err(bad("measurement latency longer than 65536 ticks"));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A robot's state as the plant publishes it.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct RobotState {
+    /// True pose.
+    pub pose: Pose,
+    /// The velocity the plant applied during the step that led here (noise included).
+    pub velocity: Velocity,
+}
+
+/// What one follower did at one tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FollowerSample {
+    /// The waypoint, from the leader's true pose.
+    pub waypoint: Pose,
+    /// Waypoint minus true pose, in the follower's true frame (the recorded error).
+    pub error: ErrorPosture,
+    /// The command sent to the plant (before input noise).
+    pub command: Velocity,
+    /// The EKF estimate the command was computed from, for EKF followers.
+    pub estimate: Option<Estimate>,
+}
+
+/// Receives every tick of a run.
+pub trait SampleSink {
+    /// Called once per tick `k`, before the plant steps: `states[0]` is the leader,
+    /// `states[i + 1]` and `followers[i]` the formation's follower `i`.
+    fn on_tick(&mut self, tick: u64, states: &[RobotState], followers: &[FollowerSample]);
+}
+
+impl<F: FnMut(u64, &[RobotState], &[FollowerSample])> SampleSink for F {
+    fn on_tick(&mut self, tick: u64, states: &[RobotState], followers: &[FollowerSample]) {
+        self(tick, states, followers);
+    }
+}
+
+enum Localiser {
+    TruePose,
+    Ekf(Box<EkfLocaliser>),
+}
+
+/// An EKF follower's filter, sensor stream and measurements not yet delivered.
+struct EkfLocaliser {
+    filter: DelayedEkf,
+    config: EkfConfig,
+    sensor: NoiseStream,
+    /// `(delivery tick, measurement)`, in delivery order.
+    in_flight: std::collections::VecDeque<(u64, StampedMeasurement)>,
+}
+
+struct FollowerRuntime {
+    /// Index into the state array of the robot it follows.
+    leader: usize,
+    distance: f64,
+    bearing: f64,
+    tracking: StableTracking,
+    reference: ReferenceVelocity,
+    localiser: Localiser,
+}
+
+/// A fleet run in progress.
+pub struct FleetSim {
+    dt: f64,
+    ticks: u64,
+    tick: u64,
+    integrator: Integrator,
+    noise: InputNoise,
+    leader_motion: LeaderMotion,
+    states: Vec<RobotState>,
+    commands: Vec<Velocity>,
+    noise_streams: Vec<NoiseStream>,
+    followers: Vec<FollowerRuntime>,
+    samples: Vec<FollowerSample>,
+    /// `(sin θ, cos θ)` of every robot's true heading at the current tick.
+    trig: Vec<(f64, f64)>,
+}
+
+impl FleetSim {
+    /// Sets up run number `run` of `config` with the randomness of `seeds`.
+    pub fn new(config: &SimConfig, seeds: &SeedTree, run: u64) -> Result<Self, SimConfigError> {
+        config.validate()?;
+        let formation = &config.formation;
+        let names: Vec<&str> = formation.robots().map(|r| r.as_str()).collect();
+        let index_of = |id: &str| names.iter().position(|n| *n == id);
+        let initial_velocity = config.leader_motion.command_at(0.0);
+
+        let mut states =
+            vec![RobotState { pose: config.leader_start, velocity: initial_velocity }; names.len()];
+        for &i in formation.topological_order() {
+            let slot = &formation.followers()[i];
+            let leader = index_of(slot.leader.as_str()).unwrap_or(0);
+            let w = waypoint(&states[leader].pose, slot.distance, slot.bearing);
+            let o = config.start_offset;
+            states[i + 1].pose = w.offset_local(o.along, o.left, o.heading);
+        }
+
+        let followers = formation
+            .followers()
+            .iter()
+            .zip(&config.followers)
+            .enumerate()
+            .map(|(i, (slot, fc))| {
+                let localiser = match fc.localisation {
+                    Localisation::TruePose => Localiser::TruePose,
+                    Localisation::Ekf(ekf) => {
+                        let truth = states[i + 1].pose;
+                        let mut prior = seeds.stream(run, slot.id.as_str(), Purpose::InitialEstimate);
+                        let initial = Pose::new(
+                            truth.x + prior.normal(ekf.initial_sigma_xy),
+                            truth.y + prior.normal(ekf.initial_sigma_xy),
+                            truth.theta + prior.normal(ekf.initial_sigma_theta),
+                        );
+                        Localiser::Ekf(Box::new(EkfLocaliser {
+                            filter: DelayedEkf::new(
+                                Ekf::new(initial, &ekf, config.integrator, config.dt),
+                                ekf.latency_ticks,
+                            ),
+                            config: ekf,
+                            sensor: seeds.stream(run, slot.id.as_str(), Purpose::Measurement),
+                            in_flight: std::collections::VecDeque::new(),
+                        }))
+                    }
+                };
+                FollowerRuntime {
+                    leader: index_of(slot.leader.as_str()).unwrap_or(0),
+                    distance: slot.distance,
+                    bearing: slot.bearing,
+                    tracking: fc.tracking,
+                    reference: fc.reference,
+                    localiser,
+                }
+            })
+            .collect::<Vec<_>>();
+
+        let noise_streams = names.iter().map(|n| seeds.stream(run, n, Purpose::InputNoise)).collect();
+        let placeholder = FollowerSample {
+            waypoint: Pose::default(),
+            error: ErrorPosture::default(),
+            command: Velocity::ZERO,
+            estimate: None,
+        };
+        Ok(Self {
+            dt: config.dt,
+            ticks: config.ticks,
+            tick: 0,
+            integrator: config.integrator,
+            noise: config.noise,
+            leader_motion: config.leader_motion,
+            commands: vec![Velocity::ZERO; names.len()],
+            trig: vec![(0.0, 1.0); names.len()],
+            samples: vec![placeholder; followers.len()],
+            noise_streams,
+            followers,
+            states,
+        })
+    }
+
+    /// The current tick.
+    #[must_use]
+    pub fn tick(&self) -> u64 {
+        self.tick
+    }
+
+    /// True once every tick has run.
+    #[must_use]
+    pub fn is_done(&self) -> bool {
+        self.tick >= self.ticks
+    }
+
+    /// Every robot's state at the current tick (leader first).
+    #[must_use]
+    pub fn states(&self) -> &[RobotState] {
+        &self.states
+    }
+
+    /// Runs one tick: commands, the sink, then the plant step.
+    pub fn step(&mut self, sink: &mut impl SampleSink) {
+        let k = self.tick;
+        for (trig, state) in self.trig.iter_mut().zip(&self.states) {
+            *trig = state.pose.theta.sin_cos();
+        }
+        self.commands[0] = self.leader_motion.command_at(k as f64 * self.dt);
+        for (i, f) in self.followers.iter_mut().enumerate() {
+            let leader = self.states[f.leader];
+            let own = &self.states[i + 1].pose;
+            let (sin, cos) = self.trig[i + 1];
+            let w = waypoint(&leader.pose, f.distance, f.bearing);
+            let error = ErrorPosture::with_trig(&w, own, sin, cos);
+            let reference = f.reference.reference(leader.velocity, f.distance, f.bearing);
+            let (command, estimate) = match &mut f.localiser {
+                Localiser::TruePose => (f.tracking.command(&error, reference), None),
+                Localiser::Ekf(ekf) => {
+                    let EkfLocaliser { filter, config, sensor, in_flight } = &mut **ekf;
+                    if k.is_multiple_of(config.period_ticks) {
+                        let m = config.measurement.measure(own, &leader.pose, sensor);
+                        in_flight.push_back((
+                            k + config.latency_ticks,
+                            StampedMeasurement { stamp: k, measurement: m },
+                        ));
+                    }
+                    while in_flight.front().is_some_and(|(due, _)| *due <= k) {
+                        if let Some((_, m)) = in_flight.pop_front() {
+                            // A refused correction (degenerate geometry) leaves the
+                            // prediction in place, as a real filter would.
+                            let _ = filter.fuse(k, &m);
+                        }
+                    }
+                    let estimate = filter.estimate();
+                    let believed = ErrorPosture::between(&w, &estimate.pose);
+                    let command = f.tracking.command(&believed, reference);
+                    filter.advance(k, command);
+                    (command, Some(estimate))
+                }
+            };
+            self.commands[i + 1] = command;
+            self.samples[i] = FollowerSample { waypoint: w, error, command, estimate };
+        }
+        sink.on_tick(k, &self.states, &self.samples);
+        for r in 0..self.states.len() {
+            let applied = self.noise.apply(self.commands[r], self.dt, &mut self.noise_streams[r]);
+            let (sin, cos) = self.trig[r];
+            let pose = self.integrator.step_with_trig(&self.states[r].pose, sin, cos, applied, self.dt);
+            self.states[r] = RobotState { pose, velocity: applied };
+        }
+        self.tick += 1;
+    }
+
+    /// Runs every remaining tick.
+    pub fn run(&mut self, sink: &mut impl SampleSink) {
+        while !self.is_done() {
+            self.step(sink);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::{Gains, TrackingLaw, VelocityLimits};
+    use crate::formation::FormationSpec;
+    use crate::plant::NoiseScaling;
+    use crate::sensor::MeasurementModel;
+
+    fn config(localisation: Localisation, noise: f64) -> SimConfig {
+        let tracking = StableTracking::new(
+            TrackingLaw::Paper,
+            Gains { kx: 0.28, ky: 1.0, ktheta: 0.1 },
+            VelocityLimits::NONE,
+        )
+        .unwrap();
+        SimConfig {
+            dt: 0.01,
+            ticks: 2000,
+            integrator: Integrator::Euler,
+            noise: InputNoise { sigma_v: noise, sigma_omega: noise, scaling: NoiseScaling::PerStep },
+            leader_motion: LeaderMotion {
+                speed: 0.3,
+                omega: OmegaProfile::Sine { amplitude: 0.002, period: 60.0, phase: 0.0 },
+            },
+            leader_start: Pose::default(),
+            start_offset: StartOffset { along: -0.003, left: 0.0, heading: 0.0 },
+            formation: FormationSpec::paper_square().validate().unwrap(),
+            followers: vec![
+                FollowerConfig { tracking, reference: ReferenceVelocity::Leader, localisation };
+                3
+            ],
+        }
+    }
+
+    fn ekf() -> Localisation {
+        Localisation::Ekf(EkfConfig {
+            measurement: MeasurementModel::Pose { sigma_xy: 0.002, sigma_theta: 0.002 },
+            period_ticks: 10,
+            latency_ticks: 5,
+            process_noise: InputNoise { sigma_v: 0.01, sigma_omega: 0.01, scaling: NoiseScaling::PerStep },
+            initial_sigma_xy: 0.001,
+            initial_sigma_theta: 0.001,
+        })
+    }
+
+    fn collect(config: &SimConfig, run: u64) -> Vec<(u64, Vec<RobotState>, Vec<ErrorPosture>)> {
+        let mut out = Vec::new();
+        let mut sim = FleetSim::new(config, &SeedTree::new(42), run).unwrap();
+        sim.run(&mut |k, s: &[RobotState], f: &[FollowerSample]| {
+            out.push((k, s.to_vec(), f.iter().map(|x| x.error).collect()))
+        });
+        out
+    }
+
+    #[test]
+    fn starts_one_step_behind_in_the_square() {
+        let c = config(Localisation::TruePose, 0.0);
+        let samples = collect(&c, 0);
+        assert_eq!(samples.len(), 2000);
+        let (_, states, errors) = &samples[0];
+        for e in errors {
+            assert!((e.x - 0.003).abs() < 1e-12 && e.y.abs() < 1e-12 && e.theta.abs() < 1e-12, "{e:?}");
+        }
+        assert!((states[1].pose.distance_to(&states[3].pose) - 0.2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn noise_free_errors_vanish_on_a_straight_line() {
+        let mut c = config(Localisation::TruePose, 0.0);
+        c.leader_motion.omega = OmegaProfile::Constant { omega: 0.0 };
+        let samples = collect(&c, 0);
+        for e in &samples.last().unwrap().2 {
+            // e^{-K_x t} = e^{-0.28 · 20} ≈ 0.0037 of the 3 mm start.
+            assert!(e.x.abs() < 0.003 * 0.005 && e.y.abs() < 1e-12, "{e:?}");
+        }
+    }
+
+    #[test]
+    fn turning_leaves_the_offset_error_the_reference_choice_predicts() {
+        // On a steady turn the waypoint moves along its heading at v_L + d ω_L sin β. Given
+        // the leader's velocity as reference, the law settles where K_x x_e makes up the
+        // difference: x_e ≈ d ω_L sin β / K_x. Given the waypoint's own motion, x_e nearly
+        // vanishes, but the waypoint also slides sideways at d ω_L cos β, which the follower
+        // can only match with a heading error θ_e ≈ atan(d ω_L cos β / v_w).
+        let mut c = config(Localisation::TruePose, 0.0);
+        c.ticks = 6000;
+        let omega = 0.05;
+        c.leader_motion.omega = OmegaProfile::Constant { omega };
+        let f1 = |c: &SimConfig| collect(c, 0).last().unwrap().2[0];
+        let e = f1(&c);
+        let predicted = 0.2 * omega * std::f64::consts::FRAC_PI_4.sin() / 0.28;
+        assert!((e.x - predicted).abs() < 0.05 * predicted, "{e:?} vs {predicted}");
+        for f in &mut c.followers {
+            f.reference = ReferenceVelocity::Waypoint;
+        }
+        let e = f1(&c);
+        assert!(e.x.abs() < 0.05 * predicted, "{e:?}");
+        let (d, beta) = (0.2, std::f64::consts::FRAC_PI_4);
+        let slide_heading = (d * omega * beta.cos() / (0.3 + d * omega * beta.sin())).atan();
+        assert!((e.theta - slide_heading).abs() < 0.1 * slide_heading, "{e:?} vs {slide_heading}");
+    }
+
+    #[test]
+    fn same_seed_same_bits_different_run_different_bits() {
+        let c = config(ekf(), 0.01);
+        assert_eq!(collect(&c, 3), collect(&c, 3));
+        assert_ne!(collect(&c, 3), collect(&c, 4));
+    }
+
+    #[test]
+    fn both_methods_see_the_same_input_noise() {
+        // With the same seed and run, the leader's trajectory (driven by the profile and its
+        // input noise only) is identical under both methods.
+        let a = collect(&config(Localisation::TruePose, 0.1), 1);
+        let b = collect(&config(ekf(), 0.1), 1);
+        for ((_, sa, _), (_, sb, _)) in a.iter().zip(&b) {
+            assert_eq!(sa[0], sb[0]);
+        }
+    }
+
+    #[test]
+    fn rejects_bad_configs() {
+        let mut c = config(Localisation::TruePose, 0.01);
+        c.dt = 0.0;
+        assert!(matches!(FleetSim::new(&c, &SeedTree::new(1), 0), Err(SimConfigError::BadStep(_))));
+        let mut c = config(Localisation::TruePose, 0.01);
+        c.followers.pop();
+        assert!(matches!(c.validate(), Err(SimConfigError::FollowerCount { .. })));
+        let mut c = config(Localisation::TruePose, 0.01);
+        c.noise.sigma_v = f64::NAN;
+        assert!(c.validate().is_err());
+        let mut c = config(ekf(), 0.01);
+        if let Localisation::Ekf(e) = &mut c.followers[1].localisation {
+            e.period_ticks = 0;
+        }
+        assert!(matches!(c.validate(), Err(SimConfigError::BadEkf { .. })));
+    }
+}
