@@ -1,0 +1,109 @@
+use super::*;
+use flotilla_core::sim::Localisation;
+
+#[test]
+fn presets_parse_and_build() {
+    for name in presets::names() {
+        let s = presets::load(name).unwrap().unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(s.name, name);
+        assert_eq!(s.ticks(), 24_000);
+        for method in &s.methods {
+            for level in 0..s.noise.levels.get_ref().len() {
+                let c = s.sim_config(*method, level).unwrap();
+                assert_eq!(c.formation.followers().len(), 3);
+                assert_eq!(matches!(c.followers[0].localisation, Localisation::Ekf(_)), *method == Method::Ekf);
+            }
+        }
+    }
+}
+
+#[test]
+fn preset_files_match_the_embedded_copies() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios");
+    for name in presets::names() {
+        let on_disk = load(&dir.join(format!("{name}.toml"))).unwrap();
+        assert_eq!(on_disk, presets::load(name).unwrap().unwrap());
+    }
+}
+
+#[test]
+fn ekf_timing_in_ticks() {
+    let s = presets::load("paper-fit").unwrap().unwrap();
+    let c = s.sim_config(Method::Ekf, 1).unwrap();
+    let Localisation::Ekf(e) = c.followers[0].localisation else { panic!("not an EKF") };
+    assert_eq!(e.period_ticks, 10);
+    assert_eq!(e.latency_ticks, 10);
+    assert!((e.process_noise.sigma_v - 0.1).abs() < 1e-15);
+}
+
+fn with(replace: &str, by: &str) -> String {
+    let text = presets::text("paper-fit").unwrap();
+    assert!(text.contains(replace), "{replace}");
+    text.replacen(replace, by, 1)
+}
+
+fn error_of(text: &str) -> String {
+    parse(text, "test.toml").unwrap_err().to_string()
+}
+
+#[test]
+fn unknown_field_names_file_line_and_field() {
+    let text = with("speed = 0.3 ", "sped = 0.3 ");
+    let line = text.lines().position(|l| l.starts_with("sped")).unwrap() + 1;
+    let err = error_of(&text);
+    assert!(err.starts_with(&format!("test.toml:{line}:")), "{err}");
+    assert!(err.contains("unknown field `sped`"), "{err}");
+}
+
+#[test]
+fn bad_values_name_the_line() {
+    let text = with("dt = 0.01 ", "dt = -0.01 ");
+    let line = text.lines().position(|l| l.starts_with("dt = -0.01")).unwrap() + 1;
+    let err = error_of(&text);
+    assert!(err.starts_with(&format!("test.toml:{line}:")), "{err}");
+    assert!(err.contains(": dt: expected a finite number greater than 0, got -0.01"), "{err}");
+    let err = error_of(&with("amplitude = 0.002", "amplitude = nan"));
+    assert!(err.contains("leader.omega: expected a finite number, got NaN"), "{err}");
+    assert!(error_of(&with("runs = 100", "runs = 0")).contains("nonzero"));
+    assert!(error_of(&with("speed = 0.3 ", "speed = nan ")).contains("finite"));
+    assert!(error_of(&with("integrator = \"euler\"", "integrator = \"rk4\"")).contains("rk4"));
+    assert!(error_of(&with("seed = 2010\n", "")).contains("missing field `seed`"));
+}
+
+#[test]
+fn cross_field_errors_are_located() {
+    let err = error_of(&with("rate_hz = 10.0", "rate_hz = 30.0"));
+    assert!(err.contains("ekf.rate_hz") && err.contains("whole number"), "{err}");
+    let err = error_of(&with("duration = 240.0", "duration = 240.005"));
+    assert!(err.contains("duration"), "{err}");
+    let text = with("{ id = \"f3\", distance", "{ id = \"f3\", leader = \"ghost\", distance");
+    let line = text.lines().position(|l| l.starts_with("[formation]")).unwrap() + 1;
+    let err = error_of(&text);
+    assert!(err.starts_with(&format!("test.toml:{line}:")), "{err}");
+    assert!(err.contains("follows unknown robot `ghost`"), "{err}");
+    let err = error_of(&with("distance = 0.2, bearing_deg = 45.0", "distance = 0.0, bearing_deg = 45.0"));
+    assert!(err.contains("formation") && err.contains("distance"), "{err}");
+    let err = error_of(&with("bearing_deg = 45.0", "bearing_deg = 45.0, bearing = 0.7"));
+    assert!(err.contains("exactly one"), "{err}");
+    let err = error_of(&with(
+        "{ id = \"f1\", distance",
+        "{ id = \"f1\", leader = \"f2\", distance",
+    )
+    .replacen("{ id = \"f2\", distance", "{ id = \"f2\", leader = \"f1\", distance", 1));
+    assert!(err.contains("cycle"), "{err}");
+}
+
+#[test]
+fn formation_defaults_to_the_paper_square() {
+    let text = presets::text("paper-printed").unwrap();
+    assert!(!text.contains("[formation]"));
+    let s = parse(text, "x").unwrap();
+    assert_eq!(s.formation_spec().unwrap(), flotilla_core::FormationSpec::paper_square());
+}
+
+#[test]
+fn paper_table_lookup() {
+    assert_eq!(paper::row(Method::Ekf, 0.1, 0.1).unwrap().theta_deg, 1.2222);
+    assert!(paper::row(Method::Ekf, 0.1, 0.01).is_none());
+}
+
