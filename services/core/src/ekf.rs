@@ -42,6 +42,18 @@ pub enum EkfError {
     },
 }
 
+/// What the filter does with a measurement that arrives late.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LatencyHandling {
+    /// Fuse it at the time it was taken: roll back, correct, re-predict to now.
+    #[default]
+    Replay,
+    /// Fuse it as if it were taken now: the stale fix drags the estimate back to where
+    /// the robot was ("the leader robot has moved": the hysteresis the paper describes).
+    Naive,
+}
+
 /// Configuration of an EKF follower's filter (time already converted to ticks).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct EkfConfig {
@@ -51,6 +63,8 @@ pub struct EkfConfig {
     pub period_ticks: u64,
     /// A measurement taken at tick `m` reaches the filter at tick `m + latency_ticks`.
     pub latency_ticks: u64,
+    /// How a late measurement is fused.
+    pub latency_handling: LatencyHandling,
     /// The filter's model of the input noise (usually the true one).
     pub process_noise: InputNoise,
     /// Standard deviation of the initial estimate on x and y, metres.
@@ -218,14 +232,16 @@ pub struct DelayedEkf {
     filter: Ekf,
     history: VecDeque<HistoryEntry>,
     latency: u64,
+    handling: LatencyHandling,
 }
 
 impl DelayedEkf {
     /// A delayed filter around `filter`, for measurements `latency` ticks late.
     #[must_use]
-    pub fn new(filter: Ekf, latency: u64) -> Self {
-        let capacity = usize::try_from(latency).unwrap_or(usize::MAX).saturating_add(2).min(1 << 16);
-        Self { filter, history: VecDeque::with_capacity(capacity), latency }
+    pub fn new(filter: Ekf, latency: u64, handling: LatencyHandling) -> Self {
+        let kept = if handling == LatencyHandling::Replay { latency } else { 0 };
+        let capacity = usize::try_from(kept).unwrap_or(usize::MAX).saturating_add(2).min(1 << 16);
+        Self { filter, history: VecDeque::with_capacity(capacity), latency: kept, handling }
     }
 
     /// The current estimate.
@@ -237,7 +253,7 @@ impl DelayedEkf {
     /// Fuses a measurement taken at `stamp` into the estimate of tick `now`. On error the
     /// estimate and history are unchanged.
     pub fn fuse(&mut self, now: u64, m: &StampedMeasurement) -> Result<(), EkfError> {
-        if m.stamp >= now {
+        if m.stamp >= now || self.handling == LatencyHandling::Naive {
             return self.filter.correct(&m.measurement);
         }
         let position = self.history.iter().position(|h| h.tick == m.stamp).ok_or(EkfError::TooOld {
@@ -282,6 +298,7 @@ mod tests {
             measurement,
             period_ticks: 1,
             latency_ticks: 0,
+            latency_handling: LatencyHandling::Replay,
             process_noise: InputNoise { sigma_v: 0.01, sigma_omega: 0.01, scaling: NoiseScaling::PerStep },
             initial_sigma_xy: 0.01,
             initial_sigma_theta: 0.01,
@@ -373,7 +390,11 @@ mod tests {
             on_time.predict(*u);
         }
 
-        let mut late = DelayedEkf::new(Ekf::new(Pose::default(), &c, Integrator::Euler, 0.1), 4);
+        let mut late = DelayedEkf::new(
+            Ekf::new(Pose::default(), &c, Integrator::Euler, 0.1),
+            4,
+            LatencyHandling::Replay,
+        );
         for (k, u) in commands.iter().enumerate() {
             let k = k as u64;
             if k == 7 {

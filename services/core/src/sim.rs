@@ -70,6 +70,30 @@ impl LeaderMotion {
     }
 }
 
+/// A control method of Table 1: what a follower localises from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// Stable tracking on the true pose.
+    StableTracking,
+    /// Stable tracking on an EKF estimate (the baseline).
+    Ekf,
+}
+
+impl Method {
+    /// Both methods, in table order.
+    pub const ALL: [Method; 2] = [Method::StableTracking, Method::Ekf];
+
+    /// The name used in scenario files, tables, JSON and CSV.
+    #[must_use]
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Method::StableTracking => "stable-tracking",
+            Method::Ekf => "ekf",
+        }
+    }
+}
+
 /// How each follower localises itself.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum Localisation {
@@ -341,6 +365,7 @@ impl FleetSim {
                             filter: DelayedEkf::new(
                                 Ekf::new(initial, &ekf, config.integrator, config.dt),
                                 ekf.latency_ticks,
+                                ekf.latency_handling,
                             ),
                             config: ekf,
                             sensor: seeds.stream(run, slot.id.as_str(), Purpose::Measurement),
@@ -499,6 +524,7 @@ mod tests {
             measurement: MeasurementModel::Pose { sigma_xy: 0.002, sigma_theta: 0.002 },
             period_ticks: 10,
             latency_ticks: 5,
+            latency_handling: crate::ekf::LatencyHandling::Replay,
             process_noise: InputNoise { sigma_v: 0.01, sigma_omega: 0.01, scaling: NoiseScaling::PerStep },
             initial_sigma_xy: 0.001,
             initial_sigma_theta: 0.001,

@@ -12,6 +12,29 @@ use serde::{Deserialize, Serialize};
 use crate::angle::wrap_angle;
 use crate::control::ErrorPosture;
 
+/// How the error statistics of many runs are reduced to one number per axis.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Aggregation {
+    /// Average over runs and followers at each instant, then RMS over time (the paper's
+    /// apparent reduction): [`EnsembleSeries`].
+    #[default]
+    Ensemble,
+    /// RMS over every sample of every run and follower: [`ErrorStats`].
+    PerRun,
+}
+
+impl Aggregation {
+    /// The name used in scenario files, tables, JSON and CSV.
+    #[must_use]
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Aggregation::Ensemble => "ensemble",
+            Aggregation::PerRun => "per-run",
+        }
+    }
+}
+
 /// Count, mean, variance (Welford), min and max of a stream of numbers.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct RunningStats {

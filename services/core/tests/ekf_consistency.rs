@@ -9,8 +9,8 @@ use flotilla_core::pose::Pose;
 use flotilla_core::rng::SeedTree;
 use flotilla_core::sensor::MeasurementModel;
 use flotilla_core::sim::{
-    FleetSim, FollowerConfig, FollowerSample, LeaderMotion, Localisation, OmegaProfile, RobotState, SimConfig,
-    StartOffset,
+    FleetSim, FollowerConfig, FollowerSample, LeaderMotion, Localisation, OmegaProfile, RobotState,
+    SimConfig, StartOffset,
 };
 use flotilla_core::waypoint::ReferenceVelocity;
 
@@ -23,13 +23,17 @@ fn chi_square_quantile(k: f64, z: f64) -> f64 {
 
 fn config(measurement: MeasurementModel, latency_ticks: u64, sigma: f64) -> SimConfig {
     let noise = InputNoise { sigma_v: sigma, sigma_omega: sigma, scaling: NoiseScaling::PerStep };
-    let tracking =
-        StableTracking::new(TrackingLaw::Paper, Gains { kx: 0.28, ky: 1.0, ktheta: 0.1 }, VelocityLimits::NONE)
-            .unwrap();
+    let tracking = StableTracking::new(
+        TrackingLaw::Paper,
+        Gains { kx: 0.28, ky: 1.0, ktheta: 0.1 },
+        VelocityLimits::NONE,
+    )
+    .unwrap();
     let ekf = EkfConfig {
         measurement,
         period_ticks: 10,
         latency_ticks,
+        latency_handling: flotilla_core::ekf::LatencyHandling::Replay,
         process_noise: noise,
         initial_sigma_xy: 0.002,
         initial_sigma_theta: 0.002,
@@ -39,12 +43,19 @@ fn config(measurement: MeasurementModel, latency_ticks: u64, sigma: f64) -> SimC
         ticks: 2001,
         integrator: Integrator::Euler,
         noise,
-        leader_motion: LeaderMotion { speed: 0.3, omega: OmegaProfile::Sine { amplitude: 0.1, period: 60.0, phase: 0.0 } },
+        leader_motion: LeaderMotion {
+            speed: 0.3,
+            omega: OmegaProfile::Sine { amplitude: 0.1, period: 60.0, phase: 0.0 },
+        },
         leader_start: Pose::default(),
         start_offset: StartOffset::default(),
         formation: FormationSpec::paper_square().validate().unwrap(),
         followers: vec![
-            FollowerConfig { tracking, reference: ReferenceVelocity::Leader, localisation: Localisation::Ekf(ekf) };
+            FollowerConfig {
+                tracking,
+                reference: ReferenceVelocity::Leader,
+                localisation: Localisation::Ekf(ekf)
+            };
             3
         ],
     }
@@ -72,7 +83,10 @@ fn assert_consistent(config: &SimConfig) {
     let dof = 3.0 * n as f64;
     // Two-sided 99.9 % bounds on the mean of n χ²(3) samples.
     let (low, high) = (chi_square_quantile(dof, -3.29) / n as f64, chi_square_quantile(dof, 3.29) / n as f64);
-    assert!((low..=high).contains(&mean), "mean NEES {mean:.3} outside [{low:.3}, {high:.3}] over {n} samples");
+    assert!(
+        (low..=high).contains(&mean),
+        "mean NEES {mean:.3} outside [{low:.3}, {high:.3}] over {n} samples"
+    );
 }
 
 #[test]
@@ -87,7 +101,11 @@ fn consistent_with_late_pose_fixes() {
 
 #[test]
 fn consistent_with_range_and_bearing() {
-    assert_consistent(&config(MeasurementModel::RangeBearing { sigma_range: 0.005, sigma_bearing: 0.005 }, 5, 0.01));
+    assert_consistent(&config(
+        MeasurementModel::RangeBearing { sigma_range: 0.005, sigma_bearing: 0.005 },
+        5,
+        0.01,
+    ));
 }
 
 #[test]

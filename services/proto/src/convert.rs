@@ -41,8 +41,8 @@ use nalgebra::Matrix3;
 use crate::codec::WireMessage;
 use crate::error::WireError;
 use crate::model::{
-    Aggregation, ControllerKind, FollowerSettings, FormationSettings, ScenarioResults, Stamp, Stamped,
-    Table1Entry, TrackingError, WorldError,
+    Aggregation, FollowerSettings, FormationSettings, Method, ScenarioResults, Stamp, Stamped, Table1Entry,
+    TrackingError, WorldError,
 };
 use crate::v1;
 
@@ -120,20 +120,20 @@ fn stamp_from_wire(
 // ---------------------------------------------------------------------------------------
 // Enums.
 
-impl From<ControllerKind> for v1::Controller {
-    fn from(c: ControllerKind) -> Self {
+impl From<Method> for v1::Controller {
+    fn from(c: Method) -> Self {
         match c {
-            ControllerKind::StableTracking => v1::Controller::StableTracking,
-            ControllerKind::Ekf => v1::Controller::Ekf,
+            Method::StableTracking => v1::Controller::StableTracking,
+            Method::Ekf => v1::Controller::Ekf,
         }
     }
 }
 
-fn controller(message: &'static str, field: &'static str, raw: i32) -> Result<ControllerKind, WireError> {
+fn controller(message: &'static str, field: &'static str, raw: i32) -> Result<Method, WireError> {
     match known(message, field, raw)? {
         v1::Controller::Unspecified => Err(WireError::UnspecifiedEnum { message, field }),
-        v1::Controller::StableTracking => Ok(ControllerKind::StableTracking),
-        v1::Controller::Ekf => Ok(ControllerKind::Ekf),
+        v1::Controller::StableTracking => Ok(Method::StableTracking),
+        v1::Controller::Ekf => Ok(Method::Ekf),
     }
 }
 
@@ -688,7 +688,7 @@ mod tests {
     fn follower(id: &str, leader: &str, distance: f64, bearing: f64) -> FollowerSettings {
         FollowerSettings {
             slot: FollowerSlot { id: id.into(), leader: leader.into(), distance, bearing },
-            controller: ControllerKind::StableTracking,
+            controller: Method::StableTracking,
             tracking: tracking(),
             reference: ReferenceVelocity::Waypoint,
         }
@@ -771,7 +771,7 @@ mod tests {
     #[test]
     fn tracking_sample_by_hand() {
         let waypoint = Pose::new(1.0, 0.0, 0.0);
-        let value = TrackingError::new("leader".into(), waypoint, &Pose::default(), ControllerKind::Ekf);
+        let value = TrackingError::new("leader".into(), waypoint, &Pose::default(), Method::Ekf);
         let wire = v1::TrackingErrorSample::from(Stamped::new(stamp("f1"), value.clone()));
         assert_eq!(wire.leader_id, "leader");
         assert_eq!(wire.controller, v1::Controller::Ekf as i32);
@@ -806,7 +806,7 @@ mod tests {
     #[test]
     fn table_by_hand() {
         let entry = Table1Entry {
-            method: ControllerKind::StableTracking,
+            method: Method::StableTracking,
             noise: InputNoise { sigma_v: 0.01, sigma_omega: 0.01, scaling: NoiseScaling::PerStep },
             aggregation: Aggregation::Ensemble,
             rms: RmsTriple { x: 2.1e-4, y: 5.0e-4, theta_deg: 0.06 },
@@ -919,7 +919,7 @@ mod tests {
         // An unknown value survives decoding (proto3 enums are open) and is caught here.
         let mut sample = v1::TrackingErrorSample::from(Stamped::new(
             stamp("f1"),
-            TrackingError::new("leader".into(), Pose::default(), &Pose::default(), ControllerKind::Ekf),
+            TrackingError::new("leader".into(), Pose::default(), &Pose::default(), Method::Ekf),
         ));
         sample.controller = -3;
         let decoded = decode::<v1::TrackingErrorSample>(&encode(&sample)).unwrap();
@@ -1007,7 +1007,7 @@ mod tests {
             Err(WireError::InvalidValue { message: "flotilla.v1.VelocityLimits", field: "v_max", .. })
         ));
         let mut row = v1::Table1Row::from(Table1Entry {
-            method: ControllerKind::Ekf,
+            method: Method::Ekf,
             noise: InputNoise { sigma_v: 0.1, sigma_omega: 0.1, scaling: NoiseScaling::Density },
             aggregation: Aggregation::PerRun,
             rms: RmsTriple::default(),

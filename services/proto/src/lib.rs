@@ -51,6 +51,6 @@ pub use codec::{WireMessage, decode, encode};
 pub use descriptor::{FILE_DESCRIPTOR_SET, descriptor_set_for};
 pub use error::WireError;
 pub use model::{
-    Aggregation, ControllerKind, FollowerSettings, FormationSettings, ScenarioResults, Stamp, Stamped,
-    Table1Entry, TrackingError, WorldError,
+    Aggregation, FollowerSettings, FormationSettings, Method, ScenarioResults, Stamp, Stamped, Table1Entry,
+    TrackingError, WorldError,
 };

@@ -7,29 +7,11 @@
 use std::time::Duration;
 
 use flotilla_core::formation::{FollowerSlot, Formation, FormationError, FormationSpec, RobotId};
+pub use flotilla_core::sim::Method;
+pub use flotilla_core::stats::Aggregation;
 use flotilla_core::stats::RmsTriple;
 use flotilla_core::{ErrorPosture, InputNoise, Pose, ReferenceVelocity, StableTracking, angle::angle_diff};
 use serde::{Deserialize, Serialize};
-
-/// The localisation method a follower runs (the paper's two columns of Table 1).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum ControllerKind {
-    /// Stable tracking on the true pose.
-    StableTracking,
-    /// Stable tracking on an EKF estimate.
-    Ekf,
-}
-
-/// How tracking errors were aggregated into one RMS value (see `flotilla_core::stats`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Aggregation {
-    /// Mean over runs and followers at each instant, then RMS over time.
-    Ensemble,
-    /// RMS of every sample pooled.
-    PerRun,
-}
 
 /// Who and when a per-tick message is about.
 #[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -108,13 +90,13 @@ pub struct TrackingError {
     /// The same error in the world frame.
     pub world_error: WorldError,
     /// The method the follower runs.
-    pub controller: ControllerKind,
+    pub controller: Method,
 }
 
 impl TrackingError {
     /// The error of a follower at `pose` tracking `waypoint`, in both frames.
     #[must_use]
-    pub fn new(leader: RobotId, waypoint: Pose, pose: &Pose, controller: ControllerKind) -> Self {
+    pub fn new(leader: RobotId, waypoint: Pose, pose: &Pose, controller: Method) -> Self {
         Self {
             leader,
             waypoint,
@@ -131,7 +113,7 @@ pub struct FollowerSettings {
     /// Follower, leader, distance and bearing.
     pub slot: FollowerSlot,
     /// Localisation method.
-    pub controller: ControllerKind,
+    pub controller: Method,
     /// Tracking law form, gains and limits.
     pub tracking: StableTracking,
     /// Which reference velocity the law is given.
@@ -187,7 +169,7 @@ impl FormationSettings {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Table1Entry {
     /// The method.
-    pub method: ControllerKind,
+    pub method: Method,
     /// The input noise of the case.
     pub noise: InputNoise,
     /// How the errors were aggregated.
@@ -225,7 +207,7 @@ mod tests {
     fn tracking_error_in_both_frames() {
         let pose = Pose::new(1.0, 1.0, PI / 2.0);
         let waypoint = Pose::new(1.0, 2.0, -3.0);
-        let e = TrackingError::new("leader".into(), waypoint, &pose, ControllerKind::Ekf);
+        let e = TrackingError::new("leader".into(), waypoint, &pose, Method::Ekf);
         assert!((e.error.x - 1.0).abs() < 1e-15 && e.error.y.abs() < 1e-15, "{e:?}");
         assert_eq!((e.world_error.dx, e.world_error.dy), (0.0, 1.0));
         // −3 − π/2 is below −π, so the difference wraps by one turn.
@@ -239,7 +221,7 @@ mod tests {
             StableTracking::new(TrackingLaw::Paper, Gains::PAPER_PRINTED, VelocityLimits::NONE).unwrap();
         let follower = |id: &str, leader: &str| FollowerSettings {
             slot: FollowerSlot { id: id.into(), leader: leader.into(), distance: 0.2, bearing: 0.0 },
-            controller: ControllerKind::StableTracking,
+            controller: Method::StableTracking,
             tracking,
             reference: ReferenceVelocity::Leader,
         };

@@ -14,8 +14,8 @@ use flotilla_core::{
     TrackingLaw, Velocity, VelocityLimits,
 };
 use flotilla_proto::{
-    Aggregation, ControllerKind, FollowerSettings, FormationSettings, ScenarioResults, Stamp, Stamped,
-    Table1Entry, TrackingError, WireError, WireMessage, WorldError, decode, encode, v1,
+    Aggregation, FollowerSettings, FormationSettings, Method, ScenarioResults, Stamp, Stamped, Table1Entry,
+    TrackingError, WireError, WireMessage, WorldError, decode, encode, v1,
 };
 use nalgebra::Matrix3;
 use proptest::prelude::*;
@@ -82,8 +82,8 @@ fn stamp() -> impl Strategy<Value = Stamp> {
     (robot_id(), any::<u64>(), any::<u64>(), duration()).prop_map(|(id, t, s, d)| Stamp::new(id, t, s, d))
 }
 
-fn controller() -> impl Strategy<Value = ControllerKind> {
-    prop_oneof![Just(ControllerKind::StableTracking), Just(ControllerKind::Ekf)]
+fn controller() -> impl Strategy<Value = Method> {
+    prop_oneof![Just(Method::StableTracking), Just(Method::Ekf)]
 }
 
 fn law() -> impl Strategy<Value = TrackingLaw> {

@@ -16,9 +16,11 @@ mod units;
 
 use std::path::Path;
 
+pub use flotilla_core::sim::Method;
+pub use flotilla_core::stats::Aggregation;
 pub use schema::{
-    Aggregation, ControllerSection, EkfSection, FollowerEntry, FormationSection, LeaderSection, Method,
-    MeasurementSection, NoiseLevel, NoiseSection, OmegaSection, PoseEntry, Scenario, StartSection,
+    ControllerSection, EkfSection, FollowerEntry, FormationSection, LeaderSection, MeasurementSection,
+    NoiseLevel, NoiseSection, OmegaSection, PoseEntry, Scenario, StartSection,
 };
 pub use units::{Finite, NonNegative, Positive};
 
@@ -108,7 +110,13 @@ pub fn parse(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
     })?;
     scenario.check().map_err(|fault| {
         let (line, column) = line_column(text, fault.offset);
-        ScenarioError::Invalid { origin: origin.to_owned(), line, column, field: fault.field, message: fault.message }
+        ScenarioError::Invalid {
+            origin: origin.to_owned(),
+            line,
+            column,
+            field: fault.field,
+            message: fault.message,
+        }
     })?;
     Ok(scenario)
 }
@@ -116,7 +124,8 @@ pub fn parse(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
 /// Reads, parses and validates a scenario file.
 pub fn load(path: &Path) -> Result<Scenario, ScenarioError> {
     let origin = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io { origin: origin.clone(), source })?;
+    let text = std::fs::read_to_string(path)
+        .map_err(|source| ScenarioError::Io { origin: origin.clone(), source })?;
     parse(&text, &origin)
 }
 

@@ -4,14 +4,15 @@
 use std::num::NonZeroU32;
 
 use flotilla_core::control::{Gains, StableTracking, TrackingLaw, VelocityLimits};
-use flotilla_core::ekf::EkfConfig;
-use flotilla_core::formation::{Formation, FormationSpec, FollowerSlot, RobotId};
+use flotilla_core::ekf::{EkfConfig, LatencyHandling};
+use flotilla_core::formation::{FollowerSlot, Formation, FormationSpec, RobotId};
 use flotilla_core::plant::{InputNoise, Integrator, NoiseScaling};
 use flotilla_core::pose::Pose;
 use flotilla_core::sensor::MeasurementModel;
 use flotilla_core::sim::{
-    FollowerConfig, LeaderMotion, Localisation, OmegaProfile, SimConfig, SimConfigError, StartOffset,
+    FollowerConfig, LeaderMotion, Localisation, Method, OmegaProfile, SimConfig, SimConfigError, StartOffset,
 };
+use flotilla_core::stats::Aggregation;
 use flotilla_core::waypoint::ReferenceVelocity;
 use serde::{Deserialize, Serialize};
 use toml::Spanned;
@@ -42,7 +43,7 @@ pub struct Scenario {
     #[serde(default)]
     pub aggregation: Aggregation,
     /// Methods to run, in table order.
-    #[serde(default = "Method::both")]
+    #[serde(default = "both_methods")]
     pub methods: Vec<Method>,
     /// Input noise levels and scaling.
     pub noise: NoiseSection,
@@ -60,41 +61,8 @@ pub struct Scenario {
     pub formation: Option<Spanned<FormationSection>>,
 }
 
-/// How the error statistics of many runs are reduced to one number per axis.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Aggregation {
-    /// Average over runs and followers at each instant, then RMS over time (the paper's
-    /// apparent reduction).
-    #[default]
-    Ensemble,
-    /// RMS over every sample of every run and follower.
-    PerRun,
-}
-
-/// A control method of Table 1.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Deserialize, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Method {
-    /// Stable tracking on the true pose.
-    StableTracking,
-    /// Stable tracking on an EKF estimate.
-    Ekf,
-}
-
-impl Method {
-    fn both() -> Vec<Method> {
-        vec![Method::StableTracking, Method::Ekf]
-    }
-
-    /// The name used in tables, JSON and CSV.
-    #[must_use]
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Method::StableTracking => "stable-tracking",
-            Method::Ekf => "ekf",
-        }
-    }
+fn both_methods() -> Vec<Method> {
+    Method::ALL.to_vec()
 }
 
 /// Input noise of every robot.
@@ -235,6 +203,10 @@ pub struct EkfSection {
     /// Seconds from measurement to correction; a whole number of steps.
     #[serde(default)]
     pub latency: Option<NonNegative>,
+    /// `replay` (fuse a late measurement at the time it was taken) or `naive` (fuse it as if
+    /// taken now).
+    #[serde(default)]
+    pub latency_handling: LatencyHandling,
     /// The filter's input-noise σ as a multiple of the true level's (1: matched).
     #[serde(default = "one")]
     pub process_noise_scale: Positive,
@@ -332,7 +304,12 @@ impl Scenario {
                 let bearing = match (f.bearing, f.bearing_deg) {
                     (Some(rad), None) => rad.get(),
                     (None, Some(deg)) => deg.get().to_radians(),
-                    _ => return Err(format!("follower `{}`: give exactly one of `bearing` (rad) and `bearing_deg`", f.id)),
+                    _ => {
+                        return Err(format!(
+                            "follower `{}`: give exactly one of `bearing` (rad) and `bearing_deg`",
+                            f.id
+                        ));
+                    }
                 };
                 Ok(FollowerSlot {
                     id: RobotId::new(&f.id),
@@ -357,7 +334,10 @@ impl Scenario {
         }
         let dt = self.dt.get();
         if whole_steps(self.duration.get(), dt).is_none_or(|t| t == 0) {
-            return Err(top("duration", format!("{} s is not a whole, non-zero number of steps of dt = {dt} s", self.duration.get())));
+            return Err(top(
+                "duration",
+                format!("{} s is not a whole, non-zero number of steps of dt = {dt} s", self.duration.get()),
+            ));
         }
         if self.methods.is_empty() {
             return Err(top("methods", "list at least one of \"stable-tracking\", \"ekf\"".into()));
@@ -376,20 +356,30 @@ impl Scenario {
             });
         }
         let ekf = self.ekf.get_ref();
-        let at_ekf = |field: &str, message: String| Fault { offset: self.ekf.span().start, field: field.into(), message };
+        let at_ekf = |field: &str, message: String| Fault {
+            offset: self.ekf.span().start,
+            field: field.into(),
+            message,
+        };
         match whole_steps(1.0 / ekf.rate_hz.get(), dt) {
             Some(p) if p >= 1 => {}
             _ => {
                 return Err(at_ekf(
                     "ekf.rate_hz",
-                    format!("a period of {} s is not a whole number (≥ 1) of steps of dt = {dt} s", 1.0 / ekf.rate_hz.get()),
+                    format!(
+                        "a period of {} s is not a whole number (≥ 1) of steps of dt = {dt} s",
+                        1.0 / ekf.rate_hz.get()
+                    ),
                 ));
             }
         }
         if let Some(latency) = ekf.latency
             && whole_steps(latency.get(), dt).is_none()
         {
-            return Err(at_ekf("ekf.latency", format!("{} s is not a whole number of steps of dt = {dt} s", latency.get())));
+            return Err(at_ekf(
+                "ekf.latency",
+                format!("{} s is not a whole number of steps of dt = {dt} s", latency.get()),
+            ));
         }
         if let Err(message) = self.formation() {
             let offset = self.formation.as_ref().map_or(0, |f| f.span().start);
@@ -421,16 +411,21 @@ impl Scenario {
             v_max: c.v_max.map_or(f64::INFINITY, Positive::get),
             omega_max: c.omega_max.map_or(f64::INFINITY, Positive::get),
         };
-        let tracking =
-            StableTracking::new(c.law, Gains { kx: c.kx.get(), ky: c.ky.get(), ktheta: c.ktheta.get() }, limits)
-                .map_err(|_| SimConfigError::NonFinite("controller gains"))?;
+        let tracking = StableTracking::new(
+            c.law,
+            Gains { kx: c.kx.get(), ky: c.ky.get(), ktheta: c.ktheta.get() },
+            limits,
+        )
+        .map_err(|_| SimConfigError::NonFinite("controller gains"))?;
         let localisation = match method {
             Method::StableTracking => Localisation::TruePose,
             Method::Ekf => Localisation::Ekf(self.ekf_config(noise, level)),
         };
         let formation = self.formation().map_err(|_| SimConfigError::NonFinite("formation"))?;
-        let followers =
-            vec![FollowerConfig { tracking, reference: c.reference, localisation }; formation.followers().len()];
+        let followers = vec![
+            FollowerConfig { tracking, reference: c.reference, localisation };
+            formation.followers().len()
+        ];
         let omega = match self.leader.omega {
             OmegaSection::Constant { omega } => OmegaProfile::Constant { omega: omega.get() },
             OmegaSection::Sine { amplitude, period, phase } => {
@@ -465,17 +460,24 @@ impl Scenario {
             MeasurementSection::Pose { sigma_xy, sigma_theta } => {
                 MeasurementModel::Pose { sigma_xy: m * sigma_xy.get(), sigma_theta: m * sigma_theta.get() }
             }
-            MeasurementSection::RangeBearing { sigma_range, sigma_bearing } => MeasurementModel::RangeBearing {
-                sigma_range: m * sigma_range.get(),
-                sigma_bearing: m * sigma_bearing.get(),
-            },
+            MeasurementSection::RangeBearing { sigma_range, sigma_bearing } => {
+                MeasurementModel::RangeBearing {
+                    sigma_range: m * sigma_range.get(),
+                    sigma_bearing: m * sigma_bearing.get(),
+                }
+            }
         };
         let q = ekf.process_noise_scale.get();
         EkfConfig {
             measurement,
             period_ticks: whole_steps(1.0 / ekf.rate_hz.get(), dt).unwrap_or(1).max(1),
             latency_ticks: ekf.latency.and_then(|l| whole_steps(l.get(), dt)).unwrap_or(0),
-            process_noise: InputNoise { sigma_v: q * noise.sigma_v, sigma_omega: q * noise.sigma_omega, ..noise },
+            latency_handling: ekf.latency_handling,
+            process_noise: InputNoise {
+                sigma_v: q * noise.sigma_v,
+                sigma_omega: q * noise.sigma_omega,
+                ..noise
+            },
             initial_sigma_xy: ekf.initial_sigma_xy.map_or(0.0, NonNegative::get),
             initial_sigma_theta: ekf.initial_sigma_theta.map_or(0.0, NonNegative::get),
         }

@@ -11,7 +11,10 @@ fn presets_parse_and_build() {
             for level in 0..s.noise.levels.get_ref().len() {
                 let c = s.sim_config(*method, level).unwrap();
                 assert_eq!(c.formation.followers().len(), 3);
-                assert_eq!(matches!(c.followers[0].localisation, Localisation::Ekf(_)), *method == Method::Ekf);
+                assert_eq!(
+                    matches!(c.followers[0].localisation, Localisation::Ekf(_)),
+                    *method == Method::Ekf
+                );
             }
         }
     }
@@ -85,11 +88,12 @@ fn cross_field_errors_are_located() {
     assert!(err.contains("formation") && err.contains("distance"), "{err}");
     let err = error_of(&with("bearing_deg = 45.0", "bearing_deg = 45.0, bearing = 0.7"));
     assert!(err.contains("exactly one"), "{err}");
-    let err = error_of(&with(
-        "{ id = \"f1\", distance",
-        "{ id = \"f1\", leader = \"f2\", distance",
-    )
-    .replacen("{ id = \"f2\", distance", "{ id = \"f2\", leader = \"f1\", distance", 1));
+    let err =
+        error_of(&with("{ id = \"f1\", distance", "{ id = \"f1\", leader = \"f2\", distance").replacen(
+            "{ id = \"f2\", distance",
+            "{ id = \"f2\", leader = \"f1\", distance",
+            1,
+        ));
     assert!(err.contains("cycle"), "{err}");
 }
 
@@ -106,4 +110,3 @@ fn paper_table_lookup() {
     assert_eq!(paper::row(Method::Ekf, 0.1, 0.1).unwrap().theta_deg, 1.2222);
     assert!(paper::row(Method::Ekf, 0.1, 0.01).is_none());
 }
-
