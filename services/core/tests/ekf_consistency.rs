@@ -1,6 +1,8 @@
 //! The EKF is consistent: on a noise-only closed-loop run, its normalised estimation error
 //! squared (NEES) averages to the state dimension, within chi-square bounds.
 
+#![allow(clippy::unwrap_used)] // test helpers: a panic is the failure report
+
 use flotilla_core::control::{Gains, StableTracking, TrackingLaw, VelocityLimits};
 use flotilla_core::ekf::EkfConfig;
 use flotilla_core::formation::FormationSpec;
@@ -68,7 +70,7 @@ fn mean_nees(config: &SimConfig, runs: u64) -> (f64, usize) {
     for run in 0..runs {
         let mut sim = FleetSim::new(config, &SeedTree::new(99), run).unwrap();
         sim.run(&mut |k: u64, states: &[RobotState], f: &[FollowerSample]| {
-            if k % 250 == 0 {
+            if k.is_multiple_of(250) {
                 for (i, sample) in f.iter().enumerate() {
                     values.push(sample.estimate.unwrap().nees(&states[i + 1].pose).unwrap());
                 }

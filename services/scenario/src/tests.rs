@@ -34,8 +34,8 @@ fn ekf_timing_in_ticks() {
     let s = presets::load("paper-fit").unwrap().unwrap();
     let c = s.sim_config(Method::Ekf, 1).unwrap();
     let Localisation::Ekf(e) = c.followers[0].localisation else { panic!("not an EKF") };
-    assert_eq!(e.period_ticks, 10);
-    assert_eq!(e.latency_ticks, 10);
+    assert_eq!(e.period_ticks, 100);
+    assert_eq!(e.latency_ticks, 50);
     assert!((e.process_noise.sigma_v - 0.1).abs() < 1e-15);
 }
 
@@ -75,7 +75,7 @@ fn bad_values_name_the_line() {
 
 #[test]
 fn cross_field_errors_are_located() {
-    let err = error_of(&with("rate_hz = 10.0", "rate_hz = 30.0"));
+    let err = error_of(&with("rate_hz = 1.0", "rate_hz = 30.0"));
     assert!(err.contains("ekf.rate_hz") && err.contains("whole number"), "{err}");
     let err = error_of(&with("duration = 240.0", "duration = 240.005"));
     assert!(err.contains("duration"), "{err}");

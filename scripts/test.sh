@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Every check and test of Flotilla, on a fresh machine: installs what the tests need
+# (system packages through apt when they are missing), then formatting, lints, the build
+# of every binary (end-to-end tests run them as separate processes) and every test.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+as_root() { if [ "$(id -u)" -eq 0 ]; then "$@"; else sudo "$@"; fi; }
+
+# Figures are drawn with DejaVu Sans (Debian: fonts-dejavu-core).
+if [ -z "${FLOTILLA_FONT:-}" ] && [ ! -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ]; then
+  echo "== installing fonts-dejavu-core"
+  as_root apt-get update -qq
+  as_root env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends fonts-dejavu-core
+fi
+
+echo "== cargo fmt --check"
+cargo fmt --all --check
+
+echo "== cargo clippy"
+cargo clippy --workspace --all-targets --locked -- -D warnings
+
+echo "== cargo build (binaries for the end-to-end tests)"
+cargo build --workspace --bins --locked
+
+echo "== cargo test"
+cargo test --workspace --locked

@@ -1,0 +1,163 @@
+//! `flotilla-repro`: reproduces Table 1 and Figures 2–5 of Dai et al. (2010) from a
+//! scenario file, by in-process Monte Carlo.
+
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use flotilla_repro::{RunOptions, bench, figures, report, run_experiment};
+use flotilla_scenario::{Scenario, presets};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+/// Reproduce the simulation section of "Leader-Follower Formation Control of Multi-robots
+/// by Using a Stable Tracking Control Method" (Dai et al., ICSI 2010).
+#[derive(Parser)]
+#[command(version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a scenario's Monte Carlo for every method and noise level; print Table 1 beside
+    /// the paper's values and write table.json, table.csv and Figures 2-5.
+    Run(RunArgs),
+    /// List the shipped presets, or print one's TOML (to start a scenario of your own).
+    Presets {
+        /// Print this preset's TOML instead of listing names.
+        name: Option<String>,
+    },
+    /// Measure throughput: the full Table 1, then scaling with runs and followers.
+    Bench(bench::BenchArgs),
+}
+
+#[derive(Args)]
+struct ScenarioChoice {
+    /// Scenario TOML file.
+    #[arg(value_name = "SCENARIO.toml", conflicts_with = "preset", required_unless_present = "preset")]
+    scenario: Option<PathBuf>,
+    /// A shipped preset instead of a file: paper-fit or paper-printed.
+    #[arg(long, value_name = "NAME")]
+    preset: Option<String>,
+}
+
+#[derive(Args)]
+struct RunArgs {
+    #[command(flatten)]
+    scenario: ScenarioChoice,
+    /// Override the scenario's number of runs per case.
+    #[arg(long, value_name = "N")]
+    runs: Option<std::num::NonZeroU32>,
+    /// Override the scenario's seed.
+    #[arg(long, value_name = "SEED")]
+    seed: Option<u64>,
+    /// Worker threads (default: one per core). The result does not depend on it.
+    #[arg(long, value_name = "N")]
+    threads: Option<std::num::NonZeroUsize>,
+    /// Directory for table.json, table.csv and the figures (created if missing).
+    #[arg(long, value_name = "DIR", default_value = "results")]
+    out: PathBuf,
+    /// Do not draw Figures 2-5.
+    #[arg(long)]
+    no_figures: bool,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+fn load_scenario(choice: &ScenarioChoice) -> Result<Scenario> {
+    match (&choice.scenario, &choice.preset) {
+        (Some(path), _) => Ok(flotilla_scenario::load(path)?),
+        (None, Some(name)) => match presets::load(name) {
+            Some(result) => Ok(result?),
+            None => bail!("unknown preset `{name}`; presets: {}", presets::names().join(", ")),
+        },
+        (None, None) => bail!("give a scenario file or --preset NAME"),
+    }
+}
+
+fn write(path: &Path, text: &str) -> Result<()> {
+    std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn run(args: &RunArgs) -> Result<()> {
+    let mut scenario = load_scenario(&args.scenario)?;
+    if let Some(runs) = args.runs {
+        scenario.runs = runs;
+    }
+    if let Some(seed) = args.seed {
+        scenario.seed = seed;
+    }
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+
+    let total = u64::from(scenario.runs.get())
+        * (scenario.methods.len() * scenario.noise.levels.get_ref().len()) as u64;
+    let bar = if args.quiet || !std::io::stderr().is_terminal() {
+        ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::hidden())
+    } else {
+        ProgressBar::new(total)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} runs ({eta} left)")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let tick = |n: u64| bar.inc(n);
+    let options =
+        RunOptions { threads: args.threads.map(std::num::NonZeroUsize::get), on_run_done: Some(&tick) };
+    let result = run_experiment(&scenario, &options).context("scenario cannot be simulated")?;
+    bar.finish_and_clear();
+
+    let mut stdout = std::io::stdout().lock();
+    write!(stdout, "{}", report::text_table(&result))?;
+    let steps = result.follower_steps();
+    writeln!(
+        stdout,
+        "\n{} follower-steps in {:.3} s ({:.1} ns per follower-step)",
+        steps,
+        result.elapsed.as_secs_f64(),
+        result.elapsed.as_secs_f64() * 1e9 / steps.max(1) as f64
+    )?;
+    write(&args.out.join("table.json"), &report::json(&result)?)?;
+    write(&args.out.join("table.csv"), &report::csv(&result)?)?;
+    let mut written = vec![args.out.join("table.json"), args.out.join("table.csv")];
+    if !args.no_figures {
+        written.extend(figures::draw(&scenario, &result, &args.out)?);
+    }
+    for path in written {
+        writeln!(stdout, "wrote {}", path.display())?;
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let outcome = match &cli.command {
+        Command::Run(args) => run(args),
+        Command::Presets { name: None } => {
+            let mut stdout = std::io::stdout().lock();
+            presets::names().iter().try_for_each(|n| writeln!(stdout, "{n}")).map_err(Into::into)
+        }
+        Command::Presets { name: Some(name) } => match presets::text(name) {
+            Some(text) => std::io::stdout().lock().write_all(text.as_bytes()).map_err(Into::into),
+            None => Err(anyhow::anyhow!("unknown preset `{name}`; presets: {}", presets::names().join(", "))),
+        },
+        Command::Bench(args) => bench::run(args),
+    };
+    match outcome {
+        Ok(()) => ExitCode::SUCCESS,
+        // A closed pipe (`… | head`) is the reader's choice, not a failure.
+        Err(e)
+            if e.downcast_ref::<std::io::Error>()
+                .is_some_and(|e| e.kind() == std::io::ErrorKind::BrokenPipe) =>
+        {
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

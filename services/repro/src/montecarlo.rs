@@ -1,0 +1,288 @@
+//! Monte Carlo over runs, for every method × noise level of a scenario.
+
+use std::time::{Duration, Instant};
+
+use flotilla_core::rng::SeedTree;
+use flotilla_core::sim::{FleetSim, FollowerSample, RobotState, SampleSink, SimConfig, SimConfigError};
+use flotilla_core::stats::{EnsembleSeries, ErrorStats, RmsTriple, RunningStats};
+use flotilla_scenario::{Aggregation, Method, Scenario};
+use rayon::prelude::*;
+use serde::Serialize;
+
+/// Runs per parallel job. Fixed (not derived from the thread count) so the order in which
+/// floating-point sums are formed, and therefore every bit of the result, does not depend
+/// on how many threads run the jobs.
+const RUNS_PER_JOB: u32 = 4;
+
+/// How to run an experiment.
+#[derive(Default)]
+pub struct RunOptions<'a> {
+    /// Worker threads (`None`: one per core).
+    pub threads: Option<usize>,
+    /// Called with 1 after each run finishes, from any thread.
+    pub on_run_done: Option<&'a (dyn Fn(u64) + Sync)>,
+}
+
+/// The statistics of one follower over every run of a case.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FollowerResult {
+    /// The follower.
+    pub id: String,
+    /// RMS over every sample of every run.
+    pub rms: RmsTriple,
+    /// Largest |error| seen, per axis (θ in degrees).
+    pub max_abs: RmsTriple,
+}
+
+/// The result of one method at one noise level.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CaseResult {
+    /// The method.
+    pub method: Method,
+    /// Index of the noise level in the scenario.
+    pub level: usize,
+    /// σ on `v`, m/s.
+    pub sigma_v: f64,
+    /// σ on `ω`, rad/s.
+    pub sigma_omega: f64,
+    /// Ensemble average over runs and followers at each instant, then RMS over time.
+    pub ensemble: RmsTriple,
+    /// RMS over every sample of every run and follower.
+    pub per_run: RmsTriple,
+    /// Spread (standard deviation across runs) of each run's own RMS.
+    pub per_run_std: RmsTriple,
+    /// Per follower, pooled over runs.
+    pub followers: Vec<FollowerResult>,
+    /// Mean normalised estimation error squared of the EKF (3 for a consistent filter);
+    /// `None` for stable tracking.
+    pub mean_nees: Option<f64>,
+    /// Follower-steps simulated.
+    pub follower_steps: u64,
+    /// Per-instant sums behind `ensemble`, for figures.
+    #[serde(skip)]
+    pub series: EnsembleSeries,
+}
+
+impl CaseResult {
+    /// The figure the scenario's aggregation selects.
+    #[must_use]
+    pub fn aggregated(&self, aggregation: Aggregation) -> RmsTriple {
+        match aggregation {
+            Aggregation::Ensemble => self.ensemble,
+            Aggregation::PerRun => self.per_run,
+        }
+    }
+}
+
+/// Everything a scenario's Monte Carlo produced.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ExperimentResult {
+    /// Scenario name.
+    pub scenario: String,
+    /// Seed.
+    pub seed: u64,
+    /// Runs per case.
+    pub runs: u32,
+    /// Step, seconds.
+    pub dt: f64,
+    /// Ticks per run.
+    pub ticks: u64,
+    /// Followers in the formation.
+    pub followers: usize,
+    /// The aggregation the table shows.
+    pub aggregation: Aggregation,
+    /// One per method × noise level, methods outermost, in scenario order.
+    pub cases: Vec<CaseResult>,
+    /// Wall time of the Monte Carlo.
+    #[serde(skip)]
+    pub elapsed: Duration,
+}
+
+impl ExperimentResult {
+    /// Follower-steps over all cases.
+    #[must_use]
+    pub fn follower_steps(&self) -> u64 {
+        self.cases.iter().map(|c| c.follower_steps).sum()
+    }
+}
+
+/// What one job (a chunk of runs of one case) hands back, to be merged in order.
+struct ChunkResult {
+    series: EnsembleSeries,
+    followers: Vec<ErrorStats>,
+    max_abs: Vec<[f64; 3]>,
+    /// One pooled statistic per run, in run order.
+    runs: Vec<ErrorStats>,
+    nees: RunningStats,
+}
+
+struct RunSink<'a> {
+    chunk: &'a mut ChunkResult,
+    run_followers: Vec<ErrorStats>,
+}
+
+impl SampleSink for RunSink<'_> {
+    #[inline]
+    fn on_tick(&mut self, tick: u64, states: &[RobotState], followers: &[FollowerSample]) {
+        let index = usize::try_from(tick).unwrap_or(usize::MAX);
+        for (i, sample) in followers.iter().enumerate() {
+            let e = &sample.error;
+            self.chunk.series.add(index, e);
+            self.run_followers[i].push(e);
+            let m = &mut self.chunk.max_abs[i];
+            m[0] = m[0].max(e.x.abs());
+            m[1] = m[1].max(e.y.abs());
+            m[2] = m[2].max(e.theta.abs());
+            if let Some(estimate) = &sample.estimate
+                && let Some(nees) = estimate.nees(&states[i + 1].pose)
+            {
+                self.chunk.nees.push(nees);
+            }
+        }
+    }
+}
+
+fn run_chunk(
+    config: &SimConfig,
+    seeds: &SeedTree,
+    runs: std::ops::Range<u32>,
+    on_run_done: Option<&(dyn Fn(u64) + Sync)>,
+) -> Result<ChunkResult, SimConfigError> {
+    let n = config.formation.followers().len();
+    let mut chunk = ChunkResult {
+        series: EnsembleSeries::with_capacity(usize::try_from(config.ticks).unwrap_or(0)),
+        followers: vec![ErrorStats::default(); n],
+        max_abs: vec![[0.0; 3]; n],
+        runs: Vec::with_capacity(runs.len()),
+        nees: RunningStats::default(),
+    };
+    for run in runs {
+        let mut sim = FleetSim::new(config, seeds, u64::from(run))?;
+        let mut sink = RunSink { chunk: &mut chunk, run_followers: vec![ErrorStats::default(); n] };
+        sim.run(&mut sink);
+        let run_followers = sink.run_followers;
+        let mut pooled = ErrorStats::default();
+        for (total, this_run) in chunk.followers.iter_mut().zip(&run_followers) {
+            total.merge(this_run);
+            pooled.merge(this_run);
+        }
+        chunk.runs.push(pooled);
+        if let Some(done) = on_run_done {
+            done(1);
+        }
+    }
+    Ok(chunk)
+}
+
+/// Runs every method × noise level of `scenario`, `scenario.runs` times each.
+pub fn run_experiment(
+    scenario: &Scenario,
+    options: &RunOptions<'_>,
+) -> Result<ExperimentResult, SimConfigError> {
+    let seeds = SeedTree::new(scenario.seed);
+    let runs = scenario.runs.get();
+    let levels = scenario.noise.levels.get_ref();
+    let mut cases = Vec::new();
+    for &method in &scenario.methods {
+        for level in 0..levels.len() {
+            cases.push((method, level, scenario.sim_config(method, level)?));
+        }
+    }
+    let jobs: Vec<(usize, std::ops::Range<u32>)> = (0..cases.len())
+        .flat_map(|case| {
+            (0..runs)
+                .step_by(RUNS_PER_JOB as usize)
+                .map(move |start| (case, start..(start + RUNS_PER_JOB).min(runs)))
+        })
+        .collect();
+
+    let started = Instant::now();
+    let work = || -> Result<Vec<ChunkResult>, SimConfigError> {
+        jobs.par_iter()
+            .map(|(case, range)| run_chunk(&cases[*case].2, &seeds, range.clone(), options.on_run_done))
+            .collect()
+    };
+    let chunks = match options.threads {
+        Some(threads) => rayon::ThreadPoolBuilder::new()
+            .num_threads(threads.max(1))
+            .build()
+            .map_err(|_| SimConfigError::NonFinite("thread pool could not be built"))?
+            .install(work)?,
+        None => work()?,
+    };
+    let elapsed = started.elapsed();
+
+    let mut chunks = chunks.into_iter();
+    let mut results = Vec::with_capacity(cases.len());
+    let names: Vec<String> = cases
+        .first()
+        .map(|c| c.2.formation.followers().iter().map(|s| s.id.to_string()).collect())
+        .unwrap_or_default();
+    for (method, level, config) in &cases {
+        let n = names.len();
+        let mut series = EnsembleSeries::with_capacity(usize::try_from(config.ticks).unwrap_or(0));
+        let mut followers = vec![ErrorStats::default(); n];
+        let mut max_abs = vec![[0.0f64; 3]; n];
+        let mut per_run = ErrorStats::default();
+        let mut run_rms = [RunningStats::default(); 3];
+        let mut nees = RunningStats::default();
+        // Jobs were made case by case, each case split into the same number of chunks.
+        for chunk in chunks.by_ref().take(runs.div_ceil(RUNS_PER_JOB) as usize) {
+            series.merge(&chunk.series);
+            for (total, part) in followers.iter_mut().zip(&chunk.followers) {
+                total.merge(part);
+            }
+            for (total, part) in max_abs.iter_mut().zip(&chunk.max_abs) {
+                for (t, p) in total.iter_mut().zip(part) {
+                    *t = t.max(*p);
+                }
+            }
+            for run in &chunk.runs {
+                per_run.merge(run);
+                let r = run.rms();
+                run_rms[0].push(r.x);
+                run_rms[1].push(r.y);
+                run_rms[2].push(r.theta_deg);
+            }
+            nees.merge(&chunk.nees);
+        }
+        let sigma = levels[*level];
+        results.push(CaseResult {
+            method: *method,
+            level: *level,
+            sigma_v: sigma.sigma_v.get(),
+            sigma_omega: sigma.sigma_omega.get(),
+            ensemble: series.rms(),
+            per_run: per_run.rms(),
+            per_run_std: RmsTriple {
+                x: run_rms[0].variance().sqrt(),
+                y: run_rms[1].variance().sqrt(),
+                theta_deg: run_rms[2].variance().sqrt(),
+            },
+            followers: names
+                .iter()
+                .zip(&followers)
+                .zip(&max_abs)
+                .map(|((id, stats), m)| FollowerResult {
+                    id: id.clone(),
+                    rms: stats.rms(),
+                    max_abs: RmsTriple { x: m[0], y: m[1], theta_deg: m[2].to_degrees() },
+                })
+                .collect(),
+            mean_nees: (nees.count() > 0).then(|| nees.mean()),
+            follower_steps: u64::from(runs) * config.ticks * n as u64,
+            series,
+        });
+    }
+    Ok(ExperimentResult {
+        scenario: scenario.name.clone(),
+        seed: scenario.seed,
+        runs,
+        dt: scenario.dt.get(),
+        ticks: scenario.ticks(),
+        followers: names.len(),
+        aggregation: scenario.aggregation,
+        cases: results,
+        elapsed,
+    })
+}
