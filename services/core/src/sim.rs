@@ -18,11 +18,14 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::control::{ErrorPosture, StableTracking};
+use std::collections::VecDeque;
+
 use crate::ekf::{DelayedEkf, Ekf, EkfConfig, Estimate, StampedMeasurement};
-use crate::formation::Formation;
+use crate::formation::{FollowerSlot, Formation};
 use crate::plant::{InputNoise, Integrator};
 use crate::pose::{Pose, Velocity};
 use crate::rng::{NoiseStream, Purpose, SeedTree};
+use crate::sensor::MeasurementModel;
 use crate::waypoint::{ReferenceVelocity, waypoint};
 
 /// How the fleet leader's angular velocity varies with time.
@@ -290,18 +293,18 @@ enum Localiser {
     Ekf(Box<EkfLocaliser>),
 }
 
-/// An EKF follower's filter, sensor stream and measurements not yet delivered.
+/// An EKF follower's filter and the measurements not yet delivered to it.
 struct EkfLocaliser {
     filter: DelayedEkf,
-    config: EkfConfig,
-    sensor: NoiseStream,
+    latency_ticks: u64,
     /// `(delivery tick, measurement)`, in delivery order.
-    in_flight: std::collections::VecDeque<(u64, StampedMeasurement)>,
+    in_flight: VecDeque<(u64, StampedMeasurement)>,
 }
 
-struct FollowerRuntime {
-    /// Index into the state array of the robot it follows.
-    leader: usize,
+/// One follower's controller: waypoint, tracking law and localisation. The in-process
+/// simulation and the distributed follower service both drive this same type, tick by
+/// tick, so they compute the same bits.
+pub struct FollowerController {
     distance: f64,
     bearing: f64,
     tracking: StableTracking,
@@ -309,82 +312,238 @@ struct FollowerRuntime {
     localiser: Localiser,
 }
 
-/// A fleet run in progress.
+impl FollowerController {
+    /// The controller of follower `slot` in run `run`, starting from its true initial pose
+    /// (an EKF draws its initial estimate error around it from the robot's own stream).
+    #[must_use]
+    pub fn new(
+        slot: &FollowerSlot,
+        config: &FollowerConfig,
+        initial: &Pose,
+        integrator: Integrator,
+        dt: f64,
+        seeds: &SeedTree,
+        run: u64,
+    ) -> Self {
+        let localiser = match config.localisation {
+            Localisation::TruePose => Localiser::TruePose,
+            Localisation::Ekf(ekf) => {
+                let mut prior = seeds.stream(run, slot.id.as_str(), Purpose::InitialEstimate);
+                let estimate = Pose::new(
+                    initial.x + prior.normal(ekf.initial_sigma_xy),
+                    initial.y + prior.normal(ekf.initial_sigma_xy),
+                    initial.theta + prior.normal(ekf.initial_sigma_theta),
+                );
+                let filter = Ekf::new(estimate, &ekf, integrator, dt);
+                Localiser::Ekf(Box::new(EkfLocaliser {
+                    filter: DelayedEkf::new(filter, ekf.latency_ticks, ekf.latency_handling),
+                    latency_ticks: ekf.latency_ticks,
+                    in_flight: VecDeque::new(),
+                }))
+            }
+        };
+        Self {
+            distance: slot.distance,
+            bearing: slot.bearing,
+            tracking: config.tracking,
+            reference: config.reference,
+            localiser,
+        }
+    }
+
+    /// Changes the desired distance and bearing (a formation change), from the next tick.
+    pub fn set_geometry(&mut self, distance: f64, bearing: f64) {
+        self.distance = distance;
+        self.bearing = bearing;
+    }
+
+    /// The desired `(d, β)`.
+    #[must_use]
+    pub fn geometry(&self) -> (f64, f64) {
+        (self.distance, self.bearing)
+    }
+
+    /// Tick `tick`: the leader's state, the follower's own true state with
+    /// `own_trig = own.pose.theta.sin_cos()`, and the measurement the plant drew for it at
+    /// this tick, if any (EKF followers; it is delivered after the filter's latency).
+    pub fn on_tick(
+        &mut self,
+        tick: u64,
+        leader: &RobotState,
+        own: &RobotState,
+        own_trig: (f64, f64),
+        measurement: Option<StampedMeasurement>,
+    ) -> FollowerSample {
+        let w = waypoint(&leader.pose, self.distance, self.bearing);
+        let error = ErrorPosture::with_trig(&w, &own.pose, own_trig.0, own_trig.1);
+        let reference = self.reference.reference(leader.velocity, self.distance, self.bearing);
+        let (command, estimate) = match &mut self.localiser {
+            Localiser::TruePose => (self.tracking.command(&error, reference), None),
+            Localiser::Ekf(ekf) => {
+                if let Some(m) = measurement {
+                    ekf.in_flight.push_back((m.stamp + ekf.latency_ticks, m));
+                }
+                while ekf.in_flight.front().is_some_and(|(due, _)| *due <= tick) {
+                    if let Some((_, m)) = ekf.in_flight.pop_front() {
+                        // A refused correction (degenerate geometry, history too short)
+                        // leaves the prediction in place, as a real filter would.
+                        let _ = ekf.filter.fuse(tick, &m);
+                    }
+                }
+                let estimate = ekf.filter.estimate();
+                let believed = ErrorPosture::between(&w, &estimate.pose);
+                let command = self.tracking.command(&believed, reference);
+                ekf.filter.advance(tick, command);
+                (command, Some(estimate))
+            }
+        };
+        FollowerSample { waypoint: w, error, command, estimate }
+    }
+}
+
+/// A follower's sensor, owned by the plant: what it measures, how often, of which leader.
+struct Sensor {
+    model: MeasurementModel,
+    period_ticks: u64,
+    leader: usize,
+    stream: NoiseStream,
+}
+
+/// The plant: the true state of every robot, the input noise and the sensors.
+pub struct Plant {
+    dt: f64,
+    integrator: Integrator,
+    noise: InputNoise,
+    states: Vec<RobotState>,
+    trig: Vec<(f64, f64)>,
+    noise_streams: Vec<NoiseStream>,
+    /// Per robot (leader first); `Some` for EKF followers.
+    sensors: Vec<Option<Sensor>>,
+}
+
+impl Plant {
+    /// The plant of run `run` of `config`: the leader at its start pose moving at its
+    /// nominal velocity, each follower at its waypoint plus the start offset.
+    pub fn new(config: &SimConfig, seeds: &SeedTree, run: u64) -> Result<Self, SimConfigError> {
+        config.validate()?;
+        let formation = &config.formation;
+        let names: Vec<&str> = formation.robots().map(|r| r.as_str()).collect();
+        let index_of = |id: &str| names.iter().position(|n| *n == id).unwrap_or(0);
+        let initial_velocity = config.leader_motion.command_at(0.0);
+        let mut states =
+            vec![RobotState { pose: config.leader_start, velocity: initial_velocity }; names.len()];
+        for &i in formation.topological_order() {
+            let slot = &formation.followers()[i];
+            let w = waypoint(&states[index_of(slot.leader.as_str())].pose, slot.distance, slot.bearing);
+            let o = config.start_offset;
+            states[i + 1].pose = w.offset_local(o.along, o.left, o.heading);
+        }
+        let mut sensors: Vec<Option<Sensor>> = vec![None];
+        for (slot, fc) in formation.followers().iter().zip(&config.followers) {
+            sensors.push(match fc.localisation {
+                Localisation::TruePose => None,
+                Localisation::Ekf(ekf) => Some(Sensor {
+                    model: ekf.measurement,
+                    period_ticks: ekf.period_ticks,
+                    leader: index_of(slot.leader.as_str()),
+                    stream: seeds.stream(run, slot.id.as_str(), Purpose::Measurement),
+                }),
+            });
+        }
+        Ok(Self {
+            dt: config.dt,
+            integrator: config.integrator,
+            noise: config.noise,
+            trig: states.iter().map(|s| s.pose.theta.sin_cos()).collect(),
+            noise_streams: names.iter().map(|n| seeds.stream(run, n, Purpose::InputNoise)).collect(),
+            states,
+            sensors,
+        })
+    }
+
+    /// Every robot's state (leader first, then followers in formation order).
+    #[must_use]
+    pub fn states(&self) -> &[RobotState] {
+        &self.states
+    }
+
+    /// `(sin θ, cos θ)` of robot `index`'s true heading.
+    #[must_use]
+    pub fn trig(&self, index: usize) -> (f64, f64) {
+        self.trig[index]
+    }
+
+    /// The measurement robot `index` takes at `tick`, if it has a sensor and one is due.
+    /// Call once per robot per tick, before [`Plant::step`].
+    pub fn measure(&mut self, index: usize, tick: u64) -> Option<StampedMeasurement> {
+        let sensor = self.sensors.get_mut(index)?.as_mut()?;
+        if !tick.is_multiple_of(sensor.period_ticks) {
+            return None;
+        }
+        let truth = &self.states[index].pose;
+        let leader = &self.states[sensor.leader].pose;
+        Some(StampedMeasurement {
+            stamp: tick,
+            measurement: sensor.model.measure(truth, leader, &mut sensor.stream),
+        })
+    }
+
+    /// Applies `commands[i]` (plus input noise) to robot `i` for one step.
+    pub fn step(&mut self, commands: &[Velocity]) {
+        for (r, command) in commands.iter().enumerate().take(self.states.len()) {
+            let applied = self.noise.apply(*command, self.dt, &mut self.noise_streams[r]);
+            let (sin, cos) = self.trig[r];
+            let pose = self.integrator.step_with_trig(&self.states[r].pose, sin, cos, applied, self.dt);
+            self.states[r] = RobotState { pose, velocity: applied };
+            self.trig[r] = pose.theta.sin_cos();
+        }
+    }
+}
+
+/// A fleet run in progress: the plant, the leader's motion and every follower's
+/// controller, stepped together in-process.
 pub struct FleetSim {
     dt: f64,
     ticks: u64,
     tick: u64,
-    integrator: Integrator,
-    noise: InputNoise,
     leader_motion: LeaderMotion,
-    states: Vec<RobotState>,
+    plant: Plant,
+    /// Per follower: index of the robot it follows.
+    leaders: Vec<usize>,
+    followers: Vec<FollowerController>,
     commands: Vec<Velocity>,
-    noise_streams: Vec<NoiseStream>,
-    followers: Vec<FollowerRuntime>,
     samples: Vec<FollowerSample>,
-    /// `(sin θ, cos θ)` of every robot's true heading at the current tick.
-    trig: Vec<(f64, f64)>,
 }
 
 impl FleetSim {
     /// Sets up run number `run` of `config` with the randomness of `seeds`.
     pub fn new(config: &SimConfig, seeds: &SeedTree, run: u64) -> Result<Self, SimConfigError> {
-        config.validate()?;
-        let formation = &config.formation;
-        let names: Vec<&str> = formation.robots().map(|r| r.as_str()).collect();
-        let index_of = |id: &str| names.iter().position(|n| *n == id);
-        let initial_velocity = config.leader_motion.command_at(0.0);
-
-        let mut states =
-            vec![RobotState { pose: config.leader_start, velocity: initial_velocity }; names.len()];
-        for &i in formation.topological_order() {
-            let slot = &formation.followers()[i];
-            let leader = index_of(slot.leader.as_str()).unwrap_or(0);
-            let w = waypoint(&states[leader].pose, slot.distance, slot.bearing);
-            let o = config.start_offset;
-            states[i + 1].pose = w.offset_local(o.along, o.left, o.heading);
-        }
-
-        let followers = formation
+        let plant = Plant::new(config, seeds, run)?;
+        let names: Vec<&str> = config.formation.robots().map(|r| r.as_str()).collect();
+        let leaders = config
+            .formation
+            .followers()
+            .iter()
+            .map(|s| names.iter().position(|n| *n == s.leader.as_str()).unwrap_or(0))
+            .collect();
+        let followers: Vec<FollowerController> = config
+            .formation
             .followers()
             .iter()
             .zip(&config.followers)
             .enumerate()
             .map(|(i, (slot, fc))| {
-                let localiser = match fc.localisation {
-                    Localisation::TruePose => Localiser::TruePose,
-                    Localisation::Ekf(ekf) => {
-                        let truth = states[i + 1].pose;
-                        let mut prior = seeds.stream(run, slot.id.as_str(), Purpose::InitialEstimate);
-                        let initial = Pose::new(
-                            truth.x + prior.normal(ekf.initial_sigma_xy),
-                            truth.y + prior.normal(ekf.initial_sigma_xy),
-                            truth.theta + prior.normal(ekf.initial_sigma_theta),
-                        );
-                        Localiser::Ekf(Box::new(EkfLocaliser {
-                            filter: DelayedEkf::new(
-                                Ekf::new(initial, &ekf, config.integrator, config.dt),
-                                ekf.latency_ticks,
-                                ekf.latency_handling,
-                            ),
-                            config: ekf,
-                            sensor: seeds.stream(run, slot.id.as_str(), Purpose::Measurement),
-                            in_flight: std::collections::VecDeque::new(),
-                        }))
-                    }
-                };
-                FollowerRuntime {
-                    leader: index_of(slot.leader.as_str()).unwrap_or(0),
-                    distance: slot.distance,
-                    bearing: slot.bearing,
-                    tracking: fc.tracking,
-                    reference: fc.reference,
-                    localiser,
-                }
+                FollowerController::new(
+                    slot,
+                    fc,
+                    &plant.states()[i + 1].pose,
+                    config.integrator,
+                    config.dt,
+                    seeds,
+                    run,
+                )
             })
-            .collect::<Vec<_>>();
-
-        let noise_streams = names.iter().map(|n| seeds.stream(run, n, Purpose::InputNoise)).collect();
+            .collect();
         let placeholder = FollowerSample {
             waypoint: Pose::default(),
             error: ErrorPosture::default(),
@@ -395,15 +554,12 @@ impl FleetSim {
             dt: config.dt,
             ticks: config.ticks,
             tick: 0,
-            integrator: config.integrator,
-            noise: config.noise,
             leader_motion: config.leader_motion,
             commands: vec![Velocity::ZERO; names.len()],
-            trig: vec![(0.0, 1.0); names.len()],
             samples: vec![placeholder; followers.len()],
-            noise_streams,
+            leaders,
             followers,
-            states,
+            plant,
         })
     }
 
@@ -422,58 +578,28 @@ impl FleetSim {
     /// Every robot's state at the current tick (leader first).
     #[must_use]
     pub fn states(&self) -> &[RobotState] {
-        &self.states
+        self.plant.states()
     }
 
     /// Runs one tick: commands, the sink, then the plant step.
     pub fn step(&mut self, sink: &mut impl SampleSink) {
         let k = self.tick;
-        for (trig, state) in self.trig.iter_mut().zip(&self.states) {
-            *trig = state.pose.theta.sin_cos();
-        }
         self.commands[0] = self.leader_motion.command_at(k as f64 * self.dt);
-        for (i, f) in self.followers.iter_mut().enumerate() {
-            let leader = self.states[f.leader];
-            let own = &self.states[i + 1].pose;
-            let (sin, cos) = self.trig[i + 1];
-            let w = waypoint(&leader.pose, f.distance, f.bearing);
-            let error = ErrorPosture::with_trig(&w, own, sin, cos);
-            let reference = f.reference.reference(leader.velocity, f.distance, f.bearing);
-            let (command, estimate) = match &mut f.localiser {
-                Localiser::TruePose => (f.tracking.command(&error, reference), None),
-                Localiser::Ekf(ekf) => {
-                    let EkfLocaliser { filter, config, sensor, in_flight } = &mut **ekf;
-                    if k.is_multiple_of(config.period_ticks) {
-                        let m = config.measurement.measure(own, &leader.pose, sensor);
-                        in_flight.push_back((
-                            k + config.latency_ticks,
-                            StampedMeasurement { stamp: k, measurement: m },
-                        ));
-                    }
-                    while in_flight.front().is_some_and(|(due, _)| *due <= k) {
-                        if let Some((_, m)) = in_flight.pop_front() {
-                            // A refused correction (degenerate geometry) leaves the
-                            // prediction in place, as a real filter would.
-                            let _ = filter.fuse(k, &m);
-                        }
-                    }
-                    let estimate = filter.estimate();
-                    let believed = ErrorPosture::between(&w, &estimate.pose);
-                    let command = f.tracking.command(&believed, reference);
-                    filter.advance(k, command);
-                    (command, Some(estimate))
-                }
-            };
-            self.commands[i + 1] = command;
-            self.samples[i] = FollowerSample { waypoint: w, error, command, estimate };
+        for (i, follower) in self.followers.iter_mut().enumerate() {
+            let measurement = self.plant.measure(i + 1, k);
+            let states = self.plant.states();
+            let sample = follower.on_tick(
+                k,
+                &states[self.leaders[i]],
+                &states[i + 1],
+                self.plant.trig(i + 1),
+                measurement,
+            );
+            self.commands[i + 1] = sample.command;
+            self.samples[i] = sample;
         }
-        sink.on_tick(k, &self.states, &self.samples);
-        for r in 0..self.states.len() {
-            let applied = self.noise.apply(self.commands[r], self.dt, &mut self.noise_streams[r]);
-            let (sin, cos) = self.trig[r];
-            let pose = self.integrator.step_with_trig(&self.states[r].pose, sin, cos, applied, self.dt);
-            self.states[r] = RobotState { pose, velocity: applied };
-        }
+        sink.on_tick(k, self.plant.states(), &self.samples);
+        self.plant.step(&self.commands);
         self.tick += 1;
     }
 
