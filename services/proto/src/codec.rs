@@ -47,11 +47,14 @@ macro_rules! wire_messages {
 
 // Sorted by name (a test checks it, and that the list matches the descriptor set).
 wire_messages!(
+    Clock,
     ErrorPosture,
     Estimate,
     FollowerSpec,
     Formation,
+    Measurement,
     Pose2D,
+    RangeBearing,
     RobotState,
     ScenarioSummary,
     Table1Row,
@@ -86,6 +89,10 @@ mod tests {
         assert_eq!(v1::Table1Row::encoding(), "application/protobuf;flotilla.v1.Table1Row");
         // prost's own idea of the name agrees with ours.
         assert_eq!(<v1::Estimate as prost::Name>::full_name(), v1::Estimate::FULL_NAME);
+        assert_eq!(<v1::Measurement as prost::Name>::full_name(), v1::Measurement::FULL_NAME);
+        assert_eq!(<v1::Clock as prost::Name>::full_name(), v1::Clock::FULL_NAME);
+        assert_eq!(v1::Clock::ENCODING, "application/protobuf;flotilla.v1.Clock");
+        assert_eq!(v1::Measurement::ENCODING, "application/protobuf;flotilla.v1.Measurement");
         assert!(MESSAGE_NAMES.windows(2).all(|w| w[0] < w[1]), "{MESSAGE_NAMES:?}");
     }
 

@@ -3,9 +3,9 @@
 //! Core → wire is `From` and cannot fail. Wire → core is `TryFrom` with a [`WireError`]
 //! naming the message and field at fault: a missing message field, an `UNSPECIFIED` or
 //! unknown enum value, a NaN or infinite number, an invalid robot id, a covariance that is
-//! not 9 values, gains or limits the controller rejects, or a formation core's
+//! not 9 values, a measurement with no reading, gains or limits the controller rejects, or a formation core's
 //! [`FormationSpec::validate`](flotilla_core::FormationSpec::validate) rejects.
-//! Headings are wrapped into `(−π, π]` on the way in.
+//! Headings (and measured bearings) are wrapped into `(−π, π]` on the way in.
 //!
 //! | core | wire |
 //! |---|---|
@@ -18,6 +18,8 @@
 //! | [`Stamped`]`<sim::RobotState>` | [`v1::RobotState`] |
 //! | [`Stamped`]`<Velocity>` | [`v1::VelocityCommand`] |
 //! | [`Stamped`]`<ekf::Estimate>` | [`v1::Estimate`] |
+//! | [`Stamped`]`<sensor::Measurement>` | [`v1::Measurement`] |
+//! | [`ClockTick`] | [`v1::Clock`] |
 //! | [`Stamped`]`<TrackingError>` | [`v1::TrackingErrorSample`] |
 //! | [`FollowerSettings`] | [`v1::FollowerSpec`] |
 //! | [`FormationSettings`] (or just a core [`Formation`], one way) | [`v1::Formation`] |
@@ -30,6 +32,7 @@ use std::time::Duration;
 
 use flotilla_core::ekf::Estimate;
 use flotilla_core::formation::{FollowerSlot, Formation, RobotId, is_valid_robot_id};
+use flotilla_core::sensor::Measurement;
 use flotilla_core::sim::RobotState;
 use flotilla_core::stats::RmsTriple;
 use flotilla_core::{
@@ -41,8 +44,8 @@ use nalgebra::Matrix3;
 use crate::codec::WireMessage;
 use crate::error::WireError;
 use crate::model::{
-    Aggregation, FollowerSettings, FormationSettings, Method, ScenarioResults, Stamp, Stamped, Table1Entry,
-    TrackingError, WorldError,
+    Aggregation, ClockMode, ClockTick, FollowerSettings, FormationSettings, Method, ScenarioResults, Stamp,
+    Stamped, Table1Entry, TrackingError, WorldError,
 };
 use crate::v1;
 
@@ -202,6 +205,23 @@ fn noise_scaling(message: &'static str, field: &'static str, raw: i32) -> Result
         v1::NoiseScaling::Unspecified => Err(WireError::UnspecifiedEnum { message, field }),
         v1::NoiseScaling::PerStep => Ok(NoiseScaling::PerStep),
         v1::NoiseScaling::Density => Ok(NoiseScaling::Density),
+    }
+}
+
+impl From<ClockMode> for v1::ClockMode {
+    fn from(m: ClockMode) -> Self {
+        match m {
+            ClockMode::Lockstep => v1::ClockMode::Lockstep,
+            ClockMode::RealTime => v1::ClockMode::RealTime,
+        }
+    }
+}
+
+fn clock_mode(message: &'static str, field: &'static str, raw: i32) -> Result<ClockMode, WireError> {
+    match known(message, field, raw)? {
+        v1::ClockMode::Unspecified => Err(WireError::UnspecifiedEnum { message, field }),
+        v1::ClockMode::Lockstep => Ok(ClockMode::Lockstep),
+        v1::ClockMode::RealTime => Ok(ClockMode::RealTime),
     }
 }
 
@@ -418,6 +438,85 @@ impl TryFrom<v1::Estimate> for Stamped<Estimate> {
         }
         let covariance = Matrix3::from_row_slice(&m.covariance);
         Ok(Stamped::new(stamp, Estimate { pose, covariance }))
+    }
+}
+
+impl From<Stamped<Measurement>> for v1::Measurement {
+    fn from(s: Stamped<Measurement>) -> Self {
+        let Stamp { robot_id, tick, sequence, sim_time } = s.stamp;
+        let reading = match s.value {
+            Measurement::Pose(pose) => v1::measurement::Reading::Pose(pose.into()),
+            Measurement::RangeBearing { range, bearing, leader } => {
+                v1::measurement::Reading::RangeBearing(v1::RangeBearing {
+                    range,
+                    bearing,
+                    leader: Some(leader.into()),
+                })
+            }
+        };
+        Self {
+            robot_id: robot_id.0,
+            tick,
+            sequence,
+            sim_time: Some(duration_to_wire(sim_time)),
+            reading: Some(reading),
+        }
+    }
+}
+
+impl TryFrom<v1::Measurement> for Stamped<Measurement> {
+    type Error = WireError;
+
+    /// The reading, stamped with the tick it describes; the bearing and every heading are
+    /// wrapped into `(−π, π]`.
+    fn try_from(m: v1::Measurement) -> Result<Self, WireError> {
+        const M: &str = v1::Measurement::FULL_NAME;
+        const RB: &str = v1::RangeBearing::FULL_NAME;
+        let stamp = stamp_from_wire(M, m.robot_id, m.tick, m.sequence, m.sim_time)?;
+        let value = match required(M, "reading", m.reading)? {
+            v1::measurement::Reading::Pose(pose) => Measurement::Pose(pose.try_into()?),
+            v1::measurement::Reading::RangeBearing(rb) => Measurement::RangeBearing {
+                range: finite(RB, "range", rb.range)?,
+                bearing: wrap_angle(finite(RB, "bearing", rb.bearing)?),
+                leader: required(RB, "leader", rb.leader)?.try_into()?,
+            },
+        };
+        Ok(Stamped::new(stamp, value))
+    }
+}
+
+impl From<ClockTick> for v1::Clock {
+    fn from(c: ClockTick) -> Self {
+        Self {
+            tick: c.tick,
+            sequence: c.sequence,
+            sim_time: Some(duration_to_wire(c.sim_time)),
+            formation_epoch: c.formation_epoch,
+            mode: v1::ClockMode::from(c.mode).into(),
+            paused: c.paused,
+            finished: c.finished,
+            total_ticks: c.total_ticks,
+            run: c.run,
+        }
+    }
+}
+
+impl TryFrom<v1::Clock> for ClockTick {
+    type Error = WireError;
+
+    fn try_from(c: v1::Clock) -> Result<Self, WireError> {
+        const M: &str = v1::Clock::FULL_NAME;
+        Ok(ClockTick {
+            tick: c.tick,
+            sequence: c.sequence,
+            sim_time: duration_from_wire(M, "sim_time", c.sim_time)?,
+            formation_epoch: c.formation_epoch,
+            mode: clock_mode(M, "mode", c.mode)?,
+            paused: c.paused,
+            finished: c.finished,
+            total_ticks: c.total_ticks,
+            run: c.run,
+        })
     }
 }
 
@@ -766,6 +865,178 @@ mod tests {
         let wire = v1::Estimate::from(e.clone());
         assert_eq!(wire.covariance, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0]);
         assert_eq!(Stamped::<Estimate>::try_from(wire).unwrap(), e);
+    }
+
+    fn range_bearing_wire() -> v1::Measurement {
+        v1::Measurement {
+            robot_id: "f2".into(),
+            tick: 12,
+            sequence: 13,
+            sim_time: wire_time(0, 120_000_000),
+            reading: Some(v1::measurement::Reading::RangeBearing(v1::RangeBearing {
+                range: 0.25,
+                bearing: -0.5,
+                leader: Some(v1::Pose2D { x: 1.0, y: 2.0, theta: 0.125 }),
+            })),
+        }
+    }
+
+    fn clock_wire() -> v1::Clock {
+        v1::Clock {
+            tick: 12,
+            sequence: 40,
+            sim_time: wire_time(0, 120_000_000),
+            formation_epoch: 2,
+            mode: v1::ClockMode::Lockstep as i32,
+            paused: false,
+            finished: true,
+            total_ticks: 24_000,
+            run: 7,
+        }
+    }
+
+    #[test]
+    fn measurements_by_hand() {
+        let rb: Stamped<Measurement> = range_bearing_wire().try_into().unwrap();
+        assert_eq!(rb.stamp, stamp("f2"));
+        let leader = Pose::new(1.0, 2.0, 0.125);
+        assert_eq!(rb.value, Measurement::RangeBearing { range: 0.25, bearing: -0.5, leader });
+        assert_eq!(v1::Measurement::from(rb.clone()), range_bearing_wire());
+        // The EKF's view: stamped with the measurement's tick.
+        let fused = flotilla_core::ekf::StampedMeasurement::from(&rb);
+        assert_eq!((fused.stamp, fused.measurement), (12, rb.value));
+
+        let pose = Stamped::new(stamp("f1"), Measurement::Pose(Pose::new(0.5, -0.25, 1.0)));
+        let wire = v1::Measurement::from(pose.clone());
+        assert_eq!(
+            wire.reading,
+            Some(v1::measurement::Reading::Pose(v1::Pose2D { x: 0.5, y: -0.25, theta: 1.0 }))
+        );
+        assert_eq!(Stamped::<Measurement>::try_from(wire).unwrap(), pose);
+
+        // Bearings and headings are wrapped on the way in.
+        let mut wire = range_bearing_wire();
+        wire.reading = Some(v1::measurement::Reading::RangeBearing(v1::RangeBearing {
+            range: -0.01,
+            bearing: -PI,
+            leader: Some(v1::Pose2D { x: 0.0, y: 0.0, theta: 3.0 * PI }),
+        }));
+        let Measurement::RangeBearing { range, bearing, leader } =
+            Stamped::<Measurement>::try_from(wire).unwrap().value
+        else {
+            panic!("not a range-bearing reading");
+        };
+        assert_eq!((range, bearing), (-0.01, PI));
+        assert!((leader.theta - PI).abs() < 1e-12, "{leader:?}");
+    }
+
+    #[test]
+    fn clock_by_hand() {
+        let tick = ClockTick::try_from(clock_wire()).unwrap();
+        assert_eq!(
+            tick,
+            ClockTick {
+                tick: 12,
+                sequence: 40,
+                sim_time: Duration::from_millis(120),
+                formation_epoch: 2,
+                mode: ClockMode::Lockstep,
+                paused: false,
+                finished: true,
+                total_ticks: 24_000,
+                run: 7,
+            }
+        );
+        assert_eq!(v1::Clock::from(tick), clock_wire());
+        let real = ClockTick { mode: ClockMode::RealTime, paused: true, total_ticks: 0, ..tick };
+        assert_eq!(v1::Clock::from(real).mode, v1::ClockMode::RealTime as i32);
+        assert_eq!(ClockTick::try_from(v1::Clock::from(real)).unwrap(), real);
+    }
+
+    #[test]
+    fn measurement_and_clock_faults_are_named() {
+        let mut m = range_bearing_wire();
+        m.reading = None;
+        let err = Stamped::<Measurement>::try_from(m).unwrap_err();
+        assert_eq!(err, WireError::MissingField { message: "flotilla.v1.Measurement", field: "reading" });
+        assert_eq!(err.to_string(), "flotilla.v1.Measurement.reading is missing");
+        let mut m = range_bearing_wire();
+        m.reading = Some(v1::measurement::Reading::RangeBearing(v1::RangeBearing {
+            range: 0.2,
+            bearing: 0.0,
+            leader: None,
+        }));
+        assert_eq!(
+            Stamped::<Measurement>::try_from(m).unwrap_err(),
+            WireError::MissingField { message: "flotilla.v1.RangeBearing", field: "leader" }
+        );
+        let mut m = range_bearing_wire();
+        m.sim_time = None;
+        assert!(matches!(
+            Stamped::<Measurement>::try_from(m),
+            Err(WireError::MissingField { message: "flotilla.v1.Measurement", field: "sim_time" })
+        ));
+        let mut m = range_bearing_wire();
+        m.robot_id = "f/2".into();
+        assert!(matches!(
+            Stamped::<Measurement>::try_from(m),
+            Err(WireError::InvalidRobotId { message: "flotilla.v1.Measurement", field: "robot_id", .. })
+        ));
+        let mut c = clock_wire();
+        c.sim_time = None;
+        assert_eq!(
+            ClockTick::try_from(c).unwrap_err(),
+            WireError::MissingField { message: "flotilla.v1.Clock", field: "sim_time" }
+        );
+    }
+
+    #[test]
+    fn non_finite_readings_are_rejected() {
+        let with = |range: f64, bearing: f64, leader_x: f64| v1::Measurement {
+            reading: Some(v1::measurement::Reading::RangeBearing(v1::RangeBearing {
+                range,
+                bearing,
+                leader: Some(v1::Pose2D { x: leader_x, y: 0.0, theta: 0.0 }),
+            })),
+            ..range_bearing_wire()
+        };
+        let err = Stamped::<Measurement>::try_from(with(f64::NAN, 0.0, 0.0)).unwrap_err();
+        assert!(
+            matches!(err, WireError::NonFinite { message: "flotilla.v1.RangeBearing", field: "range", .. }),
+            "{err}"
+        );
+        let err = Stamped::<Measurement>::try_from(with(0.2, f64::INFINITY, 0.0)).unwrap_err();
+        assert!(matches!(err, WireError::NonFinite { field: "bearing", .. }), "{err}");
+        let err = Stamped::<Measurement>::try_from(with(0.2, 0.0, f64::NEG_INFINITY)).unwrap_err();
+        assert!(
+            matches!(err, WireError::NonFinite { message: "flotilla.v1.Pose2D", field: "x", .. }),
+            "{err}"
+        );
+        let mut m = range_bearing_wire();
+        m.reading = Some(v1::measurement::Reading::Pose(v1::Pose2D { x: 0.0, y: 0.0, theta: f64::NAN }));
+        let err = Stamped::<Measurement>::try_from(m).unwrap_err();
+        assert!(
+            matches!(err, WireError::NonFinite { message: "flotilla.v1.Pose2D", field: "theta", .. }),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn bad_clock_modes_are_rejected() {
+        let mut c = clock_wire();
+        c.mode = v1::ClockMode::Unspecified as i32;
+        assert_eq!(
+            ClockTick::try_from(c).unwrap_err(),
+            WireError::UnspecifiedEnum { message: "flotilla.v1.Clock", field: "mode" }
+        );
+        // An unknown value survives decoding (proto3 enums are open) and is caught here.
+        let mut c = clock_wire();
+        c.mode = 9;
+        let decoded = decode::<v1::Clock>(&encode(&c)).unwrap();
+        assert_eq!(
+            ClockTick::try_from(decoded).unwrap_err(),
+            WireError::UnknownEnum { message: "flotilla.v1.Clock", field: "mode", value: 9 }
+        );
     }
 
     #[test]

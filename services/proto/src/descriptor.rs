@@ -112,6 +112,7 @@ mod tests {
         for file in [
             "google/protobuf/duration.proto",
             "flotilla/v1/geometry.proto",
+            "flotilla/v1/clock.proto",
             "flotilla/v1/control.proto",
             "flotilla/v1/robot.proto",
             "flotilla/v1/tracking.proto",
@@ -146,6 +147,10 @@ mod tests {
             file_names(&robot),
             ["flotilla/v1/geometry.proto", "google/protobuf/duration.proto", "flotilla/v1/robot.proto"]
         );
+        let measurement = decode_set(v1::Measurement::descriptor_set());
+        assert_eq!(file_names(&measurement), file_names(&robot));
+        let clock = decode_set(v1::Clock::descriptor_set());
+        assert_eq!(file_names(&clock), ["google/protobuf/duration.proto", "flotilla/v1/clock.proto"]);
         let pose = decode_set(v1::Pose2D::descriptor_set());
         assert_eq!(file_names(&pose), ["flotilla/v1/geometry.proto"]);
         assert!(descriptor_set_for("flotilla.v1.Nope").is_none());
@@ -173,5 +178,26 @@ mod tests {
         assert_eq!(x, Some(1.5));
         let time = dynamic.get_field_by_name("sim_time").unwrap();
         assert_eq!(time.as_message().unwrap().descriptor().full_name(), "google.protobuf.Duration");
+
+        // The oneof of a measurement survives the trip through its own schema.
+        let pool = DescriptorPool::decode(v1::Measurement::descriptor_set()).unwrap();
+        let descriptor = pool.get_message_by_name(v1::Measurement::FULL_NAME).unwrap();
+        assert_eq!(descriptor.oneofs().map(|o| o.name().to_owned()).collect::<Vec<_>>(), ["reading"]);
+        let message = v1::Measurement {
+            robot_id: "f1".into(),
+            tick: 3,
+            sequence: 4,
+            sim_time: Some(prost_types::Duration { seconds: 0, nanos: 30_000_000 }),
+            reading: Some(v1::measurement::Reading::RangeBearing(v1::RangeBearing {
+                range: 0.2,
+                bearing: -0.1,
+                leader: Some(v1::Pose2D { x: 1.0, y: 0.0, theta: 0.0 }),
+            })),
+        };
+        let dynamic = DynamicMessage::decode(descriptor, message.encode_to_vec().as_slice()).unwrap();
+        assert!(!dynamic.has_field_by_name("pose"));
+        let reading = dynamic.get_field_by_name("range_bearing").unwrap();
+        let range = reading.as_message().unwrap().get_field_by_name("range").unwrap().as_f64();
+        assert_eq!(range, Some(0.2));
     }
 }

@@ -9,15 +9,18 @@
 //!   a non-finite number, a bad robot id or an invalid formation is a [`WireError`] naming
 //!   the message and field.
 //! - [`model`]: the few domain types the wire needs and the core has not: stamps
-//!   ([`Stamp`], [`Stamped`]), follower settings, tracking error samples and Table 1 rows.
+//!   ([`Stamp`], [`Stamped`]), the plant's clock ([`ClockTick`]), follower settings,
+//!   tracking error samples and Table 1 rows.
 //! - [`codec`]: the one encode/decode entry point ([`encode`], [`decode`]) and, per message,
 //!   its full name and the Zenoh encoding string ([`WireMessage`]).
 //! - [`descriptor`]: the embedded `FileDescriptorSet` ([`FILE_DESCRIPTOR_SET`]) and the
 //!   self-contained set for each message ([`descriptor_set_for`]), ready for MCAP schemas.
 //!
-//! Messages by direction of travel: the plant publishes [`v1::RobotState`]; controllers
-//! publish [`v1::VelocityCommand`], [`v1::Estimate`] and [`v1::TrackingErrorSample`]; the
-//! configuration side sends [`v1::Formation`]; analysis produces [`v1::ScenarioSummary`].
+//! Messages by direction of travel: the plant publishes [`v1::RobotState`], a
+//! [`v1::Measurement`] for each EKF follower and, once every state of the tick is out,
+//! [`v1::Clock`]; controllers publish [`v1::VelocityCommand`], [`v1::Estimate`] and
+//! [`v1::TrackingErrorSample`]; the configuration side sends [`v1::Formation`]; analysis
+//! produces [`v1::ScenarioSummary`].
 //!
 //! ```
 //! use flotilla_core::{Pose, Velocity, sim::RobotState};
@@ -51,6 +54,6 @@ pub use codec::{WireMessage, decode, encode};
 pub use descriptor::{FILE_DESCRIPTOR_SET, descriptor_set_for};
 pub use error::WireError;
 pub use model::{
-    Aggregation, FollowerSettings, FormationSettings, Method, ScenarioResults, Stamp, Stamped, Table1Entry,
-    TrackingError, WorldError,
+    Aggregation, ClockMode, ClockTick, FollowerSettings, FormationSettings, Method, ScenarioResults, Stamp,
+    Stamped, Table1Entry, TrackingError, WorldError,
 };

@@ -1,12 +1,15 @@
 //! Domain types the wire needs and the core has not: the stamp every per-tick message
-//! carries, follower settings, a tracking error sample and Table 1 results.
+//! carries, the plant's clock, follower settings, a tracking error sample and Table 1
+//! results.
 //!
 //! They hold core types and plain numbers only (no prost), so services and analysis code
 //! can use them without touching generated code.
 
 use std::time::Duration;
 
+use flotilla_core::ekf::StampedMeasurement;
 use flotilla_core::formation::{FollowerSlot, Formation, FormationError, FormationSpec, RobotId};
+use flotilla_core::sensor::Measurement;
 pub use flotilla_core::sim::Method;
 pub use flotilla_core::stats::Aggregation;
 use flotilla_core::stats::RmsTriple;
@@ -38,6 +41,7 @@ impl Stamp {
 /// A core value with the [`Stamp`] of the message that carries it. The wire form depends
 /// on `T`: `Stamped<sim::RobotState>` ↔ `v1::RobotState`, `Stamped<Velocity>` ↔
 /// `v1::VelocityCommand`, `Stamped<ekf::Estimate>` ↔ `v1::Estimate`,
+/// `Stamped<sensor::Measurement>` ↔ `v1::Measurement`,
 /// `Stamped<TrackingError>` ↔ `v1::TrackingErrorSample`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Stamped<T> {
@@ -53,6 +57,49 @@ impl<T> Stamped<T> {
     pub fn new(stamp: Stamp, value: T) -> Self {
         Self { stamp, value }
     }
+}
+
+impl From<&Stamped<Measurement>> for StampedMeasurement {
+    /// The measurement as the EKF fuses it, stamped with the tick it describes.
+    fn from(m: &Stamped<Measurement>) -> Self {
+        StampedMeasurement { stamp: m.stamp.tick, measurement: m.value }
+    }
+}
+
+/// How the plant advances time: a `v1::ClockMode`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ClockMode {
+    /// The plant steps only once every controller has answered the tick.
+    Lockstep,
+    /// The plant steps every `dt` of wall-clock time, whoever has answered.
+    RealTime,
+}
+
+/// The plant's clock after a tick: a `v1::Clock`, published once every robot's state of
+/// tick [`tick`](Self::tick) has been sent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct ClockTick {
+    /// The tick just completed, `k`.
+    pub tick: u64,
+    /// The plant's clock message counter.
+    pub sequence: u64,
+    /// Simulated time of the tick, `k · dt` since the start of the run. On the wire as a
+    /// `google.protobuf.Duration`; seconds beyond `i64::MAX` saturate.
+    pub sim_time: Duration,
+    /// Increases by one each time the formation changes; followers fetch the new
+    /// formation when it differs from theirs.
+    pub formation_epoch: u64,
+    /// How the plant advances time.
+    pub mode: ClockMode,
+    /// True while the plant holds time still.
+    pub paused: bool,
+    /// True on the last clock of a run.
+    pub finished: bool,
+    /// The number of ticks the run lasts; `0` means unbounded.
+    pub total_ticks: u64,
+    /// The Monte Carlo run index whose seed streams the plant uses.
+    pub run: u64,
 }
 
 /// Waypoint minus pose in the world frame, the heading difference wrapped into `(−π, π]`.
@@ -213,6 +260,15 @@ mod tests {
         // −3 − π/2 is below −π, so the difference wraps by one turn.
         assert!((e.world_error.dtheta - (-3.0 - PI / 2.0 + 2.0 * PI)).abs() < 1e-12);
         assert_eq!(e.world_error.dtheta, e.error.theta);
+    }
+
+    #[test]
+    fn stamped_measurement_for_the_ekf() {
+        let z = Measurement::RangeBearing { range: 0.2, bearing: -0.1, leader: Pose::new(1.0, 0.0, 0.0) };
+        let stamped = Stamped::new(Stamp::new("f1".into(), 9, 4, Duration::from_millis(90)), z);
+        let m = StampedMeasurement::from(&stamped);
+        assert_eq!(m.stamp, 9);
+        assert_eq!(m.measurement, z);
     }
 
     #[test]

@@ -7,6 +7,7 @@ use std::time::Duration;
 
 use flotilla_core::ekf::Estimate;
 use flotilla_core::formation::FollowerSlot;
+use flotilla_core::sensor::Measurement;
 use flotilla_core::sim::RobotState;
 use flotilla_core::stats::RmsTriple;
 use flotilla_core::{
@@ -14,8 +15,8 @@ use flotilla_core::{
     TrackingLaw, Velocity, VelocityLimits,
 };
 use flotilla_proto::{
-    Aggregation, FollowerSettings, FormationSettings, Method, ScenarioResults, Stamp, Stamped, Table1Entry,
-    TrackingError, WireError, WireMessage, WorldError, decode, encode, v1,
+    Aggregation, ClockMode, ClockTick, FollowerSettings, FormationSettings, Method, ScenarioResults, Stamp,
+    Stamped, Table1Entry, TrackingError, WireError, WireMessage, WorldError, decode, encode, v1,
 };
 use nalgebra::Matrix3;
 use proptest::prelude::*;
@@ -80,6 +81,41 @@ fn duration() -> impl Strategy<Value = Duration> {
 
 fn stamp() -> impl Strategy<Value = Stamp> {
     (robot_id(), any::<u64>(), any::<u64>(), duration()).prop_map(|(id, t, s, d)| Stamp::new(id, t, s, d))
+}
+
+/// Either kind of reading; ranges of any sign (noise can push one below zero).
+fn measurement() -> impl Strategy<Value = Measurement> {
+    prop_oneof![
+        pose().prop_map(Measurement::Pose),
+        (finite(), heading(), pose()).prop_map(|(range, bearing, leader)| Measurement::RangeBearing {
+            range,
+            bearing,
+            leader
+        }),
+    ]
+}
+
+fn clock_tick() -> impl Strategy<Value = ClockTick> {
+    let mode = prop_oneof![Just(ClockMode::Lockstep), Just(ClockMode::RealTime)];
+    (
+        (any::<u64>(), any::<u64>(), duration(), any::<u64>()),
+        (mode, any::<bool>(), any::<bool>(), any::<u64>(), any::<u64>()),
+    )
+        .prop_map(
+            |((tick, sequence, sim_time, formation_epoch), (mode, paused, finished, total_ticks, run))| {
+                ClockTick {
+                    tick,
+                    sequence,
+                    sim_time,
+                    formation_epoch,
+                    mode,
+                    paused,
+                    finished,
+                    total_ticks,
+                    run,
+                }
+            },
+        )
 }
 
 fn controller() -> impl Strategy<Value = Method> {
@@ -218,6 +254,17 @@ proptest! {
     }
 
     #[test]
+    fn measurements(s in stamp(), m in measurement()) {
+        let value = Stamped::new(s, m);
+        prop_assert_eq!(round_trip::<_, v1::Measurement>(value.clone()), value);
+    }
+
+    #[test]
+    fn clock_ticks(c in clock_tick()) {
+        prop_assert_eq!(round_trip::<_, v1::Clock>(c), c);
+    }
+
+    #[test]
     fn tracking_errors(
         s in stamp(),
         leader in robot_id(),
@@ -265,5 +312,7 @@ proptest! {
         let _ = decode::<v1::RobotState>(&bytes).and_then(Stamped::<RobotState>::try_from);
         let _ = decode::<v1::Formation>(&bytes).and_then(FormationSettings::try_from);
         let _ = decode::<v1::Estimate>(&bytes).and_then(Stamped::<Estimate>::try_from);
+        let _ = decode::<v1::Measurement>(&bytes).and_then(Stamped::<Measurement>::try_from);
+        let _ = decode::<v1::Clock>(&bytes).and_then(ClockTick::try_from);
     }
 }
