@@ -357,6 +357,11 @@ impl FollowerController {
         self.bearing = bearing;
     }
 
+    /// Changes the tracking law's gains and limits (a formation change), from the next tick.
+    pub fn set_tracking(&mut self, tracking: StableTracking) {
+        self.tracking = tracking;
+    }
+
     /// The desired `(d, β)`.
     #[must_use]
     pub fn geometry(&self) -> (f64, f64) {
@@ -486,6 +491,15 @@ impl Plant {
             stamp: tick,
             measurement: sensor.model.measure(truth, leader, &mut sensor.stream),
         })
+    }
+
+    /// Points robot `index`'s sensor at a new leader (a formation change re-parented it).
+    pub fn set_sensor_leader(&mut self, index: usize, leader: usize) {
+        if let Some(Some(sensor)) = self.sensors.get_mut(index)
+            && leader < self.states.len()
+        {
+            sensor.leader = leader;
+        }
     }
 
     /// Applies `commands[i]` (plus input noise) to robot `i` for one step.

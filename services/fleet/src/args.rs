@@ -1,0 +1,224 @@
+//! The command-line shape every service shares, after zenoh's examples: a Zenoh config
+//! file (json5), `--connect`, `--listen`, multicast scouting off unless asked, the fleet
+//! name, and the scenario the fleet runs. Every flag has an environment override
+//! (`FLOTILLA_*`). Everything is validated before a session opens.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use flotilla_core::sim::{Method, SimConfig};
+use flotilla_scenario::{Scenario, presets};
+
+use crate::keys::FleetKeys;
+
+/// Zenoh and fleet options shared by every service.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CommonArgs {
+    /// Fleet name: every key lives under flotilla/<fleet>/.
+    #[arg(long, env = "FLOTILLA_FLEET", default_value = "default")]
+    pub fleet: String,
+    /// Zenoh configuration file (json5); the flags below override it.
+    #[arg(long, env = "FLOTILLA_ZENOH_CONFIG", value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+    /// Endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeat or comma-separate).
+    #[arg(long, short = 'e', env = "FLOTILLA_CONNECT", value_delimiter = ',', value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeat or comma-separate).
+    #[arg(long, short = 'l', env = "FLOTILLA_LISTEN", value_delimiter = ',', value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Turn multicast scouting on (off by default: give endpoints; Docker networks carry
+    /// no multicast).
+    #[arg(long, env = "FLOTILLA_MULTICAST_SCOUTING")]
+    pub multicast_scouting: bool,
+    /// Link lease in milliseconds: how soon a crashed peer's liveliness token disappears.
+    #[arg(long, env = "FLOTILLA_LEASE_MS", default_value_t = 1000, value_name = "MS")]
+    pub lease_ms: u64,
+}
+
+fn check_endpoint(endpoint: &str) -> Result<()> {
+    let Some((proto, address)) = endpoint.split_once('/') else {
+        bail!("endpoint `{endpoint}` must look like tcp/HOST:PORT");
+    };
+    if proto.is_empty() || address.is_empty() || !address.contains(':') {
+        bail!("endpoint `{endpoint}` must look like tcp/HOST:PORT");
+    }
+    if proto != "tcp" {
+        bail!("endpoint `{endpoint}`: this build speaks tcp only");
+    }
+    Ok(())
+}
+
+impl CommonArgs {
+    /// The fleet's key expressions.
+    pub fn keys(&self) -> Result<FleetKeys> {
+        FleetKeys::new(&self.fleet).map_err(anyhow::Error::msg).context("--fleet")
+    }
+
+    /// The Zenoh configuration these options describe, checked.
+    pub fn zenoh_config(&self) -> Result<zenoh::Config> {
+        self.keys()?;
+        for e in self.connect.iter().chain(&self.listen) {
+            check_endpoint(e)?;
+        }
+        if !(100..=600_000).contains(&self.lease_ms) {
+            bail!("--lease-ms must be between 100 and 600000, got {}", self.lease_ms);
+        }
+        let mut config = match &self.zenoh_config {
+            Some(path) => zenoh::Config::from_file(path)
+                .map_err(|e| anyhow::anyhow!("{e}"))
+                .with_context(|| format!("zenoh config {}", path.display()))?,
+            None => zenoh::Config::default(),
+        };
+        let set = |config: &mut zenoh::Config, key: &str, value: String| {
+            config.insert_json5(key, &value).map_err(|e| anyhow::anyhow!("zenoh config {key} = {value}: {e}"))
+        };
+        set(&mut config, "mode", "\"peer\"".into())?;
+        if !self.connect.is_empty() {
+            set(&mut config, "connect/endpoints", serde_json::to_string(&self.connect)?)?;
+        }
+        if !self.listen.is_empty() {
+            set(&mut config, "listen/endpoints", serde_json::to_string(&self.listen)?)?;
+        }
+        set(&mut config, "scouting/multicast/enabled", self.multicast_scouting.to_string())?;
+        set(&mut config, "transport/link/tx/lease", self.lease_ms.to_string())?;
+        set(&mut config, "transport/link/tx/keep_alive", "4".into())?;
+        Ok(config)
+    }
+
+    /// Opens the Zenoh session.
+    pub async fn open(&self) -> Result<zenoh::Session> {
+        open(self.zenoh_config()?).await
+    }
+}
+
+/// Which scenario, method, noise level and run the fleet plays.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunArgs {
+    /// Scenario TOML file, or `preset:NAME` for a shipped one (preset:paper-fit).
+    #[arg(long, env = "FLOTILLA_SCENARIO", value_name = "FILE")]
+    pub scenario: String,
+    /// Control method of every follower: stable-tracking or ekf.
+    #[arg(long, env = "FLOTILLA_METHOD", default_value = "stable-tracking", value_parser = parse_method)]
+    pub method: Method,
+    /// Index of the scenario's noise level to run.
+    #[arg(long, env = "FLOTILLA_LEVEL", default_value_t = 0)]
+    pub level: usize,
+    /// Monte Carlo run index: selects the random streams (as `flotilla-repro` run N).
+    #[arg(long, env = "FLOTILLA_RUN", default_value_t = 0)]
+    pub run: u64,
+}
+
+fn parse_method(s: &str) -> Result<Method, String> {
+    match s {
+        "stable-tracking" => Ok(Method::StableTracking),
+        "ekf" => Ok(Method::Ekf),
+        other => Err(format!("unknown method `{other}`: use stable-tracking or ekf")),
+    }
+}
+
+impl RunArgs {
+    /// The scenario and the simulation configuration of the chosen method and level.
+    pub fn load(&self) -> Result<(Scenario, SimConfig)> {
+        let scenario = match self.scenario.strip_prefix("preset:") {
+            Some(name) => presets::load(name).with_context(|| {
+                format!("unknown preset `{name}`; presets: {}", presets::names().join(", "))
+            })??,
+            None => flotilla_scenario::load(std::path::Path::new(&self.scenario))?,
+        };
+        let levels = scenario.noise.levels.get_ref().len();
+        if self.level >= levels {
+            bail!("--level {} is out of range: the scenario has {levels} noise level(s)", self.level);
+        }
+        let config = scenario.sim_config(self.method, self.level)?;
+        Ok((scenario, config))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(connect: &[&str]) -> CommonArgs {
+        CommonArgs {
+            fleet: "t".into(),
+            zenoh_config: None,
+            connect: connect.iter().map(|s| (*s).to_owned()).collect(),
+            listen: vec![],
+            multicast_scouting: false,
+            lease_ms: 1000,
+        }
+    }
+
+    #[test]
+    fn endpoints_are_checked_before_opening() {
+        assert!(args(&["tcp/127.0.0.1:7447"]).zenoh_config().is_ok());
+        let err = args(&["127.0.0.1:7447"]).zenoh_config().unwrap_err().to_string();
+        assert!(err.contains("must look like tcp/HOST:PORT"), "{err}");
+        let err = args(&["udp/127.0.0.1:7447"]).zenoh_config().unwrap_err().to_string();
+        assert!(err.contains("tcp only"), "{err}");
+        let mut a = args(&[]);
+        a.fleet = "bad/name".into();
+        assert!(a.zenoh_config().is_err());
+    }
+
+    #[test]
+    fn run_args_check_the_level() {
+        let r = RunArgs { scenario: "preset:paper-fit".into(), method: Method::Ekf, level: 5, run: 0 };
+        assert!(r.load().unwrap_err().to_string().contains("out of range"));
+        let r = RunArgs { level: 1, ..r };
+        assert!(r.load().is_ok());
+    }
+}
+
+/// Logs to stderr, filtered by `RUST_LOG` (default `info`).
+pub fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+}
+
+/// Runs a service: `validate` checks the configuration before any session opens (a bad
+/// configuration exits with status 2 and the field named), then `serve` runs on a
+/// multi-thread runtime until it returns or SIGINT / SIGTERM arrives (status 0: the
+/// session closes and the peer's liveliness token goes with it).
+pub fn service_main<C, F, Fut>(validate: impl FnOnce() -> Result<C>, serve: F) -> std::process::ExitCode
+where
+    F: FnOnce(C) -> Fut,
+    Fut: std::future::Future<Output = Result<()>>,
+{
+    init_tracing();
+    let config = match validate() {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            return std::process::ExitCode::from(2);
+        }
+    };
+    let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: cannot start the runtime: {e}");
+            return std::process::ExitCode::FAILURE;
+        }
+    };
+    let outcome = runtime.block_on(async move {
+        let mut terminate = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+        tokio::select! {
+            result = serve(config) => result,
+            _ = tokio::signal::ctrl_c() => { tracing::info!("interrupted"); Ok(()) }
+            _ = terminate.recv() => { tracing::info!("terminated"); Ok(()) }
+        }
+    });
+    match outcome {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+/// Opens a Zenoh session from a checked configuration.
+pub async fn open(config: zenoh::Config) -> Result<zenoh::Session> {
+    zenoh::open(config).await.map_err(|e| anyhow::anyhow!("cannot open zenoh session: {e}"))
+}

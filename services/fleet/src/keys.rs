@@ -1,0 +1,190 @@
+//! Key expressions. Everything of a fleet lives under `flotilla/<fleet>/`:
+//!
+//! | key | payload | who puts / answers |
+//! |---|---|---|
+//! | `robot/<id>/state` | `RobotState` | plant, every tick |
+//! | `robot/<id>/measurement` | `Measurement` | plant, for EKF followers, when due |
+//! | `robot/<id>/cmd` | `VelocityCommand` | the robot's controller, every tick |
+//! | `robot/<id>/error` | `TrackingErrorSample` | follower, every tick |
+//! | `robot/<id>/estimate` | `Estimate` | EKF follower, every tick |
+//! | `clock` | `Clock` | plant, after every robot's state of a tick |
+//! | `formation` | queryable: `Formation` (get, set) | plant |
+//! | `robot/<id>/formation` | queryable: one follower's `FollowerSpec` (get, set) | plant |
+//! | `control` | queryable: `status`, `stop`, `resume` | plant |
+//! | `alive/<role>/<id>` | liveliness token | every peer |
+
+use zenoh::key_expr::KeyExpr;
+
+use flotilla_core::formation::is_valid_robot_id;
+
+/// The key expressions of one fleet.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FleetKeys {
+    root: String,
+}
+
+/// Roles that declare liveliness tokens.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Role {
+    /// The simulator.
+    Plant,
+    /// The fleet leader's controller.
+    Leader,
+    /// A follower's controller.
+    Follower,
+    /// An operator tool.
+    Operator,
+}
+
+impl Role {
+    /// The role's chunk in `alive/<role>/<id>`.
+    #[must_use]
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Role::Plant => "plant",
+            Role::Leader => "leader",
+            Role::Follower => "follower",
+            Role::Operator => "operator",
+        }
+    }
+
+    /// The role named by a key chunk.
+    #[must_use]
+    pub fn parse(s: &str) -> Option<Role> {
+        match s {
+            "plant" => Some(Role::Plant),
+            "leader" => Some(Role::Leader),
+            "follower" => Some(Role::Follower),
+            "operator" => Some(Role::Operator),
+            _ => None,
+        }
+    }
+}
+
+impl FleetKeys {
+    /// The keys of fleet `fleet` (a name from `[A-Za-z0-9_-]`, 1–64 characters).
+    pub fn new(fleet: &str) -> Result<Self, String> {
+        if !is_valid_robot_id(fleet) {
+            return Err(format!("fleet name `{fleet}` is invalid: use 1-64 characters from [A-Za-z0-9_-]"));
+        }
+        Ok(Self { root: format!("flotilla/{fleet}") })
+    }
+
+    /// `flotilla/<fleet>`.
+    #[must_use]
+    pub fn root(&self) -> &str {
+        &self.root
+    }
+
+    fn robot(&self, id: &str, leaf: &str) -> String {
+        format!("{}/robot/{id}/{leaf}", self.root)
+    }
+
+    /// `robot/<id>/state`.
+    #[must_use]
+    pub fn state(&self, id: &str) -> String {
+        self.robot(id, "state")
+    }
+
+    /// `robot/<id>/measurement`.
+    #[must_use]
+    pub fn measurement(&self, id: &str) -> String {
+        self.robot(id, "measurement")
+    }
+
+    /// `robot/<id>/cmd`.
+    #[must_use]
+    pub fn cmd(&self, id: &str) -> String {
+        self.robot(id, "cmd")
+    }
+
+    /// `robot/<id>/error`.
+    #[must_use]
+    pub fn error(&self, id: &str) -> String {
+        self.robot(id, "error")
+    }
+
+    /// `robot/<id>/estimate`.
+    #[must_use]
+    pub fn estimate(&self, id: &str) -> String {
+        self.robot(id, "estimate")
+    }
+
+    /// `robot/<id>/formation`.
+    #[must_use]
+    pub fn robot_formation(&self, id: &str) -> String {
+        self.robot(id, "formation")
+    }
+
+    /// `robot/*/<leaf>`: one leaf of every robot.
+    #[must_use]
+    pub fn every_robot(&self, leaf: &str) -> String {
+        self.robot("*", leaf)
+    }
+
+    /// `clock`.
+    #[must_use]
+    pub fn clock(&self) -> String {
+        format!("{}/clock", self.root)
+    }
+
+    /// `formation`.
+    #[must_use]
+    pub fn formation(&self) -> String {
+        format!("{}/formation", self.root)
+    }
+
+    /// `control`.
+    #[must_use]
+    pub fn control(&self) -> String {
+        format!("{}/control", self.root)
+    }
+
+    /// `alive/<role>/<id>`.
+    #[must_use]
+    pub fn alive(&self, role: Role, id: &str) -> String {
+        format!("{}/alive/{}/{id}", self.root, role.as_str())
+    }
+
+    /// `alive/**`.
+    #[must_use]
+    pub fn alive_all(&self) -> String {
+        format!("{}/alive/**", self.root)
+    }
+
+    /// The robot id in a `robot/<id>/…` key of this fleet.
+    #[must_use]
+    pub fn robot_of<'k>(&self, key: &'k KeyExpr<'_>) -> Option<&'k str> {
+        let rest = key.as_str().strip_prefix(self.root.as_str())?.strip_prefix("/robot/")?;
+        rest.split('/').next()
+    }
+
+    /// The role and id in an `alive/<role>/<id>` key of this fleet.
+    #[must_use]
+    pub fn alive_of(&self, key: &KeyExpr<'_>) -> Option<(Role, String)> {
+        let rest = key.as_str().strip_prefix(self.root.as_str())?.strip_prefix("/alive/")?;
+        let (role, id) = rest.split_once('/')?;
+        Some((Role::parse(role)?, id.to_owned()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_and_parsing() {
+        let k = FleetKeys::new("demo").unwrap();
+        assert_eq!(k.state("f1"), "flotilla/demo/robot/f1/state");
+        assert_eq!(k.every_robot("cmd"), "flotilla/demo/robot/*/cmd");
+        assert_eq!(k.alive(Role::Follower, "f2"), "flotilla/demo/alive/follower/f2");
+        let key = KeyExpr::try_from("flotilla/demo/robot/f3/state").unwrap();
+        assert_eq!(k.robot_of(&key), Some("f3"));
+        let key = KeyExpr::try_from("flotilla/other/robot/f3/state").unwrap();
+        assert_eq!(k.robot_of(&key), None);
+        let key = KeyExpr::try_from("flotilla/demo/alive/leader/leader").unwrap();
+        assert_eq!(k.alive_of(&key), Some((Role::Leader, "leader".into())));
+        assert!(FleetKeys::new("a/b").is_err());
+        assert!(FleetKeys::new("").is_err());
+    }
+}

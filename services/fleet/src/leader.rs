@@ -1,0 +1,100 @@
+//! The leader: drives the fleet leader. On each tick of the plant's clock it commands the
+//! scenario's motion (the paper's `v = 0.3 m/s` with a smooth `ω`), or, in teleop mode, the
+//! latest velocity an operator put on `robot/<leader>/teleop` (JSON `{"v": …, "omega": …}`
+//! or a `flotilla.v1.Velocity2D`).
+
+use anyhow::{Result, bail};
+use flotilla_core::formation::RobotId;
+use flotilla_core::pose::Velocity;
+use flotilla_core::sim::LeaderMotion;
+use flotilla_proto::{ClockTick, Stamp, Stamped, decode, v1};
+use serde::Deserialize;
+use tracing::{info, warn};
+use zenoh::Session;
+
+use crate::keys::{FleetKeys, Role};
+use crate::wire::{MessagePublisher, decode_sample};
+
+/// Where the leader's commands come from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LeaderSource {
+    /// The scenario's motion profile at `t = k dt`.
+    Profile(LeaderMotion),
+    /// The latest velocity put on `robot/<leader>/teleop` (zero until one arrives).
+    Teleop,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TeleopJson {
+    v: f64,
+    omega: f64,
+}
+
+fn parse_teleop(bytes: &[u8]) -> Result<Velocity> {
+    let v = if bytes.first() == Some(&b'{') {
+        let t: TeleopJson = serde_json::from_slice(bytes)?;
+        Velocity::new(t.v, t.omega)
+    } else {
+        Velocity::try_from(decode::<v1::Velocity2D>(bytes)?)?
+    };
+    if !v.is_finite() {
+        bail!("velocity must be finite");
+    }
+    Ok(v)
+}
+
+/// Runs the leader until the plant's clock says the run is finished.
+pub async fn run(
+    session: Session,
+    keys: FleetKeys,
+    leader_id: &str,
+    dt: f64,
+    source: LeaderSource,
+) -> Result<()> {
+    let clock = session
+        .declare_subscriber(keys.clock())
+        .await
+        .map_err(|e| anyhow::anyhow!("clock subscriber: {e}"))?;
+    let teleop = session
+        .declare_subscriber(format!("{}/robot/{leader_id}/teleop", keys.root()))
+        .await
+        .map_err(|e| anyhow::anyhow!("teleop subscriber: {e}"))?;
+    let mut cmd = MessagePublisher::<v1::VelocityCommand>::declare(&session, keys.cmd(leader_id)).await?;
+    let _token = session
+        .liveliness()
+        .declare_token(keys.alive(Role::Leader, leader_id))
+        .await
+        .map_err(|e| anyhow::anyhow!("liveliness token: {e}"))?;
+    info!(leader = leader_id, "leader up");
+    let mut manual = Velocity::ZERO;
+    loop {
+        tokio::select! {
+            sample = clock.recv_async() => {
+                let sample = sample.map_err(|e| anyhow::anyhow!("clock closed: {e}"))?;
+                let tick = match decode_sample::<v1::Clock>(&sample).map_err(anyhow::Error::from).and_then(|c| Ok(ClockTick::try_from(c)?)) {
+                    Ok(t) => t,
+                    Err(e) => { warn!(error = %e, "malformed clock ignored"); continue; }
+                };
+                if tick.finished {
+                    info!(tick = tick.tick, "run finished");
+                    return Ok(());
+                }
+                let velocity = match source {
+                    LeaderSource::Profile(motion) => motion.command_at(tick.tick as f64 * dt),
+                    LeaderSource::Teleop => manual,
+                };
+                let seq = cmd.take_sequence();
+                let msg = v1::VelocityCommand::from(Stamped::new(Stamp::new(RobotId::new(leader_id), tick.tick, seq, tick.sim_time), velocity));
+                cmd.put(&msg).await?;
+            }
+            sample = teleop.recv_async() => {
+                let sample = sample.map_err(|e| anyhow::anyhow!("teleop closed: {e}"))?;
+                match parse_teleop(&sample.payload().to_bytes()) {
+                    Ok(v) => { info!(v = v.v, omega = v.omega, "teleop"); manual = v; }
+                    Err(e) => warn!(error = %e, "malformed teleop command ignored"),
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,23 @@
+//! The distributed fleet's shared runtime: every role (plant, leader, follower) is its own
+//! Zenoh peer, and this crate holds what they share so each binary stays thin.
+//!
+//! - [`keys`]: the key expressions, the fleet's public API;
+//! - [`args`]: the command-line shape every service shares (config file, `--connect`,
+//!   `--listen`, scouting, environment overrides), validated before a session opens;
+//! - [`wire`]: publishing and decoding `flotilla.v1` messages with their encoding and
+//!   per-publisher sequence numbers;
+//! - [`formation`]: the formation book, named shapes, and parsing of formation requests
+//!   from selector parameters or JSON / protobuf payloads;
+//! - [`plant`], [`leader`], [`follower`]: each role's run loop, called by its binary and
+//!   by the tests.
+
+pub mod args;
+pub mod follower;
+pub mod formation;
+pub mod keys;
+pub mod leader;
+pub mod plant;
+pub mod wire;
+
+pub use args::{CommonArgs, RunArgs};
+pub use keys::FleetKeys;

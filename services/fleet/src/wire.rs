@@ -1,0 +1,56 @@
+//! Putting `flotilla.v1` messages on keys with their encoding, and taking them off.
+
+use std::marker::PhantomData;
+
+use anyhow::Result;
+use flotilla_proto::{WireError, WireMessage, decode, encode};
+use zenoh::Session;
+use zenoh::bytes::Encoding;
+use zenoh::qos::CongestionControl;
+use zenoh::sample::Sample;
+
+/// The zenoh encoding of message `M`: `application/protobuf` with the message's full name
+/// as schema.
+#[must_use]
+pub fn encoding_of<M: WireMessage>() -> Encoding {
+    Encoding::APPLICATION_PROTOBUF.with_schema(M::FULL_NAME)
+}
+
+/// A publisher of one message type on one key, counting sequence numbers. Samples are
+/// sent reliably and block rather than drop under congestion: in lockstep every sample
+/// is needed.
+pub struct MessagePublisher<M> {
+    publisher: zenoh::pubsub::Publisher<'static>,
+    next_sequence: u64,
+    _message: PhantomData<M>,
+}
+
+impl<M: WireMessage> MessagePublisher<M> {
+    /// Declares the publisher on `key`.
+    pub async fn declare(session: &Session, key: String) -> Result<Self> {
+        let publisher = session
+            .declare_publisher(key.clone())
+            .encoding(encoding_of::<M>())
+            .congestion_control(CongestionControl::Block)
+            .await
+            .map_err(|e| anyhow::anyhow!("cannot declare publisher on {key}: {e}"))?;
+        Ok(Self { publisher, next_sequence: 0, _message: PhantomData })
+    }
+
+    /// The sequence number the next message must carry; call once per message.
+    pub fn take_sequence(&mut self) -> u64 {
+        let s = self.next_sequence;
+        self.next_sequence += 1;
+        s
+    }
+
+    /// Publishes `message`.
+    pub async fn put(&self, message: &M) -> Result<()> {
+        self.publisher.put(encode(message)).await.map_err(|e| anyhow::anyhow!("publish failed: {e}"))
+    }
+}
+
+/// Decodes a sample's payload as `M`.
+pub fn decode_sample<M: WireMessage>(sample: &Sample) -> Result<M, WireError> {
+    decode::<M>(&sample.payload().to_bytes())
+}

@@ -1,0 +1,66 @@
+//! `flotilla-follower`: one or many follower robots' controllers (stable tracking or EKF,
+//! by the scenario and `--method`), each tracking the waypoint its leader defines.
+
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::bail;
+use clap::Parser;
+use flotilla_core::rng::SeedTree;
+use flotilla_fleet::follower::{self, FollowerOptions};
+use flotilla_fleet::{CommonArgs, RunArgs, args::service_main};
+
+/// Follower controllers of a Flotilla fleet.
+#[derive(Parser)]
+#[command(version, about)]
+struct Args {
+    #[command(flatten)]
+    common: CommonArgs,
+    #[command(flatten)]
+    run: RunArgs,
+    /// Follower to host (repeat or comma-separate to host several in this process).
+    #[arg(long = "id", env = "FLOTILLA_FOLLOWER_ID", value_delimiter = ',', required_unless_present = "all")]
+    ids: Vec<String>,
+    /// Host every follower of the scenario's formation.
+    #[arg(long)]
+    all: bool,
+    /// Seconds over which followers brake to a stop when the fleet leader disappears
+    /// (simulated time).
+    #[arg(long, env = "FLOTILLA_BRAKE_TIME", default_value_t = 1.0)]
+    brake_time: f64,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    let run_index = args.run.run;
+    service_main(
+        || {
+            let keys = args.common.keys()?;
+            let zenoh_config = args.common.zenoh_config()?;
+            let (scenario, config) = args.run.load()?;
+            let ids: Vec<String> = if args.all {
+                config.formation.followers().iter().map(|s| s.id.to_string()).collect()
+            } else {
+                args.ids.clone()
+            };
+            for id in &ids {
+                if config.formation.slot(&id.as_str().into()).is_none() {
+                    bail!("--id {id}: not a follower of the scenario's formation");
+                }
+            }
+            if !(args.brake_time.is_finite() && args.brake_time >= 0.0) {
+                bail!("--brake-time must be finite and non-negative");
+            }
+            let options = FollowerOptions {
+                ids,
+                brake_ticks: (args.brake_time / config.dt).round() as u64,
+                start_timeout: Duration::from_secs(60),
+            };
+            Ok((zenoh_config, keys, config, SeedTree::new(scenario.seed), options))
+        },
+        |(zenoh_config, keys, config, seeds, options)| async move {
+            let session = flotilla_fleet::args::open(zenoh_config).await?;
+            follower::run(session, keys, config, seeds, run_index, options).await
+        },
+    )
+}

@@ -1,0 +1,81 @@
+//! `flotilla-plant`: the simulator peer of a Flotilla fleet. It owns every robot's true
+//! state, applies commands with input noise, publishes states, measurements and the clock,
+//! and answers the formation and control queryables.
+
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::bail;
+use clap::Parser;
+use flotilla_core::formation::FormationLimits;
+use flotilla_core::rng::SeedTree;
+use flotilla_fleet::plant::{self, PlantOptions};
+use flotilla_fleet::{CommonArgs, RunArgs, args::service_main};
+use flotilla_proto::ClockMode;
+
+/// The simulator peer of a Flotilla fleet.
+#[derive(Parser)]
+#[command(version, about)]
+struct Args {
+    #[command(flatten)]
+    common: CommonArgs,
+    #[command(flatten)]
+    run: RunArgs,
+    /// Clock: lockstep (wait for every live controller each tick) or real-time.
+    #[arg(long, env = "FLOTILLA_MODE", default_value = "lockstep", value_parser = ["lockstep", "real-time"])]
+    mode: String,
+    /// Ticks to run (default: the scenario's duration; 0 in real time: until stopped).
+    #[arg(long, env = "FLOTILLA_TICKS")]
+    ticks: Option<u64>,
+    /// Start paused; `get flotilla/<fleet>/control/resume` starts the clock.
+    #[arg(long)]
+    paused: bool,
+    /// Do not wait for the leader and every follower before tick 0.
+    #[arg(long)]
+    no_wait: bool,
+    /// Real time: a command older than this many milliseconds brakes its robot.
+    #[arg(long, env = "FLOTILLA_COMMAND_TIMEOUT_MS", default_value_t = 500)]
+    command_timeout_ms: u64,
+    /// Smallest desired distance a formation change may set, metres.
+    #[arg(long, default_value_t = 0.05)]
+    min_distance: f64,
+    /// Largest desired distance a formation change may set, metres.
+    #[arg(long, default_value_t = 10.0)]
+    max_distance: f64,
+    /// Seconds to wait for the controllers to come alive.
+    #[arg(long, default_value_t = 60)]
+    start_timeout: u64,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    let run_index = args.run.run;
+    service_main(
+        || {
+            let keys = args.common.keys()?;
+            let zenoh_config = args.common.zenoh_config()?;
+            let (scenario, config) = args.run.load()?;
+            if !(args.min_distance.is_finite()
+                && args.max_distance.is_finite()
+                && 0.0 <= args.min_distance
+                && args.min_distance < args.max_distance)
+            {
+                bail!("--min-distance and --max-distance must be finite with 0 <= min < max");
+            }
+            let options = PlantOptions {
+                mode: if args.mode == "real-time" { ClockMode::RealTime } else { ClockMode::Lockstep },
+                ticks: args.ticks,
+                start_paused: args.paused,
+                wait_for_controllers: !args.no_wait,
+                command_timeout: Duration::from_millis(args.command_timeout_ms),
+                limits: FormationLimits { min_distance: args.min_distance, max_distance: args.max_distance },
+                start_timeout: Duration::from_secs(args.start_timeout),
+            };
+            Ok((zenoh_config, keys, config, SeedTree::new(scenario.seed), options))
+        },
+        |(zenoh_config, keys, config, seeds, options)| async move {
+            let session = flotilla_fleet::args::open(zenoh_config).await?;
+            plant::run(session, keys, config, seeds, run_index, options).await
+        },
+    )
+}
