@@ -1,12 +1,16 @@
-//! Helpers for Flotilla's end-to-end tests: find the workspace's built binaries and run
-//! them with a timeout.
+//! Helpers for Flotilla's end-to-end tests: find the workspace's built binaries, run them
+//! with a timeout, and bring up a fleet of real processes on loopback.
 //!
 //! The binaries are built by `cargo build --workspace --bins` (the test script does it
 //! before `cargo test`); the tests run them as separate processes, exactly as a user would.
 
+#![allow(clippy::unwrap_used)] // test support: a panic is the failure report
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
+
+pub mod fleet;
 
 /// The workspace root.
 #[must_use]
@@ -35,12 +39,20 @@ pub fn binary(name: &str) -> PathBuf {
 /// # Panics
 /// When it cannot be started or outlives the timeout.
 pub fn run_with_timeout(command: &mut Command, timeout: Duration) -> Output {
-    let mut child = command
+    let child = command
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap_or_else(|e| panic!("cannot start {command:?}: {e}"));
+    wait_with_timeout(child, timeout, &format!("{command:?}"))
+}
+
+/// Waits for `child`, killing it after `timeout`.
+///
+/// # Panics
+/// When it outlives the timeout.
+pub fn wait_with_timeout(mut child: Child, timeout: Duration, what: &str) -> Output {
     let started = Instant::now();
     loop {
         match child.try_wait() {
@@ -48,11 +60,29 @@ pub fn run_with_timeout(command: &mut Command, timeout: Duration) -> Output {
             Ok(None) if started.elapsed() > timeout => {
                 let _ = child.kill();
                 let _ = child.wait();
-                panic!("{command:?} did not finish within {timeout:?}");
+                panic!("{what} did not finish within {timeout:?}");
             }
             Ok(None) => std::thread::sleep(Duration::from_millis(20)),
-            Err(e) => panic!("waiting for {command:?}: {e}"),
+            Err(e) => panic!("waiting for {what}: {e}"),
         }
     }
-    child.wait_with_output().unwrap_or_else(|e| panic!("collecting output of {command:?}: {e}"))
+    child.wait_with_output().unwrap_or_else(|e| panic!("collecting output of {what}: {e}"))
+}
+
+/// A TCP port on 127.0.0.1 that was free a moment ago.
+#[must_use]
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).unwrap()
+}
+
+/// Polls `condition` every 20 ms until it holds or `timeout` passes.
+///
+/// # Panics
+/// On timeout, with `what`.
+pub fn wait_until(timeout: Duration, what: &str, mut condition: impl FnMut() -> bool) {
+    let deadline = Instant::now() + timeout;
+    while !condition() {
+        assert!(Instant::now() < deadline, "timed out after {timeout:?} waiting for {what}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }

@@ -1,0 +1,125 @@
+//! The distributed fleet in lockstep equals the in-process simulation, bit for bit: the
+//! plant, the leader and three EKF followers as separate processes over Zenoh on loopback,
+//! every state and every error sample compared with `FleetSim` of the same scenario, seed,
+//! method, noise level and run.
+
+#![allow(clippy::unwrap_used)] // test: a panic is the failure report
+
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use flotilla_core::control::ErrorPosture;
+use flotilla_core::rng::SeedTree;
+use flotilla_core::sim::{FleetSim, FollowerSample, Method, RobotState};
+use flotilla_e2e::fleet::{Fleet, client, get_text};
+use flotilla_fleet::FleetKeys;
+use flotilla_fleet::wire::decode_sample;
+use flotilla_proto::{ClockTick, Stamped, TrackingError, v1};
+
+const TICKS: u64 = 300;
+
+type Seen<T> = Arc<Mutex<BTreeMap<(u64, String), T>>>;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn lockstep_run_equals_in_process_simulation() {
+    let mut fleet =
+        Fleet::new("lockstep", "preset:paper-fit", &["--method", "ekf", "--level", "1", "--run", "2"]);
+    fleet.plant(&["--paused", "--ticks", &TICKS.to_string()]);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    fleet.leader(&[]);
+    for f in ["f1", "f2", "f3"] {
+        fleet.follower(f, &[]);
+    }
+
+    let session = client(&fleet).await;
+    let keys = FleetKeys::new(&fleet.name).unwrap();
+    let states: Seen<(u64, RobotState)> = Arc::default();
+    let errors: Seen<ErrorPosture> = Arc::default();
+    let finished = Arc::new(tokio::sync::Notify::new());
+    let s = Arc::clone(&states);
+    let _states_sub = session
+        .declare_subscriber(keys.every_robot("state"))
+        .callback(move |sample| {
+            let m = decode_sample::<v1::RobotState>(&sample).unwrap();
+            let seq = m.sequence;
+            let st = Stamped::<RobotState>::try_from(m).unwrap();
+            s.lock().unwrap().insert((st.stamp.tick, st.stamp.robot_id.to_string()), (seq, st.value));
+        })
+        .await
+        .unwrap();
+    let e = Arc::clone(&errors);
+    let _errors_sub = session
+        .declare_subscriber(keys.every_robot("error"))
+        .callback(move |sample| {
+            let m = decode_sample::<v1::TrackingErrorSample>(&sample).unwrap();
+            let st = Stamped::<TrackingError>::try_from(m).unwrap();
+            e.lock().unwrap().insert((st.stamp.tick, st.stamp.robot_id.to_string()), st.value.error);
+        })
+        .await
+        .unwrap();
+    let done = Arc::clone(&finished);
+    let _clock_sub = session
+        .declare_subscriber(keys.clock())
+        .callback(move |sample| {
+            let c = ClockTick::try_from(decode_sample::<v1::Clock>(&sample).unwrap()).unwrap();
+            if c.finished {
+                done.notify_one();
+            }
+        })
+        .await
+        .unwrap();
+
+    // Subscribed: start the clock.
+    let reply = get_text(&session, &format!("{}/control/resume", keys.root()), None).await;
+    assert!(reply.contains("\"paused\":false"), "{reply}\n{}", fleet.logs());
+    if tokio::time::timeout(Duration::from_secs(180), finished.notified()).await.is_err() {
+        panic!("run did not finish\n{}", fleet.logs());
+    }
+    for label in ["plant", "leader", "f1", "f2", "f3"] {
+        assert!(fleet.wait(label, Duration::from_secs(20)), "{label} failed\n{}", fleet.logs());
+    }
+
+    // The same run in-process.
+    let scenario = flotilla_scenario::presets::load("paper-fit").unwrap().unwrap();
+    let mut config = scenario.sim_config(Method::Ekf, 1).unwrap();
+    config.ticks = TICKS;
+    let ids: Vec<String> = config.formation.robots().map(ToString::to_string).collect();
+    let mut expected_states: Vec<Vec<RobotState>> = Vec::new();
+    let mut expected_errors: Vec<Vec<ErrorPosture>> = Vec::new();
+    let mut sim = FleetSim::new(&config, &SeedTree::new(scenario.seed), 2).unwrap();
+    sim.run(&mut |_: u64, s: &[RobotState], f: &[FollowerSample]| {
+        expected_states.push(s.to_vec());
+        expected_errors.push(f.iter().map(|x| x.error).collect());
+    });
+    expected_states.push(sim.states().to_vec());
+
+    let states = states.lock().unwrap();
+    let errors = errors.lock().unwrap();
+    assert_eq!(states.len(), (TICKS as usize + 1) * ids.len(), "every state of every tick arrived");
+    assert_eq!(errors.len(), TICKS as usize * 3, "every error sample arrived");
+    for (k, tick_states) in expected_states.iter().enumerate() {
+        for (r, id) in ids.iter().enumerate() {
+            let (seq, got) = states[&(k as u64, id.clone())];
+            assert_eq!(seq, k as u64, "sequence of {id} at tick {k}");
+            // Bit-identical: compare the encodings of every float.
+            let bits = |s: &RobotState| {
+                [s.pose.x, s.pose.y, s.pose.theta, s.velocity.v, s.velocity.omega].map(f64::to_bits)
+            };
+            assert_eq!(
+                bits(&got),
+                bits(&tick_states[r]),
+                "state of {id} at tick {k}: {got:?} vs {:?}",
+                tick_states[r]
+            );
+        }
+    }
+    for (k, tick_errors) in expected_errors.iter().enumerate() {
+        for (i, id) in ids[1..].iter().enumerate() {
+            let got = errors[&(k as u64, id.clone())];
+            assert_eq!(got.x.to_bits(), tick_errors[i].x.to_bits(), "x error of {id} at tick {k}");
+            assert_eq!(got.y.to_bits(), tick_errors[i].y.to_bits(), "y error of {id} at tick {k}");
+            assert_eq!(got.theta.to_bits(), tick_errors[i].theta.to_bits(), "θ error of {id} at tick {k}");
+        }
+    }
+}

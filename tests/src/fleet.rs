@@ -1,0 +1,201 @@
+//! A fleet of real Flotilla processes on loopback, for tests: the plant listens on a port
+//! chosen at run time, every other peer connects to it, logs go to a temporary folder and
+//! are printed when a test fails, and every process is killed when the fleet is dropped.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use crate::{binary, free_port};
+
+/// Running fleet processes.
+pub struct Fleet {
+    /// Fleet name (unique per test).
+    pub name: String,
+    /// The plant's listening port.
+    pub port: u16,
+    /// Scenario argument given to every peer.
+    pub scenario: String,
+    /// Extra arguments given to every peer (`--method`, `--level`, …).
+    pub run_args: Vec<String>,
+    dir: tempfile::TempDir,
+    children: BTreeMap<String, Child>,
+}
+
+impl Fleet {
+    /// A fleet named `name` playing `scenario` with `run_args`; nothing runs yet.
+    #[must_use]
+    pub fn new(name: &str, scenario: &str, run_args: &[&str]) -> Self {
+        Self {
+            name: format!("{name}-{}", std::process::id()),
+            port: free_port(),
+            scenario: scenario.to_owned(),
+            run_args: run_args.iter().map(|s| (*s).to_owned()).collect(),
+            dir: tempfile::tempdir().unwrap_or_else(|e| panic!("tempdir: {e}")),
+            children: BTreeMap::new(),
+        }
+    }
+
+    /// A folder for the test's files.
+    #[must_use]
+    pub fn dir(&self) -> &Path {
+        self.dir.path()
+    }
+
+    /// The endpoint peers connect to.
+    #[must_use]
+    pub fn endpoint(&self) -> String {
+        format!("tcp/127.0.0.1:{}", self.port)
+    }
+
+    fn spawn(&mut self, label: &str, program: &str, args: &[String]) {
+        let log = self.dir.path().join(format!("{label}.log"));
+        let out = File::create(&log).unwrap_or_else(|e| panic!("{}: {e}", log.display()));
+        let err = out.try_clone().unwrap_or_else(|e| panic!("{e}"));
+        let child = Command::new(binary(program))
+            .args(args)
+            .env("RUST_LOG", "info,zenoh=warn")
+            .stdin(Stdio::null())
+            .stdout(out)
+            .stderr(err)
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {program}: {e}"));
+        self.children.insert(label.to_owned(), child);
+    }
+
+    fn common(&self, listen: bool) -> Vec<String> {
+        let mut a =
+            vec!["--fleet".to_owned(), self.name.clone(), "--scenario".to_owned(), self.scenario.clone()];
+        a.push(if listen { "--listen".to_owned() } else { "--connect".to_owned() });
+        a.push(self.endpoint());
+        a.extend(self.run_args.iter().cloned());
+        a
+    }
+
+    /// Starts the plant with `extra` arguments.
+    pub fn plant(&mut self, extra: &[&str]) {
+        let mut args = self.common(true);
+        args.extend(extra.iter().map(|s| (*s).to_owned()));
+        self.spawn("plant", "flotilla-plant", &args);
+    }
+
+    /// Starts the leader.
+    pub fn leader(&mut self, extra: &[&str]) {
+        let mut args = self.common(false);
+        args.extend(extra.iter().map(|s| (*s).to_owned()));
+        self.spawn("leader", "flotilla-leader", &args);
+    }
+
+    /// Starts one follower process hosting `id`.
+    pub fn follower(&mut self, id: &str, extra: &[&str]) {
+        let mut args = self.common(false);
+        args.extend(["--id".to_owned(), id.to_owned()]);
+        args.extend(extra.iter().map(|s| (*s).to_owned()));
+        self.spawn(id, "flotilla-follower", &args);
+    }
+
+    /// Kills a process with SIGKILL (no chance to clean up) and reaps it.
+    pub fn kill(&mut self, label: &str) {
+        if let Some(mut child) = self.children.remove(label) {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+
+    /// Waits for a process to exit by itself; returns whether it succeeded.
+    ///
+    /// # Panics
+    /// When it is still running after `timeout`, with every log.
+    pub fn wait(&mut self, label: &str, timeout: Duration) -> bool {
+        let Some(mut child) = self.children.remove(label) else { return false };
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            match child.try_wait() {
+                Ok(Some(status)) => return status.success(),
+                Ok(None) if std::time::Instant::now() > deadline => {
+                    let _ = child.kill();
+                    let _ = child.wait();
+                    panic!("{label} still running after {timeout:?}\n{}", self.logs());
+                }
+                Ok(None) => std::thread::sleep(Duration::from_millis(20)),
+                Err(e) => panic!("{label}: {e}"),
+            }
+        }
+    }
+
+    /// True while the process runs.
+    pub fn is_running(&mut self, label: &str) -> bool {
+        self.children.get_mut(label).is_some_and(|c| matches!(c.try_wait(), Ok(None)))
+    }
+
+    /// Every process's log, for failure messages.
+    #[must_use]
+    pub fn logs(&self) -> String {
+        let mut out = String::new();
+        let mut paths: Vec<PathBuf> = std::fs::read_dir(self.dir.path())
+            .map(|d| {
+                d.filter_map(|e| e.ok().map(|e| e.path()))
+                    .filter(|p| p.extension().is_some_and(|e| e == "log"))
+                    .collect()
+            })
+            .unwrap_or_default();
+        paths.sort();
+        for p in paths {
+            let text = std::fs::read_to_string(&p).unwrap_or_default();
+            let tail: Vec<&str> = text.lines().rev().take(30).collect();
+            out.push_str(&format!("---- {} (last lines)\n", p.display()));
+            for line in tail.iter().rev() {
+                out.push_str(line);
+                out.push('\n');
+            }
+        }
+        out
+    }
+}
+
+impl Drop for Fleet {
+    fn drop(&mut self) {
+        for (_, mut child) in std::mem::take(&mut self.children) {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// A Zenoh client session for tests, connected to the fleet's plant.
+pub async fn client(fleet: &Fleet) -> zenoh::Session {
+    let mut config = zenoh::Config::default();
+    let set = |c: &mut zenoh::Config, k: &str, v: String| {
+        c.insert_json5(k, &v).unwrap_or_else(|e| panic!("{k}: {e}"))
+    };
+    set(&mut config, "mode", "\"peer\"".into());
+    set(&mut config, "connect/endpoints", format!("[\"{}\"]", fleet.endpoint()));
+    set(&mut config, "scouting/multicast/enabled", "false".into());
+    zenoh::open(config).await.unwrap_or_else(|e| panic!("zenoh open: {e}"))
+}
+
+/// `get` on `selector`; the first reply's payload as text, or the error reply's text
+/// prefixed with `ERR: `. Retries while there is no reply at all (the queryable may not
+/// be known yet).
+pub async fn get_text(session: &zenoh::Session, selector: &str, payload: Option<Vec<u8>>) -> String {
+    for _ in 0..100 {
+        let mut builder = session.get(selector).timeout(Duration::from_secs(5));
+        if let Some(p) = &payload {
+            builder = builder.payload(p.clone());
+        }
+        let replies = builder.await.unwrap_or_else(|e| panic!("get {selector}: {e}"));
+        if let Ok(reply) = replies.recv_async().await {
+            return match reply.result() {
+                Ok(sample) => sample.payload().try_to_string().map(|s| s.into_owned()).unwrap_or_default(),
+                Err(e) => format!(
+                    "ERR: {}",
+                    e.payload().try_to_string().map(|s| s.into_owned()).unwrap_or_default()
+                ),
+            };
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    panic!("no reply to {selector}");
+}
