@@ -14,6 +14,13 @@ if [ -z "${FLOTILLA_FONT:-}" ] && [ ! -f /usr/share/fonts/truetype/dejavu/DejaVu
   as_root env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends fonts-dejavu-core
 fi
 
+# The end-to-end tests drive the fleet from a stock Zenoh client: the Python package of
+# the same version as the zenoh crate.
+if ! python3 -c 'import importlib.metadata as m, sys; sys.exit(m.version("eclipse-zenoh") != "1.10.2")' 2>/dev/null; then
+  echo "== installing eclipse-zenoh 1.10.2 (pip)"
+  python3 -m pip install --quiet --disable-pip-version-check eclipse-zenoh==1.10.2
+fi
+
 echo "== cargo fmt --check"
 cargo fmt --all --check
 

@@ -1,0 +1,129 @@
+//! Formation changes from a stock Zenoh client: the Python `eclipse-zenoh` package, with
+//! nothing of Flotilla's installed, reads the formation of a running lockstep fleet,
+//! sends bad requests (each refused with a message, the formation unchanged), changes one
+//! follower and then the whole shape; the followers converge to the new shape.
+
+#![allow(clippy::unwrap_used)] // test: a panic is the failure report
+
+use std::collections::BTreeMap;
+use std::process::Command;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use flotilla_core::control::ErrorPosture;
+use flotilla_core::sim::RobotState;
+use flotilla_e2e::fleet::{Fleet, client, get_text};
+use flotilla_e2e::{run_with_timeout, workspace_root};
+use flotilla_fleet::FleetKeys;
+use flotilla_fleet::wire::decode_sample;
+use flotilla_proto::{ClockTick, Stamped, TrackingError, v1};
+
+const TICKS: u64 = 4000;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn python_client_changes_the_formation_and_followers_converge() {
+    let scenario = workspace_root().join("tests/scenarios/formation-change.toml");
+    let mut fleet = Fleet::new("formation", scenario.to_str().unwrap(), &[]);
+    fleet.plant(&["--paused", "--ticks", &TICKS.to_string()]);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    fleet.leader(&[]);
+    for f in ["f1", "f2", "f3"] {
+        fleet.follower(f, &[]);
+    }
+    let session = client(&fleet).await;
+    let keys = FleetKeys::new(&fleet.name).unwrap();
+
+    let errors: Arc<Mutex<BTreeMap<(u64, String), ErrorPosture>>> = Arc::default();
+    let last_states: Arc<Mutex<BTreeMap<String, RobotState>>> = Arc::default();
+    let finished = Arc::new(tokio::sync::Notify::new());
+    let e = Arc::clone(&errors);
+    let _errors = session
+        .declare_subscriber(keys.every_robot("error"))
+        .callback(move |sample| {
+            let st = Stamped::<TrackingError>::try_from(
+                decode_sample::<v1::TrackingErrorSample>(&sample).unwrap(),
+            )
+            .unwrap();
+            e.lock().unwrap().insert((st.stamp.tick, st.stamp.robot_id.to_string()), st.value.error);
+        })
+        .await
+        .unwrap();
+    let s = Arc::clone(&last_states);
+    let _states = session
+        .declare_subscriber(keys.every_robot("state"))
+        .callback(move |sample| {
+            let st =
+                Stamped::<RobotState>::try_from(decode_sample::<v1::RobotState>(&sample).unwrap()).unwrap();
+            s.lock().unwrap().insert(st.stamp.robot_id.to_string(), st.value);
+        })
+        .await
+        .unwrap();
+    let done = Arc::clone(&finished);
+    let _clock = session
+        .declare_subscriber(keys.clock())
+        .callback(move |sample| {
+            if ClockTick::try_from(decode_sample::<v1::Clock>(&sample).unwrap()).unwrap().finished {
+                done.notify_one();
+            }
+        })
+        .await
+        .unwrap();
+    get_text(&session, &format!("{}/control/resume", keys.root()), None).await;
+
+    // Let the square form, then hand over to the Python client.
+    for _ in 0..600 {
+        let status: serde_json::Value =
+            serde_json::from_str(&get_text(&session, &format!("{}/control/status", keys.root()), None).await)
+                .unwrap();
+        if status["tick"].as_u64().unwrap() >= 500 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let script = workspace_root().join("tests/python/formation_client.py");
+    let endpoint = fleet.endpoint();
+    let name = fleet.name.clone();
+    let out = tokio::task::spawn_blocking(move || {
+        run_with_timeout(
+            Command::new("python3").arg(script).arg(endpoint).arg(name),
+            Duration::from_secs(180),
+        )
+    })
+    .await
+    .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "python client failed:\n{stdout}\n{stderr}\n{}", fleet.logs());
+    let report: serde_json::Value = serde_json::from_str(stdout.trim().lines().last().unwrap()).unwrap();
+    let effective = report["effective_tick"].as_u64().unwrap();
+    assert!(effective > 500 && effective < TICKS - 1500, "change at tick {effective}");
+
+    if tokio::time::timeout(Duration::from_secs(180), finished.notified()).await.is_err() {
+        panic!("run did not finish\n{}", fleet.logs());
+    }
+    let errors = errors.lock().unwrap();
+    // Before the change the square had formed; at the change the new waypoints are far.
+    let at = |tick: u64, id: &str| errors[&(tick, id.to_owned())];
+    let norm = |e: ErrorPosture| e.x.hypot(e.y);
+    assert!(norm(at(effective - 1, "f3")) < 0.02, "square formed: {:?}", at(effective - 1, "f3"));
+    assert!(norm(at(effective, "f3")) > 0.3, "new shape applied at {effective}: {:?}", at(effective, "f3"));
+    let jump = |a: ErrorPosture, b: ErrorPosture| (a.x - b.x).hypot(a.y - b.y);
+    for id in ["f1", "f2", "f3"] {
+        // The change applies to every follower on the same tick: the error jumps by the
+        // waypoint's displacement exactly there, and moves smoothly the tick before.
+        assert!(jump(at(effective, id), at(effective - 1, id)) > 0.1, "{id} switched at {effective}");
+        assert!(jump(at(effective - 1, id), at(effective - 2, id)) < 0.01, "{id} did not switch early");
+        let last = at(TICKS - 1, id);
+        assert!(norm(last) < 0.01, "{id} converged: {last:?}");
+    }
+    // The robots stand in a line abreast 0.3 m apart: f1 right, f2 left, f3 further right.
+    let states = last_states.lock().unwrap();
+    let leader = states["leader"].pose;
+    let (s, c) = leader.theta.sin_cos();
+    for (id, left) in [("f1", -0.3), ("f2", 0.3), ("f3", -0.6)] {
+        let p = states[id].pose;
+        let (dx, dy) = (p.x - leader.x, p.y - leader.y);
+        let (ahead, lateral) = (c * dx + s * dy, -s * dx + c * dy);
+        assert!(ahead.abs() < 0.02 && (lateral - left).abs() < 0.02, "{id} at ({ahead:.3}, {lateral:.3})");
+    }
+}
