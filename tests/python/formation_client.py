@@ -18,6 +18,8 @@ def open_session(endpoint):
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
     conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    # Loopback only: peers connect to each other's advertised listening locators.
+    conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
     conf.insert_json5("scouting/multicast/enabled", "false")
     return zenoh.open(conf)
 

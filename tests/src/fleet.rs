@@ -172,6 +172,8 @@ pub async fn client(fleet: &Fleet) -> zenoh::Session {
     };
     set(&mut config, "mode", "\"peer\"".into());
     set(&mut config, "connect/endpoints", format!("[\"{}\"]", fleet.endpoint()));
+    // Loopback only: peers connect to each other's advertised listening locators.
+    set(&mut config, "listen/endpoints", "[\"tcp/127.0.0.1:0\"]".into());
     set(&mut config, "scouting/multicast/enabled", "false".into());
     zenoh::open(config).await.unwrap_or_else(|e| panic!("zenoh open: {e}"))
 }

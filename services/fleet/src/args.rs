@@ -48,6 +48,13 @@ fn check_endpoint(endpoint: &str) -> Result<()> {
     Ok(())
 }
 
+/// True when an endpoint's host is a loopback address.
+fn is_loopback(endpoint: &str) -> bool {
+    let address = endpoint.split_once('/').map_or(endpoint, |(_, a)| a);
+    let host = address.rsplit_once(':').map_or(address, |(h, _)| h);
+    host.starts_with("127.") || host == "localhost" || host == "[::1]"
+}
+
 impl CommonArgs {
     /// The fleet's key expressions.
     pub fn keys(&self) -> Result<FleetKeys> {
@@ -78,6 +85,11 @@ impl CommonArgs {
         }
         if !self.listen.is_empty() {
             set(&mut config, "listen/endpoints", serde_json::to_string(&self.listen)?)?;
+        } else if !self.connect.is_empty() && self.connect.iter().all(|e| is_loopback(e)) {
+            // A peer that only talks to loopback listens on loopback only: peers tell each
+            // other their listening locators (gossip) and connect to them, and zenoh's
+            // default (every interface) would send that traffic off the loopback.
+            set(&mut config, "listen/endpoints", "[\"tcp/127.0.0.1:0\"]".into())?;
         }
         set(&mut config, "scouting/multicast/enabled", self.multicast_scouting.to_string())?;
         set(&mut config, "transport/link/tx/lease", self.lease_ms.to_string())?;

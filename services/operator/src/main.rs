@@ -1,0 +1,89 @@
+//! `flotilla`: the operator CLI. `up` launches a whole local fleet (plant, leader and
+//! followers as separate processes on loopback) for a scenario and waits for it; the other
+//! commands talk to a running fleet through its key expressions.
+
+mod client;
+mod up;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use flotilla_fleet::CommonArgs;
+
+/// Operate a Flotilla fleet.
+#[derive(Parser)]
+#[command(version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Launch a local fleet for a scenario (plant, leader, followers as separate processes
+    /// on loopback), print live RMS errors at the end, and wait for it to finish.
+    Up(up::UpArgs),
+    /// Read or change the formation.
+    Formation {
+        #[command(subcommand)]
+        action: client::FormationAction,
+    },
+    /// Print the plant's status: tick, mode, live peers, stopped robots, delays.
+    Status {
+        #[command(flatten)]
+        common: CommonArgs,
+    },
+    /// Pause the fleet's clock.
+    Stop {
+        #[command(flatten)]
+        common: CommonArgs,
+    },
+    /// Resume the fleet's clock.
+    Resume {
+        #[command(flatten)]
+        common: CommonArgs,
+    },
+    /// Send the leader a velocity (when it runs with --source teleop).
+    Teleop {
+        /// Linear velocity, m/s.
+        #[arg(long, allow_negative_numbers = true)]
+        v: f64,
+        /// Angular velocity, rad/s.
+        #[arg(long, allow_negative_numbers = true)]
+        omega: f64,
+        /// The leader's robot id.
+        #[arg(long, default_value = "leader")]
+        leader: String,
+        #[command(flatten)]
+        common: CommonArgs,
+    },
+}
+
+fn main() -> ExitCode {
+    flotilla_fleet::args::init_tracing();
+    let cli = Cli::parse();
+    let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: cannot start the runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let outcome = runtime.block_on(async move {
+        match cli.command {
+            Command::Up(args) => up::run(args).await,
+            Command::Formation { action } => client::formation(action).await,
+            Command::Status { common } => client::control(&common, "status").await,
+            Command::Stop { common } => client::control(&common, "stop").await,
+            Command::Resume { common } => client::control(&common, "resume").await,
+            Command::Teleop { v, omega, leader, common } => client::teleop(&common, &leader, v, omega).await,
+        }
+    });
+    match outcome {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
