@@ -24,13 +24,13 @@ pub enum FormationAction {
         #[arg(long, conflicts_with = "robot", requires = "spacing")]
         shape: Option<String>,
         /// Spacing of the shape, metres.
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true)]
         spacing: Option<f64>,
         /// The follower to change (with --d, --beta, --beta-deg, --leader, --kx, --ky, --ktheta).
         #[arg(long)]
         robot: Option<String>,
         /// Desired distance, metres.
-        #[arg(long, requires = "robot")]
+        #[arg(long, requires = "robot", allow_negative_numbers = true)]
         d: Option<f64>,
         /// Desired bearing, radians.
         #[arg(long, requires = "robot", allow_negative_numbers = true)]
@@ -42,13 +42,13 @@ pub enum FormationAction {
         #[arg(long, requires = "robot")]
         leader: Option<String>,
         /// Gain K_x.
-        #[arg(long, requires = "robot")]
+        #[arg(long, requires = "robot", allow_negative_numbers = true)]
         kx: Option<f64>,
         /// Gain K_y.
-        #[arg(long, requires = "robot")]
+        #[arg(long, requires = "robot", allow_negative_numbers = true)]
         ky: Option<f64>,
         /// Gain K_theta.
-        #[arg(long, requires = "robot")]
+        #[arg(long, requires = "robot", allow_negative_numbers = true)]
         ktheta: Option<f64>,
         #[command(flatten)]
         common: CommonArgs,

@@ -1,0 +1,164 @@
+//! The operator CLI as a user runs it: `flotilla up` brings a local fleet up (lockstep and
+//! real time), `flotilla formation`, `status`, `stop` and `resume` talk to it, and bad
+//! requests fail with a message and a non-zero exit while the fleet runs on.
+
+#![allow(clippy::unwrap_used)] // test: a panic is the failure report
+
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use flotilla_e2e::{binary, free_port, run_with_timeout, wait_with_timeout};
+
+fn flotilla(args: &[&str]) -> std::process::Output {
+    run_with_timeout(Command::new(binary("flotilla")).args(args), Duration::from_secs(60))
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+/// `flotilla status` until `condition` holds on its JSON.
+fn wait_status(
+    common: &[&str],
+    what: &str,
+    condition: impl Fn(&serde_json::Value) -> bool,
+) -> serde_json::Value {
+    for _ in 0..600 {
+        let o = flotilla(&[&["status"], common].concat());
+        if o.status.success() {
+            let s: serde_json::Value = serde_json::from_str(&text(&o.stdout)).unwrap();
+            if condition(&s) {
+                return s;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    panic!("timed out waiting for {what}");
+}
+
+#[test]
+fn up_then_talk_to_the_running_fleet() {
+    let port = free_port().to_string();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let fleet = format!("cli-{}", std::process::id());
+    let logs = tempfile::tempdir().unwrap();
+    let up = Command::new(binary("flotilla"))
+        .args(["up", "--preset", "paper-fit", "--ticks", "3000", "--fleet", &fleet, "--port", &port])
+        .args(["--log-dir", logs.path().to_str().unwrap(), "--one-process"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let common = ["--fleet", fleet.as_str(), "--connect", endpoint.as_str()];
+
+    wait_status(&common, "the fleet running", |s| s["tick"].as_u64().unwrap() > 100);
+    let o = flotilla(&[&["formation", "set", "--shape", "line", "--spacing", "0.3"], &common[..]].concat());
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let f: serde_json::Value = serde_json::from_str(&text(&o.stdout)).unwrap();
+    assert_eq!(f["epoch"], 1);
+    let o = flotilla(&[&["formation", "set", "--robot", "ghost", "--d", "0.3"], &common[..]].concat());
+    assert!(!o.status.success());
+    assert!(text(&o.stderr).contains("unknown robot `ghost`"), "{}", text(&o.stderr));
+    let o = flotilla(&[&["formation", "set", "--robot", "f1", "--d", "-1"], &common[..]].concat());
+    assert!(!o.status.success() && text(&o.stderr).contains("outside"), "{}", text(&o.stderr));
+    let o = flotilla(&[&["formation", "get", "--robot", "f1"], &common[..]].concat());
+    let f1: serde_json::Value = serde_json::from_str(&text(&o.stdout)).unwrap();
+    assert!((f1["distance"].as_f64().unwrap() - 0.3).abs() < 1e-12, "{f1}");
+
+    let o = flotilla(&[&["stop"], &common[..]].concat());
+    assert!(o.status.success());
+    let paused = wait_status(&common, "paused", |s| s["paused"] == true);
+    std::thread::sleep(Duration::from_millis(500));
+    let still = wait_status(&common, "paused", |s| s["paused"] == true);
+    assert_eq!(paused["tick"], still["tick"], "the clock stands still while paused");
+    assert!(flotilla(&[&["resume"], &common[..]].concat()).status.success());
+
+    let out = wait_with_timeout(up, Duration::from_secs(240), "flotilla up");
+    let stdout = text(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", text(&out.stderr));
+    assert!(stdout.contains("RMS tracking error per follower"), "{stdout}");
+    for id in ["f1", "f2", "f3"] {
+        let line =
+            stdout.lines().find(|l| l.starts_with(id)).unwrap_or_else(|| panic!("{id} missing: {stdout}"));
+        let samples: u64 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
+        assert_eq!(samples, 3000, "{line}");
+    }
+}
+
+#[test]
+fn real_time_fleet_keeps_formation() {
+    let port = free_port().to_string();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let fleet = format!("rt-{}", std::process::id());
+    let logs = tempfile::tempdir().unwrap();
+    let up = Command::new(binary("flotilla"))
+        .args(["up", "--preset", "paper-fit", "--mode", "real-time", "--ticks", "2000", "--fleet", &fleet])
+        .args(["--port", &port, "--log-dir", logs.path().to_str().unwrap()])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let common = ["--fleet", fleet.as_str(), "--connect", endpoint.as_str()];
+    let s = wait_status(&common, "real-time delays measured", |s| {
+        s["tick"].as_u64().unwrap() > 300 && s["delay_p50_us"].is_u64()
+    });
+    assert_eq!(s["mode"], "real-time");
+    // What a loaded 2-core machine can keep: a command reaches the plant within a few
+    // periods (10 ms each); no exact timing is asserted.
+    assert!(s["delay_p50_us"].as_u64().unwrap() < 200_000, "{s}");
+    assert!(s["stopped"].as_array().unwrap().is_empty(), "{s}");
+
+    let out = wait_with_timeout(up, Duration::from_secs(120), "flotilla up");
+    let stdout = text(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", text(&out.stderr));
+    let all = stdout.lines().find(|l| l.starts_with("all")).unwrap();
+    let rms_x: f64 = all.split_whitespace().nth(2).unwrap().parse().unwrap();
+    assert!(rms_x < 0.05, "formation kept in real time: {all}");
+}
+
+#[test]
+fn bad_configuration_exits_2_before_any_session() {
+    let o = run_with_timeout(
+        Command::new(binary("flotilla-plant")).args([
+            "--scenario",
+            "preset:nope",
+            "--connect",
+            "tcp/127.0.0.1:1",
+        ]),
+        Duration::from_secs(30),
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("unknown preset `nope`"), "{}", text(&o.stderr));
+    let o = run_with_timeout(
+        Command::new(binary("flotilla-follower")).args([
+            "--scenario",
+            "preset:paper-fit",
+            "--id",
+            "f9",
+            "--connect",
+            "tcp/127.0.0.1:1",
+        ]),
+        Duration::from_secs(30),
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("--id f9: not a follower"), "{}", text(&o.stderr));
+    let o = run_with_timeout(
+        Command::new(binary("flotilla-leader")).args([
+            "--scenario",
+            "preset:paper-fit",
+            "--connect",
+            "localhost",
+        ]),
+        Duration::from_secs(30),
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("must look like tcp/HOST:PORT"), "{}", text(&o.stderr));
+    let o = run_with_timeout(
+        Command::new(binary("flotilla-plant")).args(["--scenario", "preset:paper-fit", "--level", "7"]),
+        Duration::from_secs(30),
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("--level 7 is out of range"), "{}", text(&o.stderr));
+}
