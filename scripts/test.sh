@@ -31,4 +31,4 @@ echo "== cargo build (binaries for the end-to-end tests)"
 cargo build --workspace --bins --locked
 
 echo "== cargo test"
-cargo test --workspace --locked
+cargo test --workspace --locked --no-fail-fast

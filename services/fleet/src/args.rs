@@ -146,42 +146,6 @@ impl RunArgs {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn args(connect: &[&str]) -> CommonArgs {
-        CommonArgs {
-            fleet: "t".into(),
-            zenoh_config: None,
-            connect: connect.iter().map(|s| (*s).to_owned()).collect(),
-            listen: vec![],
-            multicast_scouting: false,
-            lease_ms: 1000,
-        }
-    }
-
-    #[test]
-    fn endpoints_are_checked_before_opening() {
-        assert!(args(&["tcp/127.0.0.1:7447"]).zenoh_config().is_ok());
-        let err = args(&["127.0.0.1:7447"]).zenoh_config().unwrap_err().to_string();
-        assert!(err.contains("must look like tcp/HOST:PORT"), "{err}");
-        let err = args(&["udp/127.0.0.1:7447"]).zenoh_config().unwrap_err().to_string();
-        assert!(err.contains("tcp only"), "{err}");
-        let mut a = args(&[]);
-        a.fleet = "bad/name".into();
-        assert!(a.zenoh_config().is_err());
-    }
-
-    #[test]
-    fn run_args_check_the_level() {
-        let r = RunArgs { scenario: "preset:paper-fit".into(), method: Method::Ekf, level: 5, run: 0 };
-        assert!(r.load().unwrap_err().to_string().contains("out of range"));
-        let r = RunArgs { level: 1, ..r };
-        assert!(r.load().is_ok());
-    }
-}
-
 /// Logs to stderr, filtered by `RUST_LOG` (default `info`).
 pub fn init_tracing() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
@@ -233,4 +197,40 @@ where
 /// Opens a Zenoh session from a checked configuration.
 pub async fn open(config: zenoh::Config) -> Result<zenoh::Session> {
     zenoh::open(config).await.map_err(|e| anyhow::anyhow!("cannot open zenoh session: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(connect: &[&str]) -> CommonArgs {
+        CommonArgs {
+            fleet: "t".into(),
+            zenoh_config: None,
+            connect: connect.iter().map(|s| (*s).to_owned()).collect(),
+            listen: vec![],
+            multicast_scouting: false,
+            lease_ms: 1000,
+        }
+    }
+
+    #[test]
+    fn endpoints_are_checked_before_opening() {
+        assert!(args(&["tcp/127.0.0.1:7447"]).zenoh_config().is_ok());
+        let err = args(&["127.0.0.1:7447"]).zenoh_config().unwrap_err().to_string();
+        assert!(err.contains("must look like tcp/HOST:PORT"), "{err}");
+        let err = args(&["udp/127.0.0.1:7447"]).zenoh_config().unwrap_err().to_string();
+        assert!(err.contains("tcp only"), "{err}");
+        let mut a = args(&[]);
+        a.fleet = "bad/name".into();
+        assert!(a.zenoh_config().is_err());
+    }
+
+    #[test]
+    fn run_args_check_the_level() {
+        let r = RunArgs { scenario: "preset:paper-fit".into(), method: Method::Ekf, level: 5, run: 0 };
+        assert!(r.load().unwrap_err().to_string().contains("out of range"));
+        let r = RunArgs { level: 1, ..r };
+        assert!(r.load().is_ok());
+    }
 }

@@ -7,8 +7,9 @@
 //! A tick is computed once the plant's clock for it has arrived with every state (and
 //! measurement) it needs, whatever order they came in. When the clock's formation epoch
 //! changes, the follower fetches exactly that formation from the plant before computing.
-//! If the fleet leader's liveliness token disappears, the followers brake to a stop over
-//! the configured time and hold until it returns.
+//! When the plant's clock says the fleet leader's controller is absent (its liveliness
+//! token is gone), the followers brake to a stop over the configured time and hold until it
+//! returns. The plant decides this once per tick, so every follower brakes on the same tick.
 
 use std::collections::BTreeMap;
 use std::time::Duration;
@@ -22,7 +23,6 @@ use flotilla_core::sim::{FollowerController, Localisation, Method, RobotState, S
 use flotilla_proto::{ClockMode, ClockTick, FormationSettings, Stamp, Stamped, TrackingError, decode, v1};
 use tracing::{info, warn};
 use zenoh::Session;
-use zenoh::sample::SampleKind;
 
 use crate::keys::{FleetKeys, Role};
 use crate::wire::{MessagePublisher, decode_sample};
@@ -106,7 +106,6 @@ pub async fn run(
     run_index: u64,
     options: FollowerOptions,
 ) -> Result<()> {
-    let fleet_leader = config.formation.leader().to_string();
     let mut hosted = Vec::new();
     for id in &options.ids {
         let position = config
@@ -146,12 +145,6 @@ pub async fn run(
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let clock = session.declare_subscriber(keys.clock()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
-    let liveliness = session
-        .liveliness()
-        .declare_subscriber(keys.alive_all())
-        .history(true)
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
 
     // The formation as it is now (a follower may join a running fleet after changes).
     let mut epoch = None;
@@ -167,7 +160,7 @@ pub async fn run(
     }
     info!(followers = ?options.ids, "followers up");
 
-    let mut leader_alive = false;
+    let mut leader_was_absent = false;
     let mut state_buf: BTreeMap<u64, BTreeMap<String, RobotState>> = BTreeMap::new();
     let mut meas_buf: BTreeMap<u64, BTreeMap<String, StampedMeasurement>> = BTreeMap::new();
     let mut clocks: BTreeMap<u64, ClockTick> = BTreeMap::new();
@@ -194,13 +187,6 @@ pub async fn run(
                 match decode_sample::<v1::Clock>(&sample).map_err(anyhow::Error::from).and_then(|c| Ok(ClockTick::try_from(c)?)) {
                     Ok(c) => { clocks.insert(c.tick, c); }
                     Err(e) => warn!(error = %e, "malformed clock ignored"),
-                }
-            }
-            sample = liveliness.recv_async() => {
-                let sample = sample.map_err(|e| anyhow::anyhow!("liveliness closed: {e}"))?;
-                if keys.alive_of(sample.key_expr()) == Some((Role::Leader, fleet_leader.clone())) {
-                    leader_alive = sample.kind() == SampleKind::Put;
-                    if leader_alive { info!("fleet leader alive") } else { warn!("fleet leader gone: braking") }
                 }
             }
         }
@@ -246,6 +232,14 @@ pub async fn run(
                 // The leader of a follower may have changed: re-check readiness.
                 continue;
             }
+            if tick.leader_absent != leader_was_absent {
+                if tick.leader_absent {
+                    warn!(tick = k, "fleet leader gone: braking")
+                } else {
+                    info!(tick = k, "fleet leader back")
+                }
+                leader_was_absent = tick.leader_absent;
+            }
             let tick_states = state_buf.remove(&k).unwrap_or_default();
             let mut tick_meas = meas_buf.remove(&k).unwrap_or_default();
             for h in &mut hosted {
@@ -265,7 +259,7 @@ pub async fn run(
                 });
                 let sample =
                     controller.on_tick(k, leader, own, own.pose.theta.sin_cos(), tick_meas.remove(&h.id));
-                let command = if leader_alive {
+                let command = if !tick.leader_absent {
                     h.braking = None;
                     sample.command
                 } else {

@@ -200,7 +200,7 @@ pub struct FollowerPatch {
     #[serde(default, alias = "beta")]
     pub bearing: Option<f64>,
     /// Desired bearing, degrees.
-    #[serde(default)]
+    #[serde(default, alias = "beta_deg")]
     pub bearing_deg: Option<f64>,
     /// `K_x`.
     #[serde(default)]

@@ -307,6 +307,7 @@ pub async fn run(
             finished,
             total_ticks,
             run: run_index,
+            leader_absent: !expected.contains(&0),
         };
         clock_pub.put(&v1::Clock::from(clock)).await?;
         publish_times.push_back((k, Instant::now()));

@@ -497,6 +497,7 @@ impl From<ClockTick> for v1::Clock {
             finished: c.finished,
             total_ticks: c.total_ticks,
             run: c.run,
+            leader_absent: c.leader_absent,
         }
     }
 }
@@ -516,6 +517,7 @@ impl TryFrom<v1::Clock> for ClockTick {
             finished: c.finished,
             total_ticks: c.total_ticks,
             run: c.run,
+            leader_absent: c.leader_absent,
         })
     }
 }
@@ -892,6 +894,7 @@ mod tests {
             finished: true,
             total_ticks: 24_000,
             run: 7,
+            leader_absent: true,
         }
     }
 
@@ -945,6 +948,7 @@ mod tests {
                 finished: true,
                 total_ticks: 24_000,
                 run: 7,
+                leader_absent: true,
             }
         );
         assert_eq!(v1::Clock::from(tick), clock_wire());

@@ -100,6 +100,8 @@ pub struct ClockTick {
     pub total_ticks: u64,
     /// The Monte Carlo run index whose seed streams the plant uses.
     pub run: u64,
+    /// The fleet leader's controller is not live at this tick.
+    pub leader_absent: bool,
 }
 
 /// Waypoint minus pose in the world frame, the heading difference wrapped into `(−π, π]`.

@@ -99,10 +99,13 @@ fn clock_tick() -> impl Strategy<Value = ClockTick> {
     let mode = prop_oneof![Just(ClockMode::Lockstep), Just(ClockMode::RealTime)];
     (
         (any::<u64>(), any::<u64>(), duration(), any::<u64>()),
-        (mode, any::<bool>(), any::<bool>(), any::<u64>(), any::<u64>()),
+        (mode, any::<bool>(), any::<bool>(), any::<u64>(), any::<u64>(), any::<bool>()),
     )
         .prop_map(
-            |((tick, sequence, sim_time, formation_epoch), (mode, paused, finished, total_ticks, run))| {
+            |(
+                (tick, sequence, sim_time, formation_epoch),
+                (mode, paused, finished, total_ticks, run, leader_absent),
+            )| {
                 ClockTick {
                     tick,
                     sequence,
@@ -113,6 +116,7 @@ fn clock_tick() -> impl Strategy<Value = ClockTick> {
                     finished,
                     total_ticks,
                     run,
+                    leader_absent,
                 }
             },
         )
