@@ -79,6 +79,8 @@ struct Shared {
     live: BTreeSet<(Role, String)>,
     /// Real time: state-published → command-applied delays, microseconds, most recent.
     delays_us: VecDeque<u64>,
+    /// Real time: state-published → command-received latencies, microseconds.
+    latencies_us: VecDeque<u64>,
     stopped_robots: BTreeSet<String>,
 }
 
@@ -110,6 +112,11 @@ pub struct Status {
     pub delay_p50_us: Option<u64>,
     /// Real time: 99th-percentile delay, microseconds.
     pub delay_p99_us: Option<u64>,
+    /// Real time: median state-published → command-received latency, microseconds (the
+    /// delay less the wait for the next step).
+    pub latency_p50_us: Option<u64>,
+    /// Real time: 99th-percentile latency, microseconds.
+    pub latency_p99_us: Option<u64>,
 }
 
 fn percentile(sorted: &[u64], p: f64) -> Option<u64> {
@@ -142,6 +149,7 @@ pub async fn run(
         finished: false,
         live: BTreeSet::new(),
         delays_us: VecDeque::new(),
+        latencies_us: VecDeque::new(),
         stopped_robots: BTreeSet::new(),
     }));
     let (resume_tx, mut resume_rx) = watch::channel(0u64);
@@ -374,7 +382,15 @@ pub async fn run(
                             if let Some((i, tick, v)) = decode_command(&sample, &keys, &index_of)
                                 && latest[i].is_none_or(|(t, _, _)| tick >= t)
                             {
-                                latest[i] = Some((tick, v, Instant::now()));
+                                let now = Instant::now();
+                                latest[i] = Some((tick, v, now));
+                                if let Some((_, published)) = publish_times.iter().find(|(t, _)| *t == tick) {
+                                    let mut s = shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                                    s.latencies_us.push_back(u64::try_from(now.duration_since(*published).as_micros()).unwrap_or(u64::MAX));
+                                    if s.latencies_us.len() > DELAY_WINDOW {
+                                        s.latencies_us.pop_front();
+                                    }
+                                }
                             }
                         }
                         sample = liveliness.recv_async() => if let Ok(sample) = sample { on_liveliness(sample, &shared) },
@@ -519,6 +535,8 @@ async fn answer(
                 let s = shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
                 let mut delays: Vec<u64> = s.delays_us.iter().copied().collect();
                 delays.sort_unstable();
+                let mut latencies: Vec<u64> = s.latencies_us.iter().copied().collect();
+                latencies.sort_unstable();
                 Status {
                     fleet: keys.root().trim_start_matches("flotilla/").to_owned(),
                     mode,
@@ -531,6 +549,8 @@ async fn answer(
                     stopped: s.stopped_robots.iter().cloned().collect(),
                     delay_p50_us: percentile(&delays, 50.0),
                     delay_p99_us: percentile(&delays, 99.0),
+                    latency_p50_us: percentile(&latencies, 50.0),
+                    latency_p99_us: percentile(&latencies, 99.0),
                 }
             };
             reply_json(query, &status).await;

@@ -2,6 +2,7 @@
 //! followers as separate processes on loopback) for a scenario and waits for it; the other
 //! commands talk to a running fleet through its key expressions.
 
+mod bench;
 mod client;
 mod up;
 
@@ -43,6 +44,11 @@ enum Command {
         #[command(flatten)]
         common: CommonArgs,
     },
+    /// Measure the fleet: Zenoh round trip, lockstep ticks per second, real-time delays.
+    Bench(bench::BenchArgs),
+    /// The echo side of `bench`'s round trip (started by `bench`).
+    #[command(hide = true)]
+    BenchPong(bench::PongArgs),
     /// Send the leader a velocity (when it runs with --source teleop).
     Teleop {
         /// Linear velocity, m/s.
@@ -76,6 +82,8 @@ fn main() -> ExitCode {
             Command::Status { common } => client::control(&common, "status").await,
             Command::Stop { common } => client::control(&common, "stop").await,
             Command::Resume { common } => client::control(&common, "resume").await,
+            Command::Bench(args) => bench::run(args).await,
+            Command::BenchPong(args) => bench::pong(args).await,
             Command::Teleop { v, omega, leader, common } => client::teleop(&common, &leader, v, omega).await,
         }
     });

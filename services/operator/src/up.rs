@@ -59,6 +59,26 @@ pub struct UpArgs {
     log_dir: Option<PathBuf>,
 }
 
+impl UpArgs {
+    /// Options for a benchmark fleet: a preset, any free port, logs in the temp dir.
+    #[must_use]
+    pub fn for_bench(preset: &str, fleet: &str, mode: &str, ticks: u64) -> Self {
+        Self {
+            scenario: None,
+            preset: Some(preset.to_owned()),
+            fleet: fleet.to_owned(),
+            method: "stable-tracking".to_owned(),
+            level: 0,
+            run: 0,
+            mode: mode.to_owned(),
+            ticks: Some(ticks),
+            port: 0,
+            one_process: false,
+            log_dir: None,
+        }
+    }
+}
+
 fn sibling(name: &str) -> Result<PathBuf> {
     let exe = std::env::current_exe().context("cannot find the flotilla binary's folder")?;
     let path = exe.parent().map(|d| d.join(name)).context("binary has no folder")?;
@@ -98,58 +118,142 @@ async fn stop(peer: &mut Peer) {
     }
 }
 
+/// A local fleet launched as child processes: the plant first, then the controllers.
+pub struct LocalFleet {
+    /// The plant's endpoint.
+    pub endpoint: String,
+    /// Where the peers' logs go.
+    pub logs: PathBuf,
+    /// The plant, then the leader and the followers.
+    peers: Vec<Peer>,
+    peer_args: Vec<String>,
+    follower_ids: Vec<String>,
+    one_process: bool,
+}
+
+impl LocalFleet {
+    /// Starts the plant of `args`; the controllers follow with [`LocalFleet::controllers`].
+    pub async fn plant(args: &UpArgs) -> Result<(Self, flotilla_core::sim::SimConfig, String)> {
+        let scenario_arg = match (&args.scenario, &args.preset) {
+            (Some(path), _) => path.display().to_string(),
+            (None, Some(name)) => format!("preset:{name}"),
+            (None, None) => bail!("give a scenario file or --preset NAME"),
+        };
+        let method = match args.method.as_str() {
+            "stable-tracking" => Method::StableTracking,
+            "ekf" => Method::Ekf,
+            other => bail!("unknown method `{other}`: use stable-tracking or ekf"),
+        };
+        let run_args = RunArgs { scenario: scenario_arg.clone(), method, level: args.level, run: args.run };
+        let (scenario, config) = run_args.load()?;
+        FleetKeys::new(&args.fleet).map_err(anyhow::Error::msg)?;
+        let plant = sibling("flotilla-plant")?;
+        let port = if args.port == 0 {
+            std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port()
+        } else {
+            args.port
+        };
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let logs = match &args.log_dir {
+            Some(d) => d.clone(),
+            None => std::env::temp_dir().join(format!("flotilla-{}-{}", args.fleet, std::process::id())),
+        };
+        std::fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
+        let mut common =
+            vec!["--fleet".to_owned(), args.fleet.clone(), "--scenario".to_owned(), scenario_arg];
+        common.extend([
+            "--method".to_owned(),
+            args.method.clone(),
+            "--level".to_owned(),
+            args.level.to_string(),
+        ]);
+        common.extend(["--run".to_owned(), args.run.to_string()]);
+        let mut plant_args = common.clone();
+        plant_args.extend(["--listen".to_owned(), endpoint.clone(), "--mode".to_owned(), args.mode.clone()]);
+        if let Some(t) = args.ticks {
+            plant_args.extend(["--ticks".to_owned(), t.to_string()]);
+        }
+        let mut peer_args = common;
+        peer_args.extend(["--connect".to_owned(), endpoint.clone()]);
+        let peers = vec![spawn(&plant, &plant_args, "plant", &logs)?];
+        // Let the plant bind its port before anyone connects.
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let follower_ids = config.formation.followers().iter().map(|s| s.id.to_string()).collect();
+        let fleet = Self { endpoint, logs, peers, peer_args, follower_ids, one_process: args.one_process };
+        Ok((fleet, config, scenario.name))
+    }
+
+    /// Starts the leader and the followers.
+    pub fn controllers(&mut self) -> Result<()> {
+        let (leader, follower) = (sibling("flotilla-leader")?, sibling("flotilla-follower")?);
+        self.peers.push(spawn(&leader, &self.peer_args, "leader", &self.logs)?);
+        if self.one_process {
+            let mut a = self.peer_args.clone();
+            a.push("--all".to_owned());
+            self.peers.push(spawn(&follower, &a, "followers", &self.logs)?);
+        } else {
+            for id in self.follower_ids.clone() {
+                let mut a = self.peer_args.clone();
+                a.extend(["--id".to_owned(), id.clone()]);
+                self.peers.push(spawn(&follower, &a, &id, &self.logs)?);
+            }
+        }
+        Ok(())
+    }
+
+    /// A session options block connected to the plant.
+    pub fn watcher(&self, fleet: &str) -> CommonArgs {
+        CommonArgs {
+            fleet: fleet.to_owned(),
+            zenoh_config: None,
+            connect: vec![self.endpoint.clone()],
+            listen: vec![],
+            multicast_scouting: false,
+            lease_ms: 1000,
+        }
+    }
+
+    /// Waits for the plant to exit.
+    pub async fn wait_plant(&mut self) -> Result<()> {
+        let status = self.peers[0].child.wait().await?;
+        if status.success() {
+            Ok(())
+        } else {
+            bail!("the plant exited with {status}; see {}", self.logs.join("plant.log").display())
+        }
+    }
+
+    /// Lets the controllers leave by themselves (they do once the last clock says the run
+    /// is finished), stops whoever is left, and warns about any peer that failed.
+    pub async fn shut_down(&mut self) {
+        for peer in self.peers.iter_mut().skip(1) {
+            if tokio::time::timeout(Duration::from_secs(5), peer.child.wait()).await.is_err() {
+                stop(peer).await;
+            }
+        }
+        if let Some(plant) = self.peers.first_mut() {
+            stop(plant).await;
+        }
+        for peer in &mut self.peers {
+            if let Ok(Some(status)) = peer.child.try_wait()
+                && !status.success()
+            {
+                eprintln!(
+                    "warning: {} exited with {status}; see {}",
+                    peer.label,
+                    self.logs.join(format!("{}.log", peer.label)).display()
+                );
+            }
+        }
+    }
+}
+
 /// Runs `flotilla up`.
 pub async fn run(args: UpArgs) -> Result<()> {
-    let scenario_arg = match (&args.scenario, &args.preset) {
-        (Some(path), _) => path.display().to_string(),
-        (None, Some(name)) => format!("preset:{name}"),
-        (None, None) => bail!("give a scenario file or --preset NAME"),
-    };
-    let method = match args.method.as_str() {
-        "stable-tracking" => Method::StableTracking,
-        "ekf" => Method::Ekf,
-        other => bail!("unknown method `{other}`: use stable-tracking or ekf"),
-    };
-    let run_args = RunArgs { scenario: scenario_arg.clone(), method, level: args.level, run: args.run };
-    let (scenario, config) = run_args.load()?;
+    let (mut fleet, config, scenario_name) = LocalFleet::plant(&args).await?;
     let keys = FleetKeys::new(&args.fleet).map_err(anyhow::Error::msg)?;
-    let (plant, leader, follower) =
-        (sibling("flotilla-plant")?, sibling("flotilla-leader")?, sibling("flotilla-follower")?);
-    let port = if args.port == 0 {
-        std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port()
-    } else {
-        args.port
-    };
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let logs = match &args.log_dir {
-        Some(d) => d.clone(),
-        None => std::env::temp_dir().join(format!("flotilla-{}-{}", args.fleet, std::process::id())),
-    };
-    std::fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
-
-    let mut common = vec!["--fleet".to_owned(), args.fleet.clone(), "--scenario".to_owned(), scenario_arg];
-    common.extend(["--method".to_owned(), args.method.clone(), "--level".to_owned(), args.level.to_string()]);
-    common.extend(["--run".to_owned(), args.run.to_string()]);
-    let mut plant_args = common.clone();
-    plant_args.extend(["--listen".to_owned(), endpoint.clone(), "--mode".to_owned(), args.mode.clone()]);
-    if let Some(t) = args.ticks {
-        plant_args.extend(["--ticks".to_owned(), t.to_string()]);
-    }
-    let mut peer_args = common;
-    peer_args.extend(["--connect".to_owned(), endpoint.clone()]);
-
-    // The watcher joins first, so no error sample of the run is missed.
-    let watcher = CommonArgs {
-        fleet: args.fleet.clone(),
-        zenoh_config: None,
-        connect: vec![endpoint.clone()],
-        listen: vec![],
-        multicast_scouting: false,
-        lease_ms: 1000,
-    };
-    let mut peers = vec![spawn(&plant, &plant_args, "plant", &logs)?];
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let session = watcher.open().await?;
+    // The watcher joins before the controllers, so no error sample of the run is missed.
+    let session = fleet.watcher(&args.fleet).open().await?;
     let stats: Arc<Mutex<BTreeMap<String, ErrorStats>>> = Arc::default();
     let s = Arc::clone(&stats);
     let _errors = session
@@ -178,37 +282,20 @@ pub async fn run(args: UpArgs) -> Result<()> {
         })
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-
-    peers.push(spawn(&leader, &peer_args, "leader", &logs)?);
-    let ids: Vec<String> = config.formation.followers().iter().map(|s| s.id.to_string()).collect();
-    if args.one_process {
-        let mut a = peer_args.clone();
-        a.push("--all".to_owned());
-        peers.push(spawn(&follower, &a, "followers", &logs)?);
-    } else {
-        for id in &ids {
-            let mut a = peer_args.clone();
-            a.extend(["--id".to_owned(), id.clone()]);
-            peers.push(spawn(&follower, &a, id, &logs)?);
-        }
-    }
+    fleet.controllers()?;
     println!(
-        "fleet `{}` up: scenario `{}`, {} followers, {} mode, plant on {endpoint}; logs in {}",
+        "fleet `{}` up: scenario `{scenario_name}`, {} followers, {} mode, plant on {}; logs in {}",
         args.fleet,
-        scenario.name,
-        ids.len(),
+        config.formation.followers().len(),
         args.mode,
-        logs.display()
+        fleet.endpoint,
+        fleet.logs.display()
     );
 
     let mut report = tokio::time::interval(Duration::from_secs(5));
     let outcome: Result<()> = loop {
         tokio::select! {
-            status = peers[0].child.wait() => {
-                let status = status?;
-                if status.success() { break Ok(()) }
-                break Err(anyhow::anyhow!("the plant exited with {status}; see {}", logs.join("plant.log").display()));
-            }
+            status = fleet.wait_plant() => break status,
             _ = tokio::signal::ctrl_c() => { info!("interrupted"); break Ok(()) }
             _ = report.tick() => {
                 if let Some(c) = *progress.lock().unwrap_or_else(std::sync::PoisonError::into_inner) {
@@ -221,24 +308,7 @@ pub async fn run(args: UpArgs) -> Result<()> {
             }
         }
     };
-    // Controllers leave by themselves once the plant's last clock says finished.
-    for peer in peers.iter_mut().skip(1) {
-        if tokio::time::timeout(Duration::from_secs(5), peer.child.wait()).await.is_err() {
-            stop(peer).await;
-        }
-    }
-    stop(&mut peers[0]).await;
-    for peer in &mut peers {
-        if let Ok(Some(status)) = peer.child.try_wait()
-            && !status.success()
-        {
-            eprintln!(
-                "warning: {} exited with {status}; see {}",
-                peer.label,
-                logs.join(format!("{}.log", peer.label)).display()
-            );
-        }
-    }
+    fleet.shut_down().await;
 
     let stats = stats.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
     println!("\nRMS tracking error per follower ({} method, noise level {}):", args.method, args.level);

@@ -1,0 +1,214 @@
+//! `flotilla bench`: the distributed fleet's figures for BENCHMARKS.md, each next to its
+//! floor measured in the same run.
+//!
+//! 1. The raw Zenoh round trip between two processes on loopback (64-byte ping, echoed by
+//!    a second `flotilla` process): the floor of a lockstep tick.
+//! 2. Lockstep ticks per second of the paper's fleet (plant, leader, three followers as
+//!    separate processes), and the tick period as a multiple of the round trip.
+//! 3. Real time at the scenario's rate (100 Hz for `dt = 0.01`): state-published →
+//!    command-received latency and state-published → command-applied delay, p50 and p99.
+
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use flotilla_fleet::wire::decode_sample;
+use flotilla_fleet::{CommonArgs, FleetKeys};
+use flotilla_proto::{ClockTick, v1};
+use tokio::process::Command;
+
+use crate::up::{LocalFleet, UpArgs};
+
+/// `flotilla bench` options.
+#[derive(clap::Args)]
+pub struct BenchArgs {
+    /// Preset whose fleet is measured.
+    #[arg(long, default_value = "paper-fit")]
+    preset: String,
+    /// Round trips to time (after 200 warm-up ones).
+    #[arg(long, default_value_t = 5000)]
+    pings: usize,
+    /// Lockstep ticks to time.
+    #[arg(long, default_value_t = 5000)]
+    ticks: u64,
+    /// Seconds of real time to measure delays over.
+    #[arg(long, default_value_t = 20)]
+    real_time_seconds: u64,
+}
+
+/// `flotilla bench-pong` options (the echo side of the round trip; started by `bench`).
+#[derive(clap::Args)]
+pub struct PongArgs {
+    #[command(flatten)]
+    common: CommonArgs,
+}
+
+fn loopback(port: u16, listen: bool) -> CommonArgs {
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    CommonArgs {
+        fleet: "bench".into(),
+        zenoh_config: None,
+        connect: if listen { vec![] } else { vec![endpoint.clone()] },
+        listen: if listen { vec![endpoint] } else { vec![] },
+        multicast_scouting: false,
+        lease_ms: 1000,
+    }
+}
+
+/// Echoes every sample of `flotilla/<fleet>/bench/ping` on `…/bench/pong`.
+pub async fn pong(args: PongArgs) -> Result<()> {
+    let session = args.common.open().await?;
+    let root = args.common.keys()?.root().to_owned();
+    let publisher =
+        session.declare_publisher(format!("{root}/bench/pong")).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let sub =
+        session.declare_subscriber(format!("{root}/bench/ping")).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    while let Ok(sample) = sub.recv_async().await {
+        publisher.put(sample.payload().clone()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    Ok(())
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    sorted[((p / 100.0) * (sorted.len() - 1) as f64).round() as usize]
+}
+
+async fn round_trips(count: usize) -> Result<Vec<f64>> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+    let me = loopback(port, true);
+    let session = me.open().await?;
+    let exe = std::env::current_exe()?;
+    let mut echo = Command::new(exe)
+        .args(["bench-pong", "--fleet", "bench", "--connect", &format!("tcp/127.0.0.1:{port}")])
+        .kill_on_drop(true)
+        .spawn()
+        .context("cannot start the echo process")?;
+    let ping =
+        session.declare_publisher("flotilla/bench/bench/ping").await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let replies =
+        session.declare_subscriber("flotilla/bench/bench/pong").await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let payload = vec![0u8; 64];
+    // Wait until the echo answers.
+    let mut up = false;
+    for _ in 0..200 {
+        ping.put(payload.clone()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        if tokio::time::timeout(Duration::from_millis(50), replies.recv_async()).await.is_ok() {
+            up = true;
+            break;
+        }
+    }
+    if !up {
+        bail!("the echo process never answered");
+    }
+    while tokio::time::timeout(Duration::from_millis(100), replies.recv_async()).await.is_ok() {}
+    let mut rtts = Vec::with_capacity(count);
+    for i in 0..count + 200 {
+        let started = Instant::now();
+        ping.put(payload.clone()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        tokio::time::timeout(Duration::from_secs(5), replies.recv_async())
+            .await
+            .context("a ping was lost")?
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        if i >= 200 {
+            rtts.push(started.elapsed().as_secs_f64() * 1e6);
+        }
+    }
+    let _ = echo.kill().await;
+    rtts.sort_by(f64::total_cmp);
+    Ok(rtts)
+}
+
+fn up_args(preset: &str, fleet: &str, mode: &str, ticks: u64) -> UpArgs {
+    UpArgs::for_bench(preset, fleet, mode, ticks)
+}
+
+async fn lockstep_ticks_per_second(preset: &str, ticks: u64) -> Result<(f64, u64)> {
+    let args = up_args(preset, "bench-lockstep", "lockstep", ticks);
+    let (mut fleet, _, _) = LocalFleet::plant(&args).await?;
+    let session = fleet.watcher("bench-lockstep").open().await?;
+    let keys = FleetKeys::new("bench-lockstep").map_err(anyhow::Error::msg)?;
+    let marks: Arc<Mutex<Vec<(u64, Instant)>>> = Arc::default();
+    let m = Arc::clone(&marks);
+    let _clock = session
+        .declare_subscriber(keys.clock())
+        .callback(move |sample| {
+            if let Ok(c) = decode_sample::<v1::Clock>(&sample)
+                .map_err(|_| ())
+                .and_then(|c| ClockTick::try_from(c).map_err(|_| ()))
+            {
+                m.lock().unwrap_or_else(std::sync::PoisonError::into_inner).push((c.tick, Instant::now()));
+            }
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    fleet.controllers()?;
+    fleet.wait_plant().await?;
+    fleet.shut_down().await;
+    let marks = marks.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    // Skip the start-up ticks; time the steady state.
+    let from = marks.iter().find(|(t, _)| *t >= 200).copied().context("no clock seen")?;
+    let to = *marks.last().context("no clock seen")?;
+    let n = to.0 - from.0;
+    Ok((n as f64 / to.1.duration_since(from.1).as_secs_f64(), n))
+}
+
+async fn real_time_delays(preset: &str, seconds: u64) -> Result<serde_json::Value> {
+    let dt = flotilla_scenario::presets::load(preset).context("unknown preset")??.dt.get();
+    // One more second than measured, so the status is read while the fleet still runs.
+    let ticks = ((seconds + 1) as f64 / dt).round() as u64;
+    let args = up_args(preset, "bench-rt", "real-time", ticks);
+    let (mut fleet, _, _) = LocalFleet::plant(&args).await?;
+    let session = fleet.watcher("bench-rt").open().await?;
+    fleet.controllers()?;
+    tokio::time::sleep(Duration::from_secs(seconds)).await;
+    let replies = session
+        .get("flotilla/bench-rt/control/status")
+        .timeout(Duration::from_secs(5))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let reply = replies.recv_async().await.map_err(|e| anyhow::anyhow!("no status: {e}"))?;
+    let text = reply
+        .result()
+        .map_err(|e| anyhow::anyhow!("{:?}", e.payload().try_to_string()))?
+        .payload()
+        .try_to_string()
+        .map(|s| s.into_owned())
+        .unwrap_or_default();
+    fleet.wait_plant().await?;
+    fleet.shut_down().await;
+    Ok(serde_json::from_str(&text)?)
+}
+
+/// Runs the benchmark and prints the Markdown table.
+pub async fn run(args: BenchArgs) -> Result<()> {
+    eprintln!("zenoh round trip, {} pings…", args.pings);
+    let rtt = round_trips(args.pings).await?;
+    eprintln!("lockstep, {} ticks…", args.ticks);
+    let (tps, n) = lockstep_ticks_per_second(&args.preset, args.ticks).await?;
+    eprintln!("real time, {} s…", args.real_time_seconds);
+    let status = real_time_delays(&args.preset, args.real_time_seconds).await?;
+    let p50 = percentile(&rtt, 50.0);
+    let period_us = 1e6 / tps;
+    println!("| measurement | value |");
+    println!("|---|---:|");
+    println!("| zenoh round trip p50 (64 B, two processes, loopback) | {p50:.1} µs |");
+    println!("| zenoh round trip p99 | {:.1} µs |", percentile(&rtt, 99.0));
+    println!(
+        "| lockstep ticks per second (`{}`, plant + leader + 3 followers, {n} ticks) | {tps:.0} |",
+        args.preset
+    );
+    println!("| lockstep tick period | {period_us:.1} µs |");
+    println!("| tick period / round trip p50 | {:.2} |", period_us / p50);
+    let f = |k: &str| status[k].as_u64().map_or("-".to_owned(), |v| format!("{:.2} ms", v as f64 / 1000.0));
+    println!(
+        "| real time, state → command received, p50 / p99 | {} / {} |",
+        f("latency_p50_us"),
+        f("latency_p99_us")
+    );
+    println!(
+        "| real time, state → command applied, p50 / p99 | {} / {} |",
+        f("delay_p50_us"),
+        f("delay_p99_us")
+    );
+    Ok(())
+}
