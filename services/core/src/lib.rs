@@ -20,6 +20,7 @@ pub mod angle;
 pub mod control;
 pub mod ekf;
 pub mod formation;
+pub mod path;
 pub mod plant;
 pub mod pose;
 pub mod rng;

@@ -1,12 +1,14 @@
 //! The leader: drives the fleet leader. On each tick of the plant's clock it commands the
-//! scenario's motion (the paper's `v = 0.3 m/s` with a smooth `ω`), or, in teleop mode, the
-//! latest velocity an operator put on `robot/<leader>/teleop` (JSON `{"v": …, "omega": …}`
-//! or a `flotilla.v1.Velocity2D`).
+//! scenario's motion (the paper's `v = 0.3 m/s` with a smooth `ω`); or follows a path of
+//! waypoints from a file (pure pursuit on its own state, stopping at the end); or, in
+//! teleop mode, the latest velocity an operator put on `robot/<leader>/teleop` (JSON
+//! `{"v": …, "omega": …}` or a `flotilla.v1.Velocity2D`).
 
 use anyhow::{Result, bail};
 use flotilla_core::formation::RobotId;
+use flotilla_core::path::PathFollower;
 use flotilla_core::pose::Velocity;
-use flotilla_core::sim::LeaderMotion;
+use flotilla_core::sim::{LeaderMotion, RobotState};
 use flotilla_proto::{ClockTick, Stamp, Stamped, decode, v1};
 use serde::Deserialize;
 use tracing::{info, warn};
@@ -16,12 +18,14 @@ use crate::keys::{FleetKeys, Role};
 use crate::wire::{MessagePublisher, decode_sample};
 
 /// Where the leader's commands come from.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum LeaderSource {
     /// The scenario's motion profile at `t = k dt`.
     Profile(LeaderMotion),
     /// The latest velocity put on `robot/<leader>/teleop` (zero until one arrives).
     Teleop,
+    /// Pure pursuit along waypoints, on the leader's own state.
+    Path(PathFollower),
 }
 
 #[derive(Deserialize)]
@@ -50,7 +54,7 @@ pub async fn run(
     keys: FleetKeys,
     leader_id: &str,
     dt: f64,
-    source: LeaderSource,
+    mut source: LeaderSource,
 ) -> Result<()> {
     let clock = session
         .declare_subscriber(keys.clock())
@@ -60,7 +64,13 @@ pub async fn run(
         .declare_subscriber(format!("{}/robot/{leader_id}/teleop", keys.root()))
         .await
         .map_err(|e| anyhow::anyhow!("teleop subscriber: {e}"))?;
+    let own_state = session
+        .declare_subscriber(keys.state(leader_id))
+        .await
+        .map_err(|e| anyhow::anyhow!("state subscriber: {e}"))?;
     let mut cmd = MessagePublisher::<v1::VelocityCommand>::declare(&session, keys.cmd(leader_id)).await?;
+    let mut clocks: std::collections::BTreeMap<u64, ClockTick> = std::collections::BTreeMap::new();
+    let mut states: std::collections::BTreeMap<u64, RobotState> = std::collections::BTreeMap::new();
     let _token = session
         .liveliness()
         .declare_token(keys.alive(Role::Leader, leader_id))
@@ -72,21 +82,17 @@ pub async fn run(
         tokio::select! {
             sample = clock.recv_async() => {
                 let sample = sample.map_err(|e| anyhow::anyhow!("clock closed: {e}"))?;
-                let tick = match decode_sample::<v1::Clock>(&sample).map_err(anyhow::Error::from).and_then(|c| Ok(ClockTick::try_from(c)?)) {
-                    Ok(t) => t,
-                    Err(e) => { warn!(error = %e, "malformed clock ignored"); continue; }
-                };
-                if tick.finished {
-                    info!(tick = tick.tick, "run finished");
-                    return Ok(());
+                match decode_sample::<v1::Clock>(&sample).map_err(anyhow::Error::from).and_then(|c| Ok(ClockTick::try_from(c)?)) {
+                    Ok(t) => { clocks.insert(t.tick, t); }
+                    Err(e) => warn!(error = %e, "malformed clock ignored"),
                 }
-                let velocity = match source {
-                    LeaderSource::Profile(motion) => motion.command_at(tick.tick as f64 * dt),
-                    LeaderSource::Teleop => manual,
-                };
-                let seq = cmd.take_sequence();
-                let msg = v1::VelocityCommand::from(Stamped::new(Stamp::new(RobotId::new(leader_id), tick.tick, seq, tick.sim_time), velocity));
-                cmd.put(&msg).await?;
+            }
+            sample = own_state.recv_async() => {
+                let sample = sample.map_err(|e| anyhow::anyhow!("state closed: {e}"))?;
+                match decode_sample::<v1::RobotState>(&sample).map_err(anyhow::Error::from).and_then(|m| Ok(Stamped::<RobotState>::try_from(m)?)) {
+                    Ok(s) => { states.insert(s.stamp.tick, s.value); }
+                    Err(e) => warn!(error = %e, "malformed state ignored"),
+                }
             }
             sample = teleop.recv_async() => {
                 let sample = sample.map_err(|e| anyhow::anyhow!("teleop closed: {e}"))?;
@@ -95,6 +101,30 @@ pub async fn run(
                     Err(e) => warn!(error = %e, "malformed teleop command ignored"),
                 }
             }
+        }
+        // Answer every tick whose inputs are here, oldest first (path mode needs the
+        // leader's own state of the tick too).
+        while let Some((&k, &tick)) = clocks.iter().next() {
+            if tick.finished {
+                info!(tick = k, "run finished");
+                return Ok(());
+            }
+            let velocity = match &mut source {
+                LeaderSource::Profile(motion) => motion.command_at(k as f64 * dt),
+                LeaderSource::Teleop => manual,
+                LeaderSource::Path(path) => match states.get(&k) {
+                    Some(state) => path.command(&state.pose),
+                    None => break,
+                },
+            };
+            let seq = cmd.take_sequence();
+            let msg = v1::VelocityCommand::from(Stamped::new(
+                Stamp::new(RobotId::new(leader_id), k, seq, tick.sim_time),
+                velocity,
+            ));
+            cmd.put(&msg).await?;
+            clocks.remove(&k);
+            states = states.split_off(&(k + 1));
         }
     }
 }

@@ -4,6 +4,7 @@
 use std::process::ExitCode;
 
 use clap::Parser;
+use flotilla_core::path::{PathFollower, parse_path};
 use flotilla_fleet::leader::{self, LeaderSource};
 use flotilla_fleet::{CommonArgs, RunArgs, args::service_main};
 
@@ -15,10 +16,20 @@ struct Args {
     common: CommonArgs,
     #[command(flatten)]
     run: RunArgs,
-    /// Where commands come from: profile (the scenario's motion) or teleop (the latest
+    /// Where commands come from: profile (the scenario's motion), path (pure pursuit along
+    /// the waypoints of --path at the scenario's leader speed) or teleop (the latest
     /// velocity put on flotilla/<fleet>/robot/<leader>/teleop).
-    #[arg(long, default_value = "profile", value_parser = ["profile", "teleop"])]
+    #[arg(long, default_value = "profile", value_parser = ["profile", "path", "teleop"])]
     source: String,
+    /// Waypoints for --source path: one `x,y` per line (metres), `#` comments.
+    #[arg(long, value_name = "FILE", required_if_eq("source", "path"))]
+    path: Option<std::path::PathBuf>,
+    /// Path mode: a waypoint counts as reached within this many metres.
+    #[arg(long, default_value_t = 0.1)]
+    arrive_radius: f64,
+    /// Path mode: largest turn rate, rad/s.
+    #[arg(long, default_value_t = 1.0)]
+    omega_max: f64,
 }
 
 fn main() -> ExitCode {
@@ -28,10 +39,20 @@ fn main() -> ExitCode {
             let keys = args.common.keys()?;
             let zenoh_config = args.common.zenoh_config()?;
             let (_, config) = args.run.load()?;
-            let source = if args.source == "teleop" {
-                LeaderSource::Teleop
-            } else {
-                LeaderSource::Profile(config.leader_motion)
+            let source = match (args.source.as_str(), &args.path) {
+                ("teleop", _) => LeaderSource::Teleop,
+                ("path", Some(file)) => {
+                    let text = std::fs::read_to_string(file)
+                        .map_err(|e| anyhow::anyhow!("--path {}: {e}", file.display()))?;
+                    let points =
+                        parse_path(&text).map_err(|e| anyhow::anyhow!("--path {}: {e}", file.display()))?;
+                    let speed = config.leader_motion.speed;
+                    LeaderSource::Path(
+                        PathFollower::new(points, speed, args.arrive_radius, args.omega_max)
+                            .map_err(|e| anyhow::anyhow!("--path {}: {e}", file.display()))?,
+                    )
+                }
+                _ => LeaderSource::Profile(config.leader_motion),
             };
             Ok((zenoh_config, keys, config.formation.leader().to_string(), config.dt, source))
         },
