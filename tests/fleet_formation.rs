@@ -37,14 +37,20 @@ async fn python_client_changes_the_formation_and_followers_converge() {
     let last_states: Arc<Mutex<BTreeMap<String, RobotState>>> = Arc::default();
     let finished = Arc::new(tokio::sync::Notify::new());
     let e = Arc::clone(&errors);
+    let bad: Arc<Mutex<Vec<String>>> = Arc::default();
+    let b = Arc::clone(&bad);
     let _errors = session
         .declare_subscriber(keys.every_robot("error"))
         .callback(move |sample| {
-            let st = Stamped::<TrackingError>::try_from(
-                decode_sample::<v1::TrackingErrorSample>(&sample).unwrap(),
-            )
-            .unwrap();
-            e.lock().unwrap().insert((st.stamp.tick, st.stamp.robot_id.to_string()), st.value.error);
+            match decode_sample::<v1::TrackingErrorSample>(&sample)
+                .map_err(|e| e.to_string())
+                .and_then(|m| Stamped::<TrackingError>::try_from(m).map_err(|e| e.to_string()))
+            {
+                Ok(st) => {
+                    e.lock().unwrap().insert((st.stamp.tick, st.stamp.robot_id.to_string()), st.value.error);
+                }
+                Err(err) => b.lock().unwrap().push(format!("{}: {err}", sample.key_expr())),
+            }
         })
         .await
         .unwrap();
@@ -101,6 +107,7 @@ async fn python_client_changes_the_formation_and_followers_converge() {
     if tokio::time::timeout(Duration::from_secs(180), finished.notified()).await.is_err() {
         panic!("run did not finish\n{}", fleet.logs());
     }
+    assert!(bad.lock().unwrap().is_empty(), "undecodable error samples: {:?}", bad.lock().unwrap());
     let errors = errors.lock().unwrap();
     // Before the change the square had formed; at the change the new waypoints are far.
     let at = |tick: u64, id: &str| errors[&(tick, id.to_owned())];

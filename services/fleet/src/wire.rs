@@ -17,8 +17,9 @@ pub fn encoding_of<M: WireMessage>() -> Encoding {
 }
 
 /// A publisher of one message type on one key, counting sequence numbers. Samples are
-/// sent reliably and block rather than drop under congestion: in lockstep every sample
-/// is needed.
+/// sent reliably and block rather than drop under congestion (in lockstep every sample is
+/// needed). Not express: zenoh batches the plant's per-tick burst (every state, then the
+/// clock) into few writes, which measured faster for lockstep than express sends.
 pub struct MessagePublisher<M> {
     publisher: zenoh::pubsub::Publisher<'static>,
     next_sequence: u64,

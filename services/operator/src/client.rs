@@ -150,11 +150,25 @@ pub async fn teleop(common: &CommonArgs, leader: &str, v: f64, omega: f64) -> Re
     let session = session(common).await?;
     let key = format!("{}/robot/{leader}/teleop", keys.root());
     let payload = serde_json::json!({ "v": v, "omega": omega }).to_string();
-    session
-        .put(&key, payload)
+    let publisher = session
+        .declare_publisher(key.clone())
         .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
         .await
-        .map_err(|e| anyhow::anyhow!("put {key}: {e}"))?;
+        .map_err(|e| anyhow::anyhow!("publisher on {key}: {e}"))?;
+    // A put sent before this new session knows the leader's subscriber reaches no one:
+    // wait until it matches.
+    let mut matched = false;
+    for _ in 0..100 {
+        if publisher.matching_status().await.map_err(|e| anyhow::anyhow!("{e}"))?.matching() {
+            matched = true;
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    if !matched {
+        bail!("no leader listens on {key}: is it running with --source teleop?");
+    }
+    publisher.put(payload).await.map_err(|e| anyhow::anyhow!("put {key}: {e}"))?;
     // Let the sample leave before the session closes.
     tokio::time::sleep(Duration::from_millis(200)).await;
     println!("sent v = {v} m/s, omega = {omega} rad/s to {key}");
