@@ -10,7 +10,8 @@
 //! | `clock` | `Clock` | plant, after every robot's state of a tick |
 //! | `formation` | queryable: `Formation` (get, set) | plant |
 //! | `robot/<id>/formation` | queryable: one follower's `FollowerSpec` (get, set) | plant |
-//! | `control` | queryable: `status`, `stop`, `resume` | plant |
+//! | `control/{status,stop,resume}` | queryable: JSON | plant |
+//! | `recorder/ack` | `RecorderAck` | recorder, once it holds every sample of a tick |
 //! | `alive/<role>/<id>` | liveliness token | every peer |
 
 use zenoh::key_expr::KeyExpr;
@@ -34,6 +35,8 @@ pub enum Role {
     Follower,
     /// An operator tool.
     Operator,
+    /// An MCAP recorder.
+    Recorder,
 }
 
 impl Role {
@@ -45,6 +48,7 @@ impl Role {
             Role::Leader => "leader",
             Role::Follower => "follower",
             Role::Operator => "operator",
+            Role::Recorder => "recorder",
         }
     }
 
@@ -56,6 +60,7 @@ impl Role {
             "leader" => Some(Role::Leader),
             "follower" => Some(Role::Follower),
             "operator" => Some(Role::Operator),
+            "recorder" => Some(Role::Recorder),
             _ => None,
         }
     }
@@ -138,6 +143,12 @@ impl FleetKeys {
     #[must_use]
     pub fn control(&self) -> String {
         format!("{}/control", self.root)
+    }
+
+    /// `recorder/ack`: recorders acknowledge each tick they hold completely.
+    #[must_use]
+    pub fn recorder_ack(&self) -> String {
+        format!("{}/recorder/ack", self.root)
     }
 
     /// `alive/<role>/<id>`.

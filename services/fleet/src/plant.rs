@@ -173,6 +173,10 @@ pub async fn run(
         .declare_subscriber(keys.every_robot("cmd"))
         .await
         .map_err(|e| anyhow::anyhow!("cmd subscriber: {e}"))?;
+    let acks = session
+        .declare_subscriber(keys.recorder_ack())
+        .await
+        .map_err(|e| anyhow::anyhow!("recorder ack subscriber: {e}"))?;
     let liveliness = session
         .liveliness()
         .declare_subscriber(keys.alive_all())
@@ -292,11 +296,13 @@ pub async fn run(
                 }
             }
         }
-        let (epoch, expected) = {
+        let (epoch, expected, recorders) = {
             let mut s = shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
             s.next_tick = k + 1;
             s.finished = finished;
-            (s.book.epoch(), live_controllers(&s))
+            let recorders: BTreeSet<String> =
+                s.live.iter().filter(|(r, _)| *r == Role::Recorder).map(|(_, id)| id.clone()).collect();
+            (s.book.epoch(), live_controllers(&s), recorders)
         };
         if epoch != published_epoch {
             if published_epoch != u64::MAX {
@@ -316,6 +322,7 @@ pub async fn run(
             total_ticks,
             run: run_index,
             leader_absent: !expected.contains(&0),
+            controllers: u32::try_from(expected.len()).unwrap_or(u32::MAX),
         };
         clock_pub.put(&v1::Clock::from(clock)).await?;
         publish_times.push_back((k, Instant::now()));
@@ -363,6 +370,32 @@ pub async fn run(
                 }
                 for (i, v) in got {
                     commands[i] = v;
+                }
+                // Lossless recording: the plant does not run ahead of a live recorder.
+                let mut recorders = recorders;
+                let mut acked: BTreeSet<String> = BTreeSet::new();
+                while !recorders.iter().all(|r| acked.contains(r)) {
+                    tokio::select! {
+                        sample = commands_recv(&acks) => {
+                            let sample = sample?;
+                            match decode_sample::<v1::RecorderAck>(&sample) {
+                                Ok(a) if a.tick == k => { acked.insert(a.recorder_id); }
+                                Ok(_) => {}
+                                Err(e) => warn!(error = %e, "malformed recorder ack ignored"),
+                            }
+                        }
+                        sample = liveliness.recv_async() => {
+                            if let Ok(sample) = sample {
+                                on_liveliness(sample, &shared);
+                                let s = shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                                recorders.retain(|r| s.live.contains(&(Role::Recorder, r.clone())));
+                            }
+                        }
+                        () = tokio::time::sleep(Duration::from_secs(2)) => {
+                            let missing: Vec<&String> = recorders.iter().filter(|r| !acked.contains(*r)).collect();
+                            warn!(tick = k, ?missing, "waiting for recorder");
+                        }
+                    }
                 }
                 let mut s = shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
                 s.stopped_robots =

@@ -55,6 +55,7 @@ wire_messages!(
     Measurement,
     Pose2D,
     RangeBearing,
+    RecorderAck,
     RobotState,
     ScenarioSummary,
     Table1Row,

@@ -498,6 +498,7 @@ impl From<ClockTick> for v1::Clock {
             total_ticks: c.total_ticks,
             run: c.run,
             leader_absent: c.leader_absent,
+            controllers: c.controllers,
         }
     }
 }
@@ -518,6 +519,7 @@ impl TryFrom<v1::Clock> for ClockTick {
             total_ticks: c.total_ticks,
             run: c.run,
             leader_absent: c.leader_absent,
+            controllers: c.controllers,
         })
     }
 }
@@ -895,6 +897,7 @@ mod tests {
             total_ticks: 24_000,
             run: 7,
             leader_absent: true,
+            controllers: 4,
         }
     }
 
@@ -949,6 +952,7 @@ mod tests {
                 total_ticks: 24_000,
                 run: 7,
                 leader_absent: true,
+                controllers: 4,
             }
         );
         assert_eq!(v1::Clock::from(tick), clock_wire());

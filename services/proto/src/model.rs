@@ -102,6 +102,8 @@ pub struct ClockTick {
     pub run: u64,
     /// The fleet leader's controller is not live at this tick.
     pub leader_absent: bool,
+    /// How many controllers the plant waits for at this tick.
+    pub controllers: u32,
 }
 
 /// Waypoint minus pose in the world frame, the heading difference wrapped into `(−π, π]`.

@@ -99,12 +99,12 @@ fn clock_tick() -> impl Strategy<Value = ClockTick> {
     let mode = prop_oneof![Just(ClockMode::Lockstep), Just(ClockMode::RealTime)];
     (
         (any::<u64>(), any::<u64>(), duration(), any::<u64>()),
-        (mode, any::<bool>(), any::<bool>(), any::<u64>(), any::<u64>(), any::<bool>()),
+        (mode, any::<bool>(), any::<bool>(), any::<u64>(), any::<u64>(), any::<bool>(), any::<u32>()),
     )
         .prop_map(
             |(
                 (tick, sequence, sim_time, formation_epoch),
-                (mode, paused, finished, total_ticks, run, leader_absent),
+                (mode, paused, finished, total_ticks, run, leader_absent, controllers),
             )| {
                 ClockTick {
                     tick,
@@ -117,6 +117,7 @@ fn clock_tick() -> impl Strategy<Value = ClockTick> {
                     total_ticks,
                     run,
                     leader_absent,
+                    controllers,
                 }
             },
         )
