@@ -34,8 +34,6 @@ pub struct FollowerOptions {
     pub ids: Vec<String>,
     /// Ticks over which a follower brakes to a stop once the fleet leader is gone.
     pub brake_ticks: u64,
-    /// How long to wait for the plant at start.
-    pub start_timeout: Duration,
 }
 
 struct Hosted {
@@ -63,15 +61,8 @@ async fn recv(sub: &Subscriber, what: &str) -> Result<zenoh::sample::Sample> {
 
 /// Fetches the formation of `epoch` from the plant (retrying while its queryable is not
 /// yet reachable).
-async fn fetch_formation(
-    session: &Session,
-    keys: &FleetKeys,
-    epoch: Option<u64>,
-) -> Result<FormationSettings> {
-    let selector = match epoch {
-        Some(e) => format!("{}?format=protobuf;epoch={e}", keys.formation()),
-        None => format!("{}?format=protobuf", keys.formation()),
-    };
+async fn fetch_formation(session: &Session, keys: &FleetKeys, epoch: u64) -> Result<FormationSettings> {
+    let selector = format!("{}?format=protobuf;epoch={epoch}", keys.formation());
     let mut last_error = String::from("no reply");
     for attempt in 0..50 {
         let replies = session
@@ -146,7 +137,8 @@ pub async fn run(
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let clock = session.declare_subscriber(keys.clock()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
 
-    // The formation as it is now (a follower may join a running fleet after changes).
+    // The formation epoch this process holds: fetched on the first tick (a follower may
+    // join a running fleet after changes) and whenever the clock names a new one.
     let mut epoch = None;
     let mut tokens = Vec::new();
     for h in &hosted {
@@ -213,7 +205,7 @@ pub async fn run(
                 break;
             }
             if epoch != Some(tick.formation_epoch) {
-                let formation = fetch_formation(&session, &keys, Some(tick.formation_epoch)).await?;
+                let formation = fetch_formation(&session, &keys, tick.formation_epoch).await?;
                 for h in &mut hosted {
                     if let Some(f) = formation.follower(&RobotId::new(&h.id)) {
                         h.leader = f.slot.leader.to_string();

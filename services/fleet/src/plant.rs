@@ -19,7 +19,7 @@ use anyhow::{Context, Result, bail};
 use flotilla_core::formation::{FormationLimits, RobotId};
 use flotilla_core::pose::Velocity;
 use flotilla_core::rng::SeedTree;
-use flotilla_core::sim::{Plant, RobotState, SimConfig};
+use flotilla_core::sim::{Plant, SimConfig};
 use flotilla_proto::{ClockMode, ClockTick, Stamp, Stamped, WireMessage, v1};
 use serde::Serialize;
 use tokio::sync::watch;
@@ -689,6 +689,3 @@ async fn formation_query(
         }
     }
 }
-
-/// `(true state)` of every robot, for tests that compare with the in-process run.
-pub type States = Vec<RobotState>;

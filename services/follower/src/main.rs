@@ -2,7 +2,6 @@
 //! by the scenario and `--method`), each tracking the waypoint its leader defines.
 
 use std::process::ExitCode;
-use std::time::Duration;
 
 use anyhow::bail;
 use clap::Parser;
@@ -51,11 +50,7 @@ fn main() -> ExitCode {
             if !(args.brake_time.is_finite() && args.brake_time >= 0.0) {
                 bail!("--brake-time must be finite and non-negative");
             }
-            let options = FollowerOptions {
-                ids,
-                brake_ticks: (args.brake_time / config.dt).round() as u64,
-                start_timeout: Duration::from_secs(60),
-            };
+            let options = FollowerOptions { ids, brake_ticks: (args.brake_time / config.dt).round() as u64 };
             Ok((zenoh_config, keys, config, SeedTree::new(scenario.seed), options))
         },
         |(zenoh_config, keys, config, seeds, options)| async move {
