@@ -16,9 +16,15 @@ fi
 
 # The end-to-end tests drive the fleet from a stock Zenoh client: the Python package of
 # the same version as the zenoh crate.
-if ! python3 -c 'import importlib.metadata as m, sys; sys.exit(m.version("eclipse-zenoh") != "1.10.2")' 2>/dev/null; then
-  echo "== installing eclipse-zenoh 1.10.2 (pip)"
-  python3 -m pip install --quiet --disable-pip-version-check eclipse-zenoh==1.10.2
+# The recordings are checked with an independent MCAP reader: the Python mcap packages.
+want_python() { python3 -c "import importlib.metadata as m, sys; sys.exit(m.version('$1') != '$2')" 2>/dev/null; }
+missing=()
+for pkg in eclipse-zenoh==1.10.2 mcap==1.6.0 mcap-protobuf-support==0.6.0; do
+  want_python "${pkg%%==*}" "${pkg##*==}" || missing+=("$pkg")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  echo "== installing ${missing[*]} (pip)"
+  python3 -m pip install --quiet --disable-pip-version-check "${missing[@]}"
 fi
 
 echo "== cargo fmt --check"

@@ -96,6 +96,26 @@ impl Fleet {
         self.spawn(id, "flotilla-follower", &args);
     }
 
+    /// Starts a recorder (label `recorder`).
+    pub fn recorder(&mut self, extra: &[&str]) {
+        self.recorder_named("recorder", extra);
+    }
+
+    /// Starts a recorder under `label`.
+    pub fn recorder_named(&mut self, label: &str, extra: &[&str]) {
+        let mut args = vec!["record".to_owned()];
+        args.extend(self.common(false));
+        args.extend(extra.iter().map(|s| (*s).to_owned()));
+        self.spawn(label, "flotilla-recorder", &args);
+    }
+
+    /// Sends SIGTERM (a polite stop); the process stays tracked until it is waited for.
+    pub fn terminate(&mut self, label: &str) {
+        if let Some(child) = self.children.get(label) {
+            let _ = Command::new("kill").arg("-TERM").arg(child.id().to_string()).status();
+        }
+    }
+
     /// Kills a process with SIGKILL (no chance to clean up) and reaps it.
     pub fn kill(&mut self, label: &str) {
         if let Some(mut child) = self.children.remove(label) {

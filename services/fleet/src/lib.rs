@@ -17,6 +17,7 @@ pub mod formation;
 pub mod keys;
 pub mod leader;
 pub mod plant;
+pub mod recorder;
 pub mod wire;
 
 pub use args::{CommonArgs, RunArgs};

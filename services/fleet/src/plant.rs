@@ -45,6 +45,8 @@ pub struct PlantOptions {
     pub start_paused: bool,
     /// Wait until the leader and every follower are alive before tick 0.
     pub wait_for_controllers: bool,
+    /// Wait until a recorder is alive before tick 0 (so the file starts at tick 0).
+    pub wait_for_recorder: bool,
     /// Real time: a command older than this brakes its robot.
     pub command_timeout: Duration,
     /// Allowed desired distances in formation changes.
@@ -60,6 +62,7 @@ impl Default for PlantOptions {
             ticks: None,
             start_paused: false,
             wait_for_controllers: true,
+            wait_for_recorder: false,
             command_timeout: Duration::from_millis(500),
             limits: FormationLimits { min_distance: 0.05, max_distance: 10.0 },
             start_timeout: Duration::from_secs(60),
@@ -231,26 +234,35 @@ pub async fn run(
         }
     };
 
-    if options.wait_for_controllers {
+    if options.wait_for_controllers || options.wait_for_recorder {
         let deadline = Instant::now() + options.start_timeout;
         loop {
-            let live = live_controllers(&shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner));
-            if live.len() == ids.len() {
+            let (live, recorder) = {
+                let s = shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                (live_controllers(&s), s.live.iter().any(|(r, _)| *r == Role::Recorder))
+            };
+            let mut missing: Vec<&str> = if options.wait_for_controllers {
+                (0..ids.len()).filter(|i| !live.contains(i)).map(|i| ids[i].as_str()).collect()
+            } else {
+                Vec::new()
+            };
+            if options.wait_for_recorder && !recorder {
+                missing.push("a recorder");
+            }
+            if missing.is_empty() {
                 break;
             }
-            let missing: Vec<&str> =
-                (0..ids.len()).filter(|i| !live.contains(i)).map(|i| ids[i].as_str()).collect();
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
-                bail!("controllers of {} never came alive", missing.join(", "));
+                bail!("{} never came alive", missing.join(", "));
             }
             match tokio::time::timeout(left.min(Duration::from_secs(5)), liveliness.recv_async()).await {
                 Ok(Ok(sample)) => on_liveliness(sample, &shared),
                 Ok(Err(e)) => bail!("liveliness subscriber closed: {e}"),
-                Err(_) => info!(missing = ?missing, "waiting for controllers"),
+                Err(_) => info!(missing = ?missing, "waiting for peers"),
             }
         }
-        info!("every controller is alive");
+        info!("every peer waited for is alive");
     }
 
     let dt = config.dt;

@@ -57,6 +57,12 @@ pub struct UpArgs {
     /// Folder for the peers' logs (default: a new folder under the system's temp dir).
     #[arg(long, value_name = "DIR")]
     log_dir: Option<PathBuf>,
+    /// Folder the recorder writes the run's MCAP file to.
+    #[arg(long, value_name = "DIR", default_value = "recordings")]
+    record_dir: PathBuf,
+    /// Run without a recorder.
+    #[arg(long)]
+    no_record: bool,
 }
 
 impl UpArgs {
@@ -75,6 +81,8 @@ impl UpArgs {
             port: 0,
             one_process: false,
             log_dir: None,
+            record_dir: PathBuf::from("recordings"),
+            no_record: true,
         }
     }
 }
@@ -129,6 +137,7 @@ pub struct LocalFleet {
     peer_args: Vec<String>,
     follower_ids: Vec<String>,
     one_process: bool,
+    record_dir: Option<PathBuf>,
 }
 
 impl LocalFleet {
@@ -173,18 +182,38 @@ impl LocalFleet {
         if let Some(t) = args.ticks {
             plant_args.extend(["--ticks".to_owned(), t.to_string()]);
         }
+        if !args.no_record {
+            plant_args.push("--wait-for-recorder".to_owned());
+        }
         let mut peer_args = common;
         peer_args.extend(["--connect".to_owned(), endpoint.clone()]);
         let peers = vec![spawn(&plant, &plant_args, "plant", &logs)?];
         // Let the plant bind its port before anyone connects.
         tokio::time::sleep(Duration::from_millis(300)).await;
         let follower_ids = config.formation.followers().iter().map(|s| s.id.to_string()).collect();
-        let fleet = Self { endpoint, logs, peers, peer_args, follower_ids, one_process: args.one_process };
+        let record_dir = (!args.no_record).then(|| args.record_dir.clone());
+        let fleet = Self {
+            endpoint,
+            logs,
+            peers,
+            peer_args,
+            follower_ids,
+            one_process: args.one_process,
+            record_dir,
+        };
         Ok((fleet, config, scenario.name))
     }
 
-    /// Starts the leader and the followers.
+    /// Starts the recorder (unless disabled), the leader and the followers. The recorder
+    /// comes first so the plant waits for it from tick 0.
     pub fn controllers(&mut self) -> Result<()> {
+        if let Some(dir) = &self.record_dir {
+            let recorder = sibling("flotilla-recorder")?;
+            let mut a = vec!["record".to_owned()];
+            a.extend(self.peer_args.iter().cloned());
+            a.extend(["--out".to_owned(), dir.display().to_string()]);
+            self.peers.push(spawn(&recorder, &a, "recorder", &self.logs)?);
+        }
         let (leader, follower) = (sibling("flotilla-leader")?, sibling("flotilla-follower")?);
         self.peers.push(spawn(&leader, &self.peer_args, "leader", &self.logs)?);
         if self.one_process {
@@ -291,6 +320,12 @@ pub async fn run(args: UpArgs) -> Result<()> {
         fleet.endpoint,
         fleet.logs.display()
     );
+    if !args.no_record {
+        println!(
+            "recording to {}/ (open it in Foxglove with deploy/foxglove/flotilla-layout.json)",
+            args.record_dir.display()
+        );
+    }
 
     let mut report = tokio::time::interval(Duration::from_secs(5));
     let outcome: Result<()> = loop {

@@ -33,6 +33,9 @@ struct Args {
     /// Do not wait for the leader and every follower before tick 0.
     #[arg(long)]
     no_wait: bool,
+    /// Also wait for a recorder before tick 0, so the recording starts at the first tick.
+    #[arg(long)]
+    wait_for_recorder: bool,
     /// Real time: a command older than this many milliseconds brakes its robot.
     #[arg(long, env = "FLOTILLA_COMMAND_TIMEOUT_MS", default_value_t = 500)]
     command_timeout_ms: u64,
@@ -67,6 +70,7 @@ fn main() -> ExitCode {
                 ticks: args.ticks,
                 start_paused: args.paused,
                 wait_for_controllers: !args.no_wait,
+                wait_for_recorder: args.wait_for_recorder,
                 command_timeout: Duration::from_millis(args.command_timeout_ms),
                 limits: FormationLimits { min_distance: args.min_distance, max_distance: args.max_distance },
                 start_timeout: Duration::from_secs(args.start_timeout),

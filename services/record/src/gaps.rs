@@ -1,0 +1,77 @@
+//! Sequence-number accounting: every flotilla publisher numbers its messages 0, 1, 2, … on
+//! its key, so a number skipped on a channel is a message lost before it reached us.
+
+/// Tracks one channel's sequence numbers.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct SequenceTracker {
+    last: Option<u64>,
+    /// Sequence numbers missing so far.
+    pub(crate) gaps: u64,
+    /// Times the publisher started again from 0 (a restarted process).
+    pub(crate) restarts: u64,
+}
+
+impl SequenceTracker {
+    /// Accounts for `sequence` and returns how many numbers it shows to be missing.
+    ///
+    /// A number above the next expected one counts the numbers skipped. A number at or below
+    /// the last one is not a loss: 0 means the publisher restarted (counting resumes from
+    /// it); anything else is a duplicate or late arrival and is ignored, so a gap already
+    /// counted is not counted twice.
+    pub(crate) fn observe(&mut self, sequence: u64) -> u64 {
+        let Some(last) = self.last else {
+            // The first message seen: whatever came before it was before the recording.
+            self.last = Some(sequence);
+            return 0;
+        };
+        if sequence > last {
+            let missing = sequence - last - 1;
+            self.gaps += missing;
+            self.last = Some(sequence);
+            missing
+        } else {
+            if sequence == 0 && last > 0 {
+                self.restarts += 1;
+                self.last = Some(0);
+            }
+            0
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn consecutive_numbers_have_no_gaps() {
+        let mut t = SequenceTracker::default();
+        for s in 5..100 {
+            assert_eq!(t.observe(s), 0);
+        }
+        assert_eq!(t.gaps, 0);
+    }
+
+    #[test]
+    fn skipped_numbers_are_counted() {
+        let mut t = SequenceTracker::default();
+        t.observe(0);
+        t.observe(1);
+        assert_eq!(t.observe(3), 1);
+        assert_eq!(t.observe(10), 6);
+        assert_eq!(t.gaps, 7);
+    }
+
+    #[test]
+    fn duplicates_late_arrivals_and_restarts_are_not_losses() {
+        let mut t = SequenceTracker::default();
+        t.observe(0);
+        t.observe(2); // 1 lost
+        assert_eq!(t.observe(1), 0); // late: not counted again
+        assert_eq!(t.observe(2), 0); // duplicate
+        assert_eq!(t.observe(3), 0);
+        assert_eq!(t.observe(0), 0); // restarted publisher
+        assert_eq!(t.observe(1), 0);
+        assert_eq!((t.gaps, t.restarts), (1, 1));
+    }
+}

@@ -1,0 +1,156 @@
+//! Every sample on record: a recorder peer writes a lockstep run to MCAP, and an
+//! independent reader (the Python `mcap` and `mcap-protobuf-support` packages) decodes
+//! every channel from the embedded schemas alone; the counts are exactly ticks × robots per
+//! topic, and its RMS equals the in-process simulation's. A recorder killed with SIGKILL
+//! leaves a file that `flotilla-recorder recover` repairs and the reader then opens; one
+//! stopped with SIGTERM finishes its file itself.
+
+#![allow(clippy::unwrap_used)] // test: a panic is the failure report
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Duration;
+
+use flotilla_core::rng::SeedTree;
+use flotilla_core::sim::{FleetSim, FollowerSample, Method, RobotState};
+use flotilla_core::stats::ErrorStats;
+use flotilla_e2e::fleet::{Fleet, client, get_text};
+use flotilla_e2e::{binary, run_with_timeout, workspace_root};
+use flotilla_fleet::FleetKeys;
+
+const TICKS: u64 = 300;
+
+fn read_mcap(path: &Path) -> Result<serde_json::Value, String> {
+    let out = run_with_timeout(
+        Command::new("python3").arg(workspace_root().join("tests/python/read_mcap.py")).arg(path),
+        Duration::from_secs(120),
+    );
+    if !out.status.success() {
+        return Err(format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        ));
+    }
+    Ok(serde_json::from_slice(&out.stdout).unwrap())
+}
+
+fn mcap_files(dir: &Path) -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    files.sort();
+    files
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn lockstep_recording_holds_every_sample() {
+    let mut fleet =
+        Fleet::new("record", "preset:paper-fit", &["--method", "ekf", "--level", "0", "--run", "1"]);
+    let out = fleet.dir().join("recordings");
+    fleet.plant(&["--paused", "--ticks", &TICKS.to_string()]);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    fleet.recorder(&["--out", out.to_str().unwrap(), "--run-start-ns", "1700000000000000000"]);
+    fleet.leader(&[]);
+    for f in ["f1", "f2", "f3"] {
+        fleet.follower(f, &[]);
+    }
+    let session = client(&fleet).await;
+    let keys = FleetKeys::new(&fleet.name).unwrap();
+    // Start once the recorder is alive, so it sees tick 0.
+    for _ in 0..600 {
+        let s: serde_json::Value =
+            serde_json::from_str(&get_text(&session, &format!("{}/control/status", keys.root()), None).await)
+                .unwrap();
+        if s["alive"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|a| a.as_str().is_some_and(|a| a.starts_with("recorder/")))
+        {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    get_text(&session, &format!("{}/control/resume", keys.root()), None).await;
+    assert!(fleet.wait("recorder", Duration::from_secs(180)), "recorder failed\n{}", fleet.logs());
+    assert!(fleet.wait("plant", Duration::from_secs(30)), "plant failed\n{}", fleet.logs());
+
+    let files = mcap_files(&out);
+    assert_eq!(files.len(), 1, "{files:?}");
+    let report = read_mcap(&files[0]).unwrap_or_else(|e| panic!("reader failed: {e}\n{}", fleet.logs()));
+    let count = |topic: &str| report["messages"][topic].as_u64().unwrap_or(0);
+    for id in ["leader", "f1", "f2", "f3"] {
+        assert_eq!(count(&format!("/robot/{id}/state")), TICKS + 1, "{id} states: {report}");
+        assert_eq!(count(&format!("/robot/{id}/cmd")), TICKS, "{id} commands: {report}");
+    }
+    for id in ["f1", "f2", "f3"] {
+        assert_eq!(count(&format!("/robot/{id}/error")), TICKS, "{id} errors");
+        assert_eq!(count(&format!("/robot/{id}/estimate")), TICKS, "{id} estimates");
+    }
+    assert_eq!(count("/clock"), TICKS + 1);
+    assert!(count("/tf") > 0 && count("/scene") > 0, "Foxglove topics: {report}");
+    assert!(report["metadata"].get("flotilla.run").is_some(), "{report}");
+    assert!(!report["attachments"].as_array().unwrap().is_empty(), "{report}");
+
+    // The reader's RMS equals the in-process run's, follower by follower.
+    let scenario = flotilla_scenario::presets::load("paper-fit").unwrap().unwrap();
+    let mut config = scenario.sim_config(Method::Ekf, 0).unwrap();
+    config.ticks = TICKS;
+    let mut stats = vec![ErrorStats::default(); 3];
+    let mut sim = FleetSim::new(&config, &SeedTree::new(scenario.seed), 1).unwrap();
+    sim.run(&mut |_: u64, _: &[RobotState], f: &[FollowerSample]| {
+        for (s, x) in stats.iter_mut().zip(f) {
+            s.push(&x.error);
+        }
+    });
+    for (i, id) in ["f1", "f2", "f3"].iter().enumerate() {
+        let ours = stats[i].rms();
+        let theirs = &report["rms"][*id];
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1e-12);
+        assert!(close(theirs["x"].as_f64().unwrap(), ours.x), "{id}: {theirs} vs {ours:?}");
+        assert!(close(theirs["y"].as_f64().unwrap(), ours.y), "{id}: {theirs} vs {ours:?}");
+        assert!(close(theirs["theta_deg"].as_f64().unwrap(), ours.theta_deg), "{id}: {theirs} vs {ours:?}");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn killed_recorder_leaves_a_recoverable_file_and_sigterm_finishes_it() {
+    let mut fleet = Fleet::new("recover", "preset:paper-fit", &[]);
+    let killed = fleet.dir().join("killed");
+    let termed = fleet.dir().join("termed");
+    fleet.plant(&["--ticks", "0"]);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    fleet.leader(&[]);
+    for f in ["f1", "f2", "f3"] {
+        fleet.follower(f, &[]);
+    }
+    fleet.recorder_named("rec-a", &["--id", "rec-a", "--out", killed.to_str().unwrap()]);
+    fleet.recorder_named("rec-b", &["--id", "rec-b", "--out", termed.to_str().unwrap()]);
+    // Long enough for several flushes (at least one per second).
+    tokio::time::sleep(Duration::from_secs(4)).await;
+    fleet.kill("rec-a");
+    fleet.terminate("rec-b");
+    assert!(fleet.wait("rec-b", Duration::from_secs(30)), "SIGTERM: clean exit\n{}", fleet.logs());
+
+    let finished = mcap_files(&termed);
+    let report = read_mcap(&finished[0]).unwrap_or_else(|e| panic!("SIGTERM-finished file unreadable: {e}"));
+    assert!(report["messages"]["/robot/f1/state"].as_u64().unwrap() > 10, "{report}");
+
+    let cut = mcap_files(&killed);
+    assert_eq!(cut.len(), 1);
+    let repaired = fleet.dir().join("repaired.mcap");
+    let o = run_with_timeout(
+        Command::new(binary("flotilla-recorder")).arg("recover").arg(&cut[0]).arg("--output").arg(&repaired),
+        Duration::from_secs(60),
+    );
+    let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(o.status.success(), "{stdout}{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("messages saved"), "{stdout}");
+    let report = read_mcap(&repaired).unwrap_or_else(|e| panic!("recovered file unreadable: {e}"));
+    assert!(report["messages"]["/robot/f1/state"].as_u64().unwrap() > 10, "{report}");
+    assert!(report["metadata"].get("flotilla.run").is_some(), "{report}");
+    assert!(!report["attachments"].as_array().unwrap().is_empty(), "{report}");
+}
