@@ -212,3 +212,121 @@ pub async fn run(args: BenchArgs) -> Result<()> {
     );
     Ok(())
 }
+
+/// `flotilla bench-record` options.
+#[derive(clap::Args)]
+pub struct RecordBenchArgs {
+    /// Samples to publish (robot states, spread over the paper's four robots).
+    #[arg(long, default_value_t = 1_000_000)]
+    samples: u64,
+}
+
+/// The recorder's sustained rate: a publisher blasts robot states over Zenoh (blocking,
+/// never dropping, under congestion) to a real `flotilla-recorder` process; the rate is
+/// samples over the time from the first publish to the file being finished, and the
+/// recorder's own count says whether anything was lost.
+pub async fn record_throughput(args: RecordBenchArgs) -> Result<()> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+    let me = loopback(port, true);
+    let session = me.open().await?;
+    let dir = std::env::temp_dir().join(format!("flotilla-bench-record-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let exe = std::env::current_exe()?;
+    let recorder_bin = exe.parent().context("no folder")?.join("flotilla-recorder");
+    let recorder = Command::new(&recorder_bin)
+        .args(["record", "--fleet", "bench", "--scenario", "preset:paper-fit", "--connect"])
+        .arg(format!("tcp/127.0.0.1:{port}"))
+        .arg("--out")
+        .arg(&dir)
+        .args(["--file", "bench.mcap", "--overwrite", "--run-start-ns", "1700000000000000000"])
+        .stdout(std::process::Stdio::piped())
+        .kill_on_drop(true)
+        .spawn()
+        .with_context(|| format!("cannot start {}", recorder_bin.display()))?;
+    let keys = FleetKeys::new("bench").map_err(anyhow::Error::msg)?;
+    // Wait for the recorder to be up (its liveliness token).
+    let mut up = false;
+    for _ in 0..200 {
+        let replies = session
+            .liveliness()
+            .get(keys.alive(flotilla_fleet::keys::Role::Recorder, "recorder"))
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        if replies.recv_async().await.is_ok() {
+            up = true;
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    if !up {
+        bail!("the recorder never came up");
+    }
+    let robots = ["leader", "f1", "f2", "f3"];
+    let mut publishers = Vec::new();
+    for id in robots {
+        publishers.push(
+            flotilla_fleet::wire::MessagePublisher::<v1::RobotState>::declare(&session, keys.state(id))
+                .await?,
+        );
+    }
+    // Let the recorder's subscriber meet the new publishers.
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let ticks = args.samples / robots.len() as u64;
+    let started = Instant::now();
+    for tick in 0..ticks {
+        let sim_time = Duration::from_millis(tick * 10);
+        for (i, id) in robots.iter().enumerate() {
+            let sequence = publishers[i].take_sequence();
+            let state = flotilla_core::sim::RobotState {
+                pose: flotilla_core::Pose::new(tick as f64 * 0.003, i as f64 * 0.2, 0.0),
+                velocity: flotilla_core::Velocity::new(0.3, 0.0),
+            };
+            let msg = v1::RobotState::from(flotilla_proto::Stamped::new(
+                flotilla_proto::Stamp::new((*id).into(), tick, sequence, sim_time),
+                state,
+            ));
+            publishers[i].put(&msg).await?;
+        }
+    }
+    let published = started.elapsed();
+    let mut clock =
+        flotilla_fleet::wire::MessagePublisher::<v1::Clock>::declare(&session, keys.clock()).await?;
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let last = ClockTick {
+        tick: ticks - 1,
+        sequence: clock.take_sequence(),
+        sim_time: Duration::from_millis((ticks - 1) * 10),
+        formation_epoch: 0,
+        mode: flotilla_proto::ClockMode::RealTime,
+        paused: false,
+        finished: true,
+        total_ticks: ticks,
+        run: 0,
+        leader_absent: false,
+        controllers: 0,
+    };
+    clock.put(&v1::Clock::from(last)).await?;
+    let out = tokio::time::timeout(Duration::from_secs(600), recorder.wait_with_output())
+        .await
+        .context("the recorder did not finish")??;
+    let elapsed = started.elapsed();
+    let report = String::from_utf8_lossy(&out.stdout).into_owned();
+    let size = std::fs::metadata(dir.join("bench.mcap")).map(|m| m.len()).unwrap_or(0);
+    println!("| measurement | value |");
+    println!("|---|---:|");
+    println!("| samples published (robot states, 4 robots) | {} |", ticks * robots.len() as u64);
+    println!("| publish time | {:.2} s |", published.as_secs_f64());
+    println!("| first publish → file finished | {:.2} s |", elapsed.as_secs_f64());
+    println!(
+        "| sustained rate | {:.0} samples/s |",
+        (ticks * robots.len() as u64) as f64 / elapsed.as_secs_f64()
+    );
+    println!("| recorder's report | {} |", report.lines().last().unwrap_or("").trim());
+    println!(
+        "| file size | {:.1} MB ({:.1} bytes/sample, with /tf and /robot/<id>/pose derived) |",
+        size as f64 / 1e6,
+        size as f64 / (ticks * robots.len() as u64) as f64
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}

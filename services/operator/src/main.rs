@@ -46,6 +46,8 @@ enum Command {
     },
     /// Measure the fleet: Zenoh round trip, lockstep ticks per second, real-time delays.
     Bench(bench::BenchArgs),
+    /// Measure the recorder: the rate it sustains with zero loss, and the file size.
+    BenchRecord(bench::RecordBenchArgs),
     /// The echo side of `bench`'s round trip (started by `bench`).
     #[command(hide = true)]
     BenchPong(bench::PongArgs),
@@ -84,6 +86,7 @@ fn main() -> ExitCode {
             Command::Resume { common } => client::control(&common, "resume").await,
             Command::Bench(args) => bench::run(args).await,
             Command::BenchPong(args) => bench::pong(args).await,
+            Command::BenchRecord(args) => bench::record_throughput(args).await,
             Command::Teleop { v, omega, leader, common } => client::teleop(&common, &leader, v, omega).await,
         }
     });
