@@ -86,7 +86,7 @@ async fn followers_and_leader_die_and_return() {
             .await;
     let gone_at = tick(&s);
     let later =
-        wait_status(&session, &keys, &fleet, "the fleet going on", |s| tick(s) >= gone_at + 100).await;
+        wait_status(&session, &keys, &fleet, "the fleet going on", |s| tick(s) >= gone_at + 200).await;
     let (a, b) = (state_at(gone_at + 10, "f2").unwrap(), state_at(tick(&later) - 5, "f2").unwrap());
     // Only input noise (σ 0.001) moves a stopped robot.
     assert!(a.pose.distance_to(&b.pose) < 0.02, "f2 should stand still: {a:?} -> {b:?}");

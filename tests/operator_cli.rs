@@ -45,6 +45,7 @@ fn up_then_talk_to_the_running_fleet() {
     let up = Command::new(binary("flotilla"))
         .args(["up", "--preset", "paper-fit", "--ticks", "3000", "--fleet", &fleet, "--port", &port])
         .args(["--log-dir", logs.path().to_str().unwrap(), "--one-process"])
+        .args(["--record-dir", logs.path().join("recordings").to_str().unwrap()])
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -84,6 +85,10 @@ fn up_then_talk_to_the_running_fleet() {
         let samples: u64 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
         assert_eq!(samples, 3000, "{line}");
     }
+    // `up` recorded the run by default: one complete file.
+    let files: Vec<_> = std::fs::read_dir(logs.path().join("recordings")).unwrap().filter_map(Result::ok).collect();
+    assert_eq!(files.len(), 1, "{files:?}");
+    assert!(files[0].path().extension().is_some_and(|e| e == "mcap"));
 }
 
 #[test]
@@ -94,7 +99,7 @@ fn real_time_fleet_keeps_formation() {
     let logs = tempfile::tempdir().unwrap();
     let up = Command::new(binary("flotilla"))
         .args(["up", "--preset", "paper-fit", "--mode", "real-time", "--ticks", "2000", "--fleet", &fleet])
-        .args(["--port", &port, "--log-dir", logs.path().to_str().unwrap()])
+        .args(["--port", &port, "--log-dir", logs.path().to_str().unwrap(), "--no-record"])
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
