@@ -57,11 +57,8 @@ async fn followers_and_leader_die_and_return() {
     let scenario = workspace_root().join("tests/scenarios/formation-change.toml");
     let mut fleet = Fleet::new("faults", scenario.to_str().unwrap(), &[]);
     fleet.plant(&["--ticks", "0"]);
-    tokio::time::sleep(Duration::from_millis(300)).await;
     fleet.leader(&[]);
-    for f in ["f1", "f2", "f3"] {
-        fleet.follower(f, &["--brake-time", "0.5"]);
-    }
+    fleet.followers(&["--brake-time", "0.5"]);
     let session = client(&fleet).await;
     let keys = FleetKeys::new(&fleet.name).unwrap();
     let states: States = Arc::default();

@@ -12,11 +12,11 @@ use std::time::Duration;
 
 use flotilla_core::control::ErrorPosture;
 use flotilla_core::sim::RobotState;
-use flotilla_e2e::fleet::{Fleet, client, get_text};
+use flotilla_e2e::fleet::{Finish, Fleet, client, get_text};
 use flotilla_e2e::{run_with_timeout, workspace_root};
 use flotilla_fleet::FleetKeys;
 use flotilla_fleet::wire::decode_sample;
-use flotilla_proto::{ClockTick, Stamped, TrackingError, v1};
+use flotilla_proto::{Stamped, TrackingError, v1};
 
 const TICKS: u64 = 4000;
 
@@ -25,17 +25,13 @@ async fn python_client_changes_the_formation_and_followers_converge() {
     let scenario = workspace_root().join("tests/scenarios/formation-change.toml");
     let mut fleet = Fleet::new("formation", scenario.to_str().unwrap(), &[]);
     fleet.plant(&["--paused", "--ticks", &TICKS.to_string()]);
-    tokio::time::sleep(Duration::from_millis(300)).await;
     fleet.leader(&[]);
-    for f in ["f1", "f2", "f3"] {
-        fleet.follower(f, &[]);
-    }
+    fleet.followers(&[]);
     let session = client(&fleet).await;
     let keys = FleetKeys::new(&fleet.name).unwrap();
 
     let errors: Arc<Mutex<BTreeMap<(u64, String), ErrorPosture>>> = Arc::default();
     let last_states: Arc<Mutex<BTreeMap<String, RobotState>>> = Arc::default();
-    let finished = Arc::new(tokio::sync::Notify::new());
     let e = Arc::clone(&errors);
     let bad: Arc<Mutex<Vec<String>>> = Arc::default();
     let b = Arc::clone(&bad);
@@ -64,16 +60,7 @@ async fn python_client_changes_the_formation_and_followers_converge() {
         })
         .await
         .unwrap();
-    let done = Arc::clone(&finished);
-    let _clock = session
-        .declare_subscriber(keys.clock())
-        .callback(move |sample| {
-            if ClockTick::try_from(decode_sample::<v1::Clock>(&sample).unwrap()).unwrap().finished {
-                done.notify_one();
-            }
-        })
-        .await
-        .unwrap();
+    let finished = Finish::watch(&session, &keys).await;
     get_text(&session, &format!("{}/control/resume", keys.root()), None).await;
 
     // Let the square form, then hand over to the Python client.
@@ -104,9 +91,7 @@ async fn python_client_changes_the_formation_and_followers_converge() {
     let effective = report["effective_tick"].as_u64().unwrap();
     assert!(effective > 500 && effective < TICKS - 1500, "change at tick {effective}");
 
-    if tokio::time::timeout(Duration::from_secs(180), finished.notified()).await.is_err() {
-        panic!("run did not finish\n{}", fleet.logs());
-    }
+    finished.wait(&fleet, Duration::from_secs(180)).await;
     assert!(bad.lock().unwrap().is_empty(), "undecodable error samples: {:?}", bad.lock().unwrap());
     let errors = errors.lock().unwrap();
     // Before the change the square had formed; at the change the new waypoints are far.

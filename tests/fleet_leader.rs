@@ -10,11 +10,11 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use flotilla_core::sim::RobotState;
-use flotilla_e2e::fleet::{Fleet, client, get_text};
+use flotilla_e2e::fleet::{Finish, Fleet, client, get_text};
 use flotilla_e2e::{binary, run_with_timeout, workspace_root};
 use flotilla_fleet::FleetKeys;
 use flotilla_fleet::wire::decode_sample;
-use flotilla_proto::{ClockTick, Stamped, v1};
+use flotilla_proto::{Stamped, v1};
 
 type Latest = Arc<Mutex<BTreeMap<String, (u64, RobotState)>>>;
 
@@ -40,29 +40,14 @@ async fn leader_follows_a_path_and_stops_at_its_end() {
     let path = fleet.dir().join("path.csv");
     std::fs::write(&path, "x,y\n1.5,0\n1.5,1.5 # a left turn\n").unwrap();
     fleet.plant(&["--paused", "--ticks", "2500"]);
-    tokio::time::sleep(Duration::from_millis(300)).await;
     fleet.leader(&["--source", "path", "--path", path.to_str().unwrap()]);
-    for f in ["f1", "f2", "f3"] {
-        fleet.follower(f, &[]);
-    }
+    fleet.followers(&[]);
     let session = client(&fleet).await;
     let keys = FleetKeys::new(&fleet.name).unwrap();
     let (latest, _sub) = watch_states(&session, &keys).await;
-    let finished = Arc::new(tokio::sync::Notify::new());
-    let done = Arc::clone(&finished);
-    let _clock = session
-        .declare_subscriber(keys.clock())
-        .callback(move |sample| {
-            if ClockTick::try_from(decode_sample::<v1::Clock>(&sample).unwrap()).unwrap().finished {
-                done.notify_one();
-            }
-        })
-        .await
-        .unwrap();
+    let finished = Finish::watch(&session, &keys).await;
     get_text(&session, &format!("{}/control/resume", keys.root()), None).await;
-    if tokio::time::timeout(Duration::from_secs(180), finished.notified()).await.is_err() {
-        panic!("run did not finish\n{}", fleet.logs());
-    }
+    finished.wait(&fleet, Duration::from_secs(180)).await;
     let latest = latest.lock().unwrap();
     let (tick, leader) = latest["leader"];
     assert_eq!(tick, 2500);
@@ -96,11 +81,8 @@ async fn leader_obeys_teleop() {
     let scenario = workspace_root().join("tests/scenarios/formation-change.toml");
     let mut fleet = Fleet::new("teleop", scenario.to_str().unwrap(), &[]);
     fleet.plant(&["--ticks", "0"]);
-    tokio::time::sleep(Duration::from_millis(300)).await;
     fleet.leader(&["--source", "teleop"]);
-    for f in ["f1", "f2", "f3"] {
-        fleet.follower(f, &[]);
-    }
+    fleet.followers(&[]);
     let session = client(&fleet).await;
     let keys = FleetKeys::new(&fleet.name).unwrap();
     let (latest, _sub) = watch_states(&session, &keys).await;

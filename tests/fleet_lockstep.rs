@@ -12,10 +12,10 @@ use std::time::Duration;
 use flotilla_core::control::ErrorPosture;
 use flotilla_core::rng::SeedTree;
 use flotilla_core::sim::{FleetSim, FollowerSample, Method, RobotState};
-use flotilla_e2e::fleet::{Fleet, client, get_text};
+use flotilla_e2e::fleet::{Finish, Fleet, client, get_text};
 use flotilla_fleet::FleetKeys;
 use flotilla_fleet::wire::decode_sample;
-use flotilla_proto::{ClockTick, Stamped, TrackingError, v1};
+use flotilla_proto::{Stamped, TrackingError, v1};
 
 const TICKS: u64 = 300;
 
@@ -26,17 +26,13 @@ async fn lockstep_run_equals_in_process_simulation() {
     let mut fleet =
         Fleet::new("lockstep", "preset:paper-fit", &["--method", "ekf", "--level", "1", "--run", "2"]);
     fleet.plant(&["--paused", "--ticks", &TICKS.to_string()]);
-    tokio::time::sleep(Duration::from_millis(300)).await;
     fleet.leader(&[]);
-    for f in ["f1", "f2", "f3"] {
-        fleet.follower(f, &[]);
-    }
+    fleet.followers(&[]);
 
     let session = client(&fleet).await;
     let keys = FleetKeys::new(&fleet.name).unwrap();
     let states: Seen<(u64, RobotState)> = Arc::default();
     let errors: Seen<ErrorPosture> = Arc::default();
-    let finished = Arc::new(tokio::sync::Notify::new());
     let s = Arc::clone(&states);
     let _states_sub = session
         .declare_subscriber(keys.every_robot("state"))
@@ -58,24 +54,12 @@ async fn lockstep_run_equals_in_process_simulation() {
         })
         .await
         .unwrap();
-    let done = Arc::clone(&finished);
-    let _clock_sub = session
-        .declare_subscriber(keys.clock())
-        .callback(move |sample| {
-            let c = ClockTick::try_from(decode_sample::<v1::Clock>(&sample).unwrap()).unwrap();
-            if c.finished {
-                done.notify_one();
-            }
-        })
-        .await
-        .unwrap();
+    let finished = Finish::watch(&session, &keys).await;
 
     // Subscribed: start the clock.
     let reply = get_text(&session, &format!("{}/control/resume", keys.root()), None).await;
     assert!(reply.contains("\"paused\":false"), "{reply}\n{}", fleet.logs());
-    if tokio::time::timeout(Duration::from_secs(180), finished.notified()).await.is_err() {
-        panic!("run did not finish\n{}", fleet.logs());
-    }
+    finished.wait(&fleet, Duration::from_secs(180)).await;
     for label in ["plant", "leader", "f1", "f2", "f3"] {
         assert!(fleet.wait(label, Duration::from_secs(20)), "{label} failed\n{}", fleet.logs());
     }

@@ -51,12 +51,9 @@ async fn lockstep_recording_holds_every_sample() {
         Fleet::new("record", "preset:paper-fit", &["--method", "ekf", "--level", "0", "--run", "1"]);
     let out = fleet.dir().join("recordings");
     fleet.plant(&["--paused", "--ticks", &TICKS.to_string()]);
-    tokio::time::sleep(Duration::from_millis(300)).await;
     fleet.recorder(&["--out", out.to_str().unwrap(), "--run-start-ns", "1700000000000000000"]);
     fleet.leader(&[]);
-    for f in ["f1", "f2", "f3"] {
-        fleet.follower(f, &[]);
-    }
+    fleet.followers(&[]);
     let session = client(&fleet).await;
     let keys = FleetKeys::new(&fleet.name).unwrap();
     // Start once the recorder is alive, so it sees tick 0.
@@ -122,11 +119,8 @@ async fn killed_recorder_leaves_a_recoverable_file_and_sigterm_finishes_it() {
     let killed = fleet.dir().join("killed");
     let termed = fleet.dir().join("termed");
     fleet.plant(&["--ticks", "0"]);
-    tokio::time::sleep(Duration::from_millis(300)).await;
     fleet.leader(&[]);
-    for f in ["f1", "f2", "f3"] {
-        fleet.follower(f, &[]);
-    }
+    fleet.followers(&[]);
     fleet.recorder_named("rec-a", &["--id", "rec-a", "--out", killed.to_str().unwrap()]);
     fleet.recorder_named("rec-b", &["--id", "rec-b", "--out", termed.to_str().unwrap()]);
     // Long enough for several flushes (at least one per second).

@@ -86,7 +86,8 @@ fn up_then_talk_to_the_running_fleet() {
         assert_eq!(samples, 3000, "{line}");
     }
     // `up` recorded the run by default: one complete file.
-    let files: Vec<_> = std::fs::read_dir(logs.path().join("recordings")).unwrap().filter_map(Result::ok).collect();
+    let files: Vec<_> =
+        std::fs::read_dir(logs.path().join("recordings")).unwrap().filter_map(Result::ok).collect();
     assert_eq!(files.len(), 1, "{files:?}");
     assert!(files[0].path().extension().is_some_and(|e| e == "mcap"));
 }

@@ -74,11 +74,20 @@ impl Fleet {
         a
     }
 
-    /// Starts the plant with `extra` arguments.
+    /// Starts the plant with `extra` arguments, and gives it a moment to bind its port
+    /// before anyone connects.
     pub fn plant(&mut self, extra: &[&str]) {
         let mut args = self.common(true);
         args.extend(extra.iter().map(|s| (*s).to_owned()));
         self.spawn("plant", "flotilla-plant", &args);
+        std::thread::sleep(Duration::from_millis(300));
+    }
+
+    /// Starts the paper's three followers, `f1`, `f2`, `f3`, one process each.
+    pub fn followers(&mut self, extra: &[&str]) {
+        for id in ["f1", "f2", "f3"] {
+            self.follower(id, extra);
+        }
     }
 
     /// Starts the leader.
@@ -180,6 +189,41 @@ impl Drop for Fleet {
         for (_, mut child) in std::mem::take(&mut self.children) {
             let _ = child.kill();
             let _ = child.wait();
+        }
+    }
+}
+
+/// Notices the plant's last clock of a run.
+pub struct Finish {
+    notify: std::sync::Arc<tokio::sync::Notify>,
+    _clock: zenoh::pubsub::Subscriber<()>,
+}
+
+impl Finish {
+    /// Watches fleet `keys` for the finishing clock.
+    pub async fn watch(session: &zenoh::Session, keys: &flotilla_fleet::FleetKeys) -> Self {
+        let notify = std::sync::Arc::new(tokio::sync::Notify::new());
+        let n = std::sync::Arc::clone(&notify);
+        let clock = session
+            .declare_subscriber(keys.clock())
+            .callback(move |sample| {
+                let clock = flotilla_fleet::wire::decode_sample::<flotilla_proto::v1::Clock>(&sample);
+                if clock.is_ok_and(|c| c.finished) {
+                    n.notify_one();
+                }
+            })
+            .await
+            .unwrap_or_else(|e| panic!("clock subscriber: {e}"));
+        Self { notify, _clock: clock }
+    }
+
+    /// Waits for the run to finish.
+    ///
+    /// # Panics
+    /// After `timeout`, with every log of `fleet`.
+    pub async fn wait(&self, fleet: &Fleet, timeout: Duration) {
+        if tokio::time::timeout(timeout, self.notify.notified()).await.is_err() {
+            panic!("run did not finish within {timeout:?}\n{}", fleet.logs());
         }
     }
 }

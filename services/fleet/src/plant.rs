@@ -356,7 +356,7 @@ pub async fn run(
                 let mut last_report = Instant::now();
                 while !expected.iter().all(|i| got.contains_key(i)) {
                     tokio::select! {
-                        sample = commands_recv(&command_sub) => {
+                        sample = next_sample(&command_sub) => {
                             let sample = sample?;
                             if let Some((i, tick, v)) = decode_command(&sample, &keys, &index_of) && tick == k {
                                 got.insert(i, v);
@@ -388,7 +388,7 @@ pub async fn run(
                 let mut acked: BTreeSet<String> = BTreeSet::new();
                 while !recorders.iter().all(|r| acked.contains(r)) {
                     tokio::select! {
-                        sample = commands_recv(&acks) => {
+                        sample = next_sample(&acks) => {
                             let sample = sample?;
                             match decode_sample::<v1::RecorderAck>(&sample) {
                                 Ok(a) if a.tick == k => { acked.insert(a.recorder_id); }
@@ -422,7 +422,7 @@ pub async fn run(
                         break;
                     }
                     tokio::select! {
-                        sample = commands_recv(&command_sub) => {
+                        sample = next_sample(&command_sub) => {
                             let sample = sample?;
                             if let Some((i, tick, v)) = decode_command(&sample, &keys, &index_of)
                                 && latest[i].is_none_or(|(t, _, _)| tick >= t)
@@ -477,10 +477,10 @@ pub async fn run(
     }
 }
 
-async fn commands_recv(
+async fn next_sample(
     sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
 ) -> Result<zenoh::sample::Sample> {
-    sub.recv_async().await.map_err(|e| anyhow::anyhow!("cmd subscriber closed: {e}"))
+    sub.recv_async().await.map_err(|e| anyhow::anyhow!("subscriber closed: {e}"))
 }
 
 fn decode_command(
