@@ -1,0 +1,31 @@
+//! Batch analysis of Flotilla MCAP recordings: the numbers and pictures of the paper from
+//! what a fleet actually did.
+//!
+//! - [`reader`]: one file read in order, streaming (bounded memory), decoding only the
+//!   `/robot/<id>/error` and `/robot/<id>/state` topics; a file cut short by a crash is
+//!   read up to its last complete record, with a warning.
+//! - [`report`]: [`analyse`] reduces files per method × noise level and per follower:
+//!   per-run and ensemble RMS (core's [`flotilla_core::stats`]), max and final error,
+//!   convergence time, minimum distance between robots, and the paper's Table 1 beside
+//!   ours where it has the row.
+//! - [`format`]: the report as a terminal table, Markdown, JSON and CSV (fields documented
+//!   there).
+//! - [`export`]: trajectories (CSV, TUM) and waypoints per robot.
+//! - [`plot`]: Figures 2–5 through `flotilla-figures`.
+//! - [`bench`]: the report's throughput beside the `mcap` crate's raw read.
+//!
+//! No networking and no async: the live analysis service will feed the same reductions.
+
+pub mod bench;
+pub mod error;
+pub mod export;
+pub mod format;
+pub mod plot;
+pub mod reader;
+pub mod report;
+
+pub use error::AnalysisError;
+pub use export::export;
+pub use plot::plot;
+pub use reader::{ReadSummary, Truncation, Visitor, read_recording};
+pub use report::{AxisReport, FileReport, GroupReport, PaperComparison, Report, ReportOptions, analyse};

@@ -1,0 +1,526 @@
+//! The report: every file read once, streaming, and reduced per group (method × noise)
+//! and per follower under both of Table 1's aggregations.
+//!
+//! Files are grouped by the `method`, `sigma_v` and `sigma_omega` of their `flotilla.run`
+//! metadata (the method falls back to the error samples' `controller`; a missing σ groups
+//! as unknown). Within a group:
+//!
+//! - **per-run** RMS: every error sample of every file pooled (Welford, [`ErrorStats`]),
+//!   merged file by file and follower by follower as `flotilla-repro` merges runs;
+//! - **ensemble** RMS: the mean over files and followers at each tick, then RMS over time
+//!   ([`EnsembleSeries`] keyed by the samples' `tick`);
+//! - max |error| per axis; the **final** error (the error at each file's last tick,
+//!   averaged over files, signed); the **convergence time** (the first time after which
+//!   `|x_e|` and `|y_e|` stay below the threshold; the worst over files, `None` when a file
+//!   never settles); the **minimum distance** between any two robots at one tick (from the
+//!   states).
+//!
+//! θ is wrapped into `(−π, π]` before it is accumulated and reported in degrees. Memory is
+//! the per-tick sums of the ensemble (one series per group and per follower) and a few
+//! ticks of states, whatever the files' length.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::path::PathBuf;
+
+use flotilla_core::angle::wrap_angle;
+use flotilla_core::sim::{Method, RobotState};
+use flotilla_core::stats::{EnsembleSeries, ErrorStats, RmsTriple};
+use flotilla_proto::{Stamped, TrackingError};
+use flotilla_record::RUN_METADATA;
+use flotilla_scenario::paper;
+use serde::{Deserialize, Serialize};
+
+use crate::error::AnalysisError;
+use crate::reader::{ReadSummary, Truncation, Visitor, read_recording};
+
+/// Version of the JSON layout.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// Ticks beyond this are ignored (and counted in a warning): the ensemble keeps one sum per
+/// tick, so a corrupt tick must not allocate without bound.
+pub const MAX_TICK: u64 = 100_000_000;
+
+/// States of this many ticks are kept for the distance check before the oldest is closed:
+/// a tick's states arrive together, so one would do.
+const STATE_WINDOW: u64 = 4;
+
+/// How to analyse.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReportOptions {
+    /// `|x_e|` and `|y_e|` below this (metres) count as converged.
+    pub convergence_threshold: f64,
+}
+
+impl Default for ReportOptions {
+    fn default() -> Self {
+        Self { convergence_threshold: 0.01 }
+    }
+}
+
+/// The figures of one follower, or of every follower of a group (`id` = `all`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AxisReport {
+    /// Follower id, or `all`.
+    pub id: String,
+    /// Error samples.
+    pub samples: u64,
+    /// RMS over every sample (x, y m; θ °).
+    pub per_run: RmsTriple,
+    /// Mean over files (and followers, for `all`) at each tick, then RMS over time.
+    pub ensemble: RmsTriple,
+    /// Largest |error| per axis.
+    pub max_abs: RmsTriple,
+    /// The error at each file's last tick, averaged over files (and followers), signed.
+    pub final_error: RmsTriple,
+    /// Seconds after which |x_e|, |y_e| stay below the threshold: the worst over files (and
+    /// followers); `None` when one never settles.
+    pub convergence_time_s: Option<f64>,
+    /// Follower-runs that never settled below the threshold.
+    pub unconverged: u64,
+}
+
+/// The paper's Table 1 row for a group, and our figures divided by it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PaperComparison {
+    /// The paper's RMS (x, y m; θ °).
+    pub paper: RmsTriple,
+    /// Our ensemble RMS divided by the paper's.
+    pub ensemble_ratio: RmsTriple,
+    /// Our per-run RMS divided by the paper's.
+    pub per_run_ratio: RmsTriple,
+}
+
+/// One method × noise level.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GroupReport {
+    /// The controller, when known.
+    pub method: Option<Method>,
+    /// σ on `v` (m/s), when the metadata has it.
+    pub sigma_v: Option<f64>,
+    /// σ on `ω` (rad/s), when the metadata has it.
+    pub sigma_omega: Option<f64>,
+    /// The files of the group, in the order given.
+    pub files: Vec<String>,
+    /// Step, seconds (from the metadata, else from the samples' time and tick).
+    pub dt: Option<f64>,
+    /// Ticks with at least one error sample.
+    pub ticks: usize,
+    /// Per follower, sorted by id.
+    pub followers: Vec<AxisReport>,
+    /// Every follower together.
+    pub overall: AxisReport,
+    /// Smallest distance between two robots at one tick, over the group (m).
+    pub min_distance_m: Option<f64>,
+    /// The paper's row, when the group is one of Table 1's.
+    pub paper: Option<PaperComparison>,
+}
+
+/// One file as read.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FileReport {
+    /// The path, as given.
+    pub path: String,
+    /// `scenario` of the run metadata.
+    pub scenario: Option<String>,
+    /// The method the file was grouped under.
+    pub method: Option<Method>,
+    /// σ on `v`, m/s.
+    pub sigma_v: Option<f64>,
+    /// σ on `ω`, rad/s.
+    pub sigma_omega: Option<f64>,
+    /// `run` of the run metadata (Monte Carlo index).
+    pub run: Option<String>,
+    /// Messages, error samples and states read; robots; truncation.
+    #[serde(flatten)]
+    pub read: ReadSummary,
+    /// Smallest distance between two robots at one tick (m).
+    pub min_distance_m: Option<f64>,
+}
+
+/// Everything `report` computes.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Report {
+    /// [`FORMAT_VERSION`].
+    pub format_version: u32,
+    /// The convergence threshold used, metres.
+    pub convergence_threshold_m: f64,
+    /// Per file, in the order given.
+    pub files: Vec<FileReport>,
+    /// Per method × noise level: stable tracking first, then by σ.
+    pub groups: Vec<GroupReport>,
+    /// Warnings (truncated files, ignored samples), also printed on stderr by the binary.
+    pub warnings: Vec<String>,
+}
+
+/// Accumulated figures of one follower over the files of a group.
+#[derive(Default)]
+pub(crate) struct FollowerAcc {
+    stats: ErrorStats,
+    pub(crate) series: EnsembleSeries,
+    max: [f64; 3],
+    final_sum: [f64; 3],
+    final_count: u64,
+    worst_convergence: f64,
+    unconverged: u64,
+}
+
+/// One group's accumulators.
+pub(crate) struct GroupAcc {
+    pub(crate) method: Option<Method>,
+    pub(crate) sigma_v: Option<f64>,
+    pub(crate) sigma_omega: Option<f64>,
+    files: Vec<String>,
+    pub(crate) dt: Option<f64>,
+    followers: BTreeMap<String, FollowerAcc>,
+    pub(crate) series: EnsembleSeries,
+    per_run: ErrorStats,
+    min_distance: Option<f64>,
+}
+
+impl GroupAcc {
+    /// Files merged into the group.
+    pub(crate) fn files_len(&self) -> usize {
+        self.files.len()
+    }
+
+    /// Followers seen in the group.
+    pub(crate) fn followers_len(&self) -> usize {
+        self.followers.len()
+    }
+}
+
+/// One follower within the file being read.
+struct FileFollower {
+    stats: ErrorStats,
+    /// Tick and error (x, y, wrapped θ) of the latest tick seen.
+    last: Option<(u64, [f64; 3])>,
+    /// Time of the first sample of the current run of samples under the threshold.
+    settled_since: Option<f64>,
+}
+
+/// Reduces one file into the groups.
+struct FileVisitor<'a> {
+    groups: &'a mut Vec<GroupAcc>,
+    options: &'a ReportOptions,
+    run: Option<BTreeMap<String, String>>,
+    group: Option<usize>,
+    followers: BTreeMap<String, FileFollower>,
+    /// Pending ticks' robot positions, oldest first.
+    states: VecDeque<(u64, Vec<(f64, f64)>)>,
+    min_distance: Option<f64>,
+    ignored: u64,
+}
+
+fn parse_f64(fields: Option<&BTreeMap<String, String>>, key: &str) -> Option<f64> {
+    fields?.get(key)?.trim().parse().ok().filter(|v: &f64| v.is_finite())
+}
+
+fn parse_method(s: &str) -> Option<Method> {
+    Method::ALL.into_iter().find(|m| m.as_str() == s.trim())
+}
+
+impl FileVisitor<'_> {
+    /// The group of this file, chosen at its first error sample.
+    fn group_of(&mut self, sample: &Stamped<TrackingError>) -> usize {
+        if let Some(g) = self.group {
+            return g;
+        }
+        let run = self.run.as_ref();
+        let method = run
+            .and_then(|r| r.get("method").or_else(|| r.get("controller")))
+            .and_then(|m| parse_method(m))
+            .or(Some(sample.value.controller));
+        let sigma_v = parse_f64(run, "sigma_v");
+        let sigma_omega = parse_f64(run, "sigma_omega");
+        let index = match self
+            .groups
+            .iter()
+            .position(|g| g.method == method && g.sigma_v == sigma_v && g.sigma_omega == sigma_omega)
+        {
+            Some(i) => i,
+            None => {
+                self.groups.push(GroupAcc {
+                    method,
+                    sigma_v,
+                    sigma_omega,
+                    files: Vec::new(),
+                    dt: parse_f64(run, "dt").filter(|dt| *dt > 0.0),
+                    followers: BTreeMap::new(),
+                    series: EnsembleSeries::default(),
+                    per_run: ErrorStats::default(),
+                    min_distance: None,
+                });
+                self.groups.len() - 1
+            }
+        };
+        self.group = Some(index);
+        index
+    }
+
+    fn close_tick(&mut self, positions: &[(f64, f64)]) {
+        for (i, a) in positions.iter().enumerate() {
+            for b in &positions[i + 1..] {
+                let d = (a.0 - b.0).hypot(a.1 - b.1);
+                if self.min_distance.is_none_or(|m| d < m) {
+                    self.min_distance = Some(d);
+                }
+            }
+        }
+    }
+
+    /// Merges the file's per-follower figures into its group.
+    fn finish(mut self, path: &str) -> (Option<usize>, Option<f64>, u64) {
+        while let Some((_, positions)) = self.states.pop_front() {
+            self.close_tick(&positions);
+        }
+        let Some(g) = self.group else { return (None, self.min_distance, self.ignored) };
+        let group = &mut self.groups[g];
+        group.files.push(path.to_owned());
+        let mut pooled = ErrorStats::default();
+        for (id, f) in &self.followers {
+            let acc = group.followers.entry(id.clone()).or_default();
+            acc.stats.merge(&f.stats);
+            pooled.merge(&f.stats);
+            if let Some((_, last)) = f.last {
+                for (sum, v) in acc.final_sum.iter_mut().zip(last) {
+                    *sum += v;
+                }
+                acc.final_count += 1;
+            }
+            match f.settled_since {
+                Some(t) => acc.worst_convergence = acc.worst_convergence.max(t),
+                None => acc.unconverged += 1,
+            }
+        }
+        group.per_run.merge(&pooled);
+        if let Some(d) = self.min_distance {
+            group.min_distance = Some(group.min_distance.map_or(d, |m| m.min(d)));
+        }
+        (Some(g), self.min_distance, self.ignored)
+    }
+}
+
+impl Visitor for FileVisitor<'_> {
+    fn metadata(&mut self, name: &str, fields: &BTreeMap<String, String>) {
+        if name == RUN_METADATA && self.run.is_none() {
+            self.run = Some(fields.clone());
+        }
+    }
+
+    fn error(&mut self, sample: &Stamped<TrackingError>) {
+        let tick = sample.stamp.tick;
+        if tick > MAX_TICK {
+            self.ignored += 1;
+            return;
+        }
+        let g = self.group_of(sample);
+        let threshold = self.options.convergence_threshold;
+        let e = &sample.value.error;
+        let t = sample.stamp.sim_time.as_secs_f64();
+        let id = sample.stamp.robot_id.as_str();
+        let index = usize::try_from(tick).unwrap_or(usize::MAX);
+        let group = &mut self.groups[g];
+        if group.dt.is_none() && tick > 0 {
+            group.dt = Some(t / tick as f64);
+        }
+        group.series.add(index, e);
+        let acc = group.followers.entry(id.to_owned()).or_default();
+        acc.series.add(index, e);
+        let theta = wrap_angle(e.theta);
+        for (m, v) in acc.max.iter_mut().zip([e.x, e.y, theta]) {
+            *m = m.max(v.abs());
+        }
+        let f = self.followers.entry(id.to_owned()).or_insert_with(|| FileFollower {
+            stats: ErrorStats::default(),
+            last: None,
+            settled_since: None,
+        });
+        f.stats.push(e);
+        if f.last.is_none_or(|(k, _)| tick >= k) {
+            f.last = Some((tick, [e.x, e.y, theta]));
+        }
+        if e.x.abs() < threshold && e.y.abs() < threshold {
+            f.settled_since.get_or_insert(t);
+        } else {
+            f.settled_since = None;
+        }
+    }
+
+    fn state(&mut self, sample: &Stamped<RobotState>) {
+        let tick = sample.stamp.tick;
+        let pose = sample.value.pose;
+        match self.states.iter_mut().find(|(k, _)| *k == tick) {
+            Some((_, positions)) => positions.push((pose.x, pose.y)),
+            None => {
+                self.states.push_back((tick, vec![(pose.x, pose.y)]));
+                while self.states.front().is_some_and(|(k, _)| k.saturating_add(STATE_WINDOW) < tick)
+                    || self.states.len() as u64 > STATE_WINDOW * 4
+                {
+                    if let Some((_, positions)) = self.states.pop_front() {
+                        self.close_tick(&positions);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Group accumulators, per-file reports and warnings.
+pub(crate) type Accumulated = (Vec<GroupAcc>, Vec<FileReport>, Vec<String>);
+
+/// Reads every file into group accumulators; returns them with the per-file reports.
+pub(crate) fn accumulate(files: &[PathBuf], options: &ReportOptions) -> Result<Accumulated, AnalysisError> {
+    if files.is_empty() {
+        return Err(AnalysisError::NoInput);
+    }
+    let mut groups = Vec::new();
+    let mut reports = Vec::new();
+    let mut warnings = Vec::new();
+    for path in files {
+        let mut visitor = FileVisitor {
+            groups: &mut groups,
+            options,
+            run: None,
+            group: None,
+            followers: BTreeMap::new(),
+            states: VecDeque::new(),
+            min_distance: None,
+            ignored: 0,
+        };
+        let read = read_recording(path, &mut visitor)?;
+        let run = visitor.run.clone();
+        let shown = path.display().to_string();
+        let (group, min_distance, ignored) = visitor.finish(&shown);
+        if let Some(w) = read.warning(path) {
+            warnings.push(w);
+        }
+        if ignored > 0 {
+            warnings.push(format!(
+                "warning: {shown}: {ignored} error samples with a tick above {MAX_TICK} ignored"
+            ));
+        }
+        let g = group.map(|g| &groups[g]);
+        let field = |key: &str| run.as_ref().and_then(|r| r.get(key).cloned());
+        reports.push(FileReport {
+            path: shown,
+            scenario: field("scenario"),
+            method: g.and_then(|g| g.method),
+            sigma_v: g.and_then(|g| g.sigma_v),
+            sigma_omega: g.and_then(|g| g.sigma_omega),
+            run: field("run"),
+            read,
+            min_distance_m: min_distance,
+        });
+    }
+    Ok((groups, reports, warnings))
+}
+
+fn method_rank(m: Option<Method>) -> usize {
+    m.map_or(Method::ALL.len(), |m| Method::ALL.iter().position(|x| *x == m).unwrap_or(0))
+}
+
+/// Sorts groups: stable tracking first, then EKF, then unknown; by σ_v, σ_ω.
+pub(crate) fn sort_groups(groups: &mut [GroupAcc]) {
+    let key = |s: Option<f64>| s.unwrap_or(f64::INFINITY);
+    groups.sort_by(|a, b| {
+        method_rank(a.method)
+            .cmp(&method_rank(b.method))
+            .then(key(a.sigma_v).total_cmp(&key(b.sigma_v)))
+            .then(key(a.sigma_omega).total_cmp(&key(b.sigma_omega)))
+    });
+}
+
+fn ratio(a: &RmsTriple, b: &RmsTriple) -> RmsTriple {
+    RmsTriple { x: a.x / b.x, y: a.y / b.y, theta_deg: a.theta_deg / b.theta_deg }
+}
+
+fn deg(v: [f64; 3]) -> RmsTriple {
+    RmsTriple { x: v[0], y: v[1], theta_deg: v[2].to_degrees() }
+}
+
+fn group_report(g: &GroupAcc) -> GroupReport {
+    let mut followers = Vec::new();
+    let mut max = [0.0f64; 3];
+    let (mut final_sum, mut final_count) = ([0.0; 3], 0u64);
+    let (mut worst, mut unconverged, mut samples) = (0.0f64, 0u64, 0u64);
+    for (id, f) in &g.followers {
+        let mean_final = |n: u64| {
+            let n = n.max(1) as f64;
+            [f.final_sum[0] / n, f.final_sum[1] / n, f.final_sum[2] / n]
+        };
+        followers.push(AxisReport {
+            id: id.clone(),
+            samples: f.stats.count(),
+            per_run: f.stats.rms(),
+            ensemble: f.series.rms(),
+            max_abs: deg(f.max),
+            final_error: deg(mean_final(f.final_count)),
+            convergence_time_s: (f.unconverged == 0).then_some(f.worst_convergence),
+            unconverged: f.unconverged,
+        });
+        for i in 0..3 {
+            max[i] = max[i].max(f.max[i]);
+            final_sum[i] += f.final_sum[i];
+        }
+        final_count += f.final_count;
+        worst = worst.max(f.worst_convergence);
+        unconverged += f.unconverged;
+        samples += f.stats.count();
+    }
+    let n = final_count.max(1) as f64;
+    let overall = AxisReport {
+        id: "all".to_owned(),
+        samples,
+        per_run: g.per_run.rms(),
+        ensemble: g.series.rms(),
+        max_abs: deg(max),
+        final_error: deg([final_sum[0] / n, final_sum[1] / n, final_sum[2] / n]),
+        convergence_time_s: (unconverged == 0).then_some(worst),
+        unconverged,
+    };
+    let paper = match (g.method, g.sigma_v, g.sigma_omega) {
+        (Some(m), Some(v), Some(w)) => paper::row(m, v, w).map(|p| {
+            let p = RmsTriple { x: p.x, y: p.y, theta_deg: p.theta_deg };
+            PaperComparison {
+                paper: p,
+                ensemble_ratio: ratio(&overall.ensemble, &p),
+                per_run_ratio: ratio(&overall.per_run, &p),
+            }
+        }),
+        _ => None,
+    };
+    GroupReport {
+        method: g.method,
+        sigma_v: g.sigma_v,
+        sigma_omega: g.sigma_omega,
+        files: g.files.clone(),
+        dt: g.dt,
+        ticks: g.series.means().count(),
+        followers,
+        overall,
+        min_distance_m: g.min_distance,
+        paper,
+    }
+}
+
+/// Reads every file (streaming, once) and reduces them per group and follower.
+///
+/// A truncated file contributes what it holds and adds a warning; a file that is not MCAP
+/// or has no Flotilla channels fails the whole analysis, naming it.
+pub fn analyse(files: &[PathBuf], options: &ReportOptions) -> Result<Report, AnalysisError> {
+    let (mut groups, files, warnings) = accumulate(files, options)?;
+    sort_groups(&mut groups);
+    Ok(Report {
+        format_version: FORMAT_VERSION,
+        convergence_threshold_m: options.convergence_threshold,
+        files,
+        groups: groups.iter().map(group_report).collect(),
+        warnings,
+    })
+}
+
+/// A truncation, for callers that only want to know whether a file was cut.
+#[must_use]
+pub fn truncations(report: &Report) -> Vec<(&str, &Truncation)> {
+    report.files.iter().filter_map(|f| f.read.truncated.as_ref().map(|t| (f.path.as_str(), t))).collect()
+}
