@@ -54,8 +54,13 @@ async fn lockstep_recording_holds_every_sample() {
     fleet.recorder(&["--out", out.to_str().unwrap(), "--run-start-ns", "1700000000000000000"]);
     fleet.leader(&[]);
     fleet.followers(&[]);
+    fleet.analysis();
     let session = client(&fleet).await;
     let keys = FleetKeys::new(&fleet.name).unwrap();
+    let live_key = format!("{}/analysis/rms", keys.root());
+    // The live analysis answers (empty) once it is subscribed.
+    let first = get_text(&session, &live_key, None).await;
+    assert!(first.starts_with('{'), "{first}\n{}", fleet.logs());
     // Start once the recorder is alive, so it sees tick 0.
     for _ in 0..600 {
         let s: serde_json::Value =
@@ -92,6 +97,40 @@ async fn lockstep_recording_holds_every_sample() {
     assert!(report["metadata"].get("flotilla.run").is_some(), "{report}");
     assert!(!report["attachments"].as_array().unwrap().is_empty(), "{report}");
 
+    // The live figures equal the batch report of the recording, which equals the
+    // in-process run and the independent reader, follower by follower.
+    let live: serde_json::Value = serde_json::from_str(&get_text(&session, &live_key, None).await).unwrap();
+    let out = run_with_timeout(
+        Command::new(binary("flotilla-analysis")).args(["report", "--format", "json"]).arg(&files[0]),
+        Duration::from_secs(60),
+    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let batch: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let group = &batch["groups"][0];
+    assert_eq!(group["method"], "ekf", "{group}");
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs().max(1e-300);
+    for id in ["f1", "f2", "f3", "all"] {
+        let b = if id == "all" {
+            &group["overall"]
+        } else {
+            group["followers"].as_array().unwrap().iter().find(|f| f["id"] == id).unwrap()
+        };
+        let l = if id == "all" {
+            &live["overall"]
+        } else {
+            live["followers"].as_array().unwrap().iter().find(|f| f["id"] == id).unwrap()
+        };
+        assert_eq!(b["samples"], l["samples"], "{id}");
+        for axis in ["x", "y", "theta_deg"] {
+            let (bv, lv) = (b["per_run"][axis].as_f64().unwrap(), l["rms"][axis].as_f64().unwrap());
+            assert!(close(lv, bv), "{id} {axis}: live {lv} vs batch {bv}");
+        }
+    }
+    let bad = get_text(&session, &format!("{live_key}?window=abc"), None).await;
+    assert!(bad.starts_with("ERR: window must be a number"), "{bad}");
+    let bad = get_text(&session, &format!("{live_key}?robot=ghost"), None).await;
+    assert!(bad.starts_with("ERR: no error samples from robot `ghost`"), "{bad}");
+
     // The reader's RMS equals the in-process run's, follower by follower.
     let scenario = flotilla_scenario::presets::load("paper-fit").unwrap().unwrap();
     let mut config = scenario.sim_config(Method::Ekf, 0).unwrap();
@@ -110,6 +149,12 @@ async fn lockstep_recording_holds_every_sample() {
         assert!(close(theirs["x"].as_f64().unwrap(), ours.x), "{id}: {theirs} vs {ours:?}");
         assert!(close(theirs["y"].as_f64().unwrap(), ours.y), "{id}: {theirs} vs {ours:?}");
         assert!(close(theirs["theta_deg"].as_f64().unwrap(), ours.theta_deg), "{id}: {theirs} vs {ours:?}");
+        let b = group["followers"].as_array().unwrap().iter().find(|f| f["id"] == *id).unwrap();
+        assert!(close(b["per_run"]["x"].as_f64().unwrap(), ours.x), "batch {id}: {b} vs {ours:?}");
+        assert!(
+            close(b["per_run"]["theta_deg"].as_f64().unwrap(), ours.theta_deg),
+            "batch {id}: {b} vs {ours:?}"
+        );
     }
 }
 

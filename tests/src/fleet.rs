@@ -105,6 +105,18 @@ impl Fleet {
         self.spawn(id, "flotilla-follower", &args);
     }
 
+    /// Starts the live analysis peer (label `analysis`).
+    pub fn analysis(&mut self) {
+        let args = vec![
+            "serve".to_owned(),
+            "--fleet".to_owned(),
+            self.name.clone(),
+            "--connect".to_owned(),
+            self.endpoint(),
+        ];
+        self.spawn("analysis", "flotilla-analysis", &args);
+    }
+
     /// Starts a recorder (label `recorder`).
     pub fn recorder(&mut self, extra: &[&str]) {
         self.recorder_named("recorder", extra);

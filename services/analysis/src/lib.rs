@@ -20,6 +20,7 @@ pub mod bench;
 pub mod error;
 pub mod export;
 pub mod format;
+pub mod live;
 pub mod plot;
 pub mod reader;
 pub mod report;

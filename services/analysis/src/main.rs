@@ -66,6 +66,15 @@ enum Command {
         #[arg(long, default_value = "export")]
         out: PathBuf,
     },
+    /// Join a running fleet and serve its statistics live: `flotilla/<fleet>/analysis/rms`
+    /// (JSON; `?robot=ID`, `?window=SECONDS`) and a summary on `analysis/summary` every second.
+    Serve {
+        #[command(flatten)]
+        common: flotilla_fleet::CommonArgs,
+        /// Seconds of recent samples kept per follower for windowed RMS.
+        #[arg(long, default_value_t = 60.0)]
+        keep_seconds: f64,
+    },
     /// Messages per second through `report` beside the bare `mcap` read of the same files.
     Bench {
         /// Recordings (.mcap).
@@ -124,6 +133,22 @@ fn run(cli: Cli) -> Result<()> {
         Command::Bench { files, repeat } => {
             let result = bench::bench(&files, repeat)?;
             println!("{}", result.text());
+        }
+        Command::Serve { common, keep_seconds } => {
+            if !(keep_seconds.is_finite() && keep_seconds > 0.0) {
+                anyhow::bail!("--keep-seconds: expected a positive number, got {keep_seconds}");
+            }
+            let keys = common.keys()?;
+            let config = common.zenoh_config()?;
+            flotilla_fleet::args::init_tracing();
+            let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+            runtime.block_on(async move {
+                let session = flotilla_fleet::args::open(config).await?;
+                tokio::select! {
+                    result = flotilla_analysis::live::serve(session, keys, keep_seconds) => result,
+                    _ = tokio::signal::ctrl_c() => Ok(()),
+                }
+            })?;
         }
     }
     Ok(())

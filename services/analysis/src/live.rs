@@ -1,0 +1,255 @@
+//! `flotilla-analysis serve`: the statistics of a running fleet, live. A Zenoh peer that
+//! streams every follower's error samples into Welford statistics (and a bounded window of
+//! recent samples), answers `flotilla/<fleet>/analysis/rms` (JSON; `?robot=ID` for one
+//! follower, `?window=SECONDS` for the RMS over the most recent samples) and puts a summary
+//! on `flotilla/<fleet>/analysis/summary` every second.
+//!
+//! Samples reach it in the order each follower published them, the order they are written
+//! to a recording, so after a run the live per-follower RMS equals the batch report of
+//! that run's recording.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use anyhow::{Result, anyhow};
+use flotilla_core::control::ErrorPosture;
+use flotilla_core::stats::{ErrorStats, RmsTriple};
+use flotilla_fleet::FleetKeys;
+use flotilla_fleet::wire::decode_sample;
+use flotilla_proto::{Stamped, TrackingError, v1};
+use serde::Serialize;
+use tracing::{info, warn};
+use zenoh::bytes::Encoding;
+
+/// One follower's live statistics.
+#[derive(Debug, Default)]
+struct FollowerLive {
+    stats: ErrorStats,
+    max_abs: [f64; 3],
+    /// Most recent samples, `(sim time s, error)`, at most the kept window.
+    recent: VecDeque<(f64, ErrorPosture)>,
+    last_tick: u64,
+    last_sequence: Option<u64>,
+    gaps: u64,
+}
+
+/// The live statistics of a fleet.
+#[derive(Debug)]
+pub struct LiveStats {
+    followers: BTreeMap<String, FollowerLive>,
+    keep_seconds: f64,
+}
+
+/// One follower in a reply.
+#[derive(Debug, Serialize)]
+pub struct FollowerView {
+    /// The follower.
+    pub id: String,
+    /// Error samples so far.
+    pub samples: u64,
+    /// RMS over every sample (x, y m; θ °).
+    pub rms: RmsTriple,
+    /// Largest |error| per axis (θ °).
+    pub max_abs: RmsTriple,
+    /// The latest tick seen.
+    pub tick: u64,
+    /// Missing sequence numbers.
+    pub gaps: u64,
+    /// RMS over the requested window, if one was asked for.
+    pub window: Option<WindowView>,
+}
+
+/// The RMS over the most recent samples.
+#[derive(Debug, Serialize)]
+pub struct WindowView {
+    /// Window length, seconds of simulated time.
+    pub seconds: f64,
+    /// Samples in it.
+    pub samples: u64,
+    /// Their RMS.
+    pub rms: RmsTriple,
+}
+
+/// The reply of `analysis/rms` and the summary.
+#[derive(Debug, Serialize)]
+pub struct LiveView {
+    /// Every follower (or the one asked for), sorted by id.
+    pub followers: Vec<FollowerView>,
+    /// Every follower's samples pooled.
+    pub overall: Option<FollowerView>,
+}
+
+impl LiveStats {
+    /// Empty statistics keeping up to `keep_seconds` of recent samples per follower.
+    #[must_use]
+    pub fn new(keep_seconds: f64) -> Self {
+        Self { followers: BTreeMap::new(), keep_seconds }
+    }
+
+    /// Adds one error sample.
+    pub fn push(&mut self, robot: &str, tick: u64, sequence: u64, sim_time: f64, e: &ErrorPosture) {
+        let f = self.followers.entry(robot.to_owned()).or_default();
+        if let Some(last) = f.last_sequence
+            && sequence > last + 1
+        {
+            f.gaps += sequence - last - 1;
+        }
+        f.last_sequence = Some(sequence);
+        f.stats.push(e);
+        for (m, v) in f.max_abs.iter_mut().zip([e.x, e.y, e.theta]) {
+            *m = m.max(v.abs());
+        }
+        f.recent.push_back((sim_time, *e));
+        while f.recent.front().is_some_and(|(t, _)| sim_time - t > self.keep_seconds) {
+            f.recent.pop_front();
+        }
+        f.last_tick = tick;
+    }
+
+    fn view_of(id: &str, f: &FollowerLive, window: Option<f64>) -> FollowerView {
+        let window = window.map(|seconds| {
+            let newest = f.recent.back().map_or(0.0, |(t, _)| *t);
+            let mut s = ErrorStats::default();
+            for (_, e) in f.recent.iter().filter(|(t, _)| newest - t < seconds) {
+                s.push(e);
+            }
+            WindowView { seconds, samples: s.count(), rms: s.rms() }
+        });
+        FollowerView {
+            id: id.to_owned(),
+            samples: f.stats.count(),
+            rms: f.stats.rms(),
+            max_abs: RmsTriple { x: f.max_abs[0], y: f.max_abs[1], theta_deg: f.max_abs[2].to_degrees() },
+            tick: f.last_tick,
+            gaps: f.gaps,
+            window,
+        }
+    }
+
+    /// The view of every follower (or of `robot`), with a window if asked for.
+    pub fn view(&self, robot: Option<&str>, window: Option<f64>) -> Result<LiveView, String> {
+        if let Some(w) = window
+            && !(w.is_finite() && w > 0.0 && w <= self.keep_seconds)
+        {
+            return Err(format!("window must be in (0, {}] seconds, got {w}", self.keep_seconds));
+        }
+        if let Some(id) = robot {
+            let f = self.followers.get(id).ok_or_else(|| format!("no error samples from robot `{id}`"))?;
+            return Ok(LiveView { followers: vec![Self::view_of(id, f, window)], overall: None });
+        }
+        let mut all = FollowerLive::default();
+        for f in self.followers.values() {
+            all.stats.merge(&f.stats);
+            for (m, v) in all.max_abs.iter_mut().zip(f.max_abs) {
+                *m = m.max(v);
+            }
+            all.gaps += f.gaps;
+            all.last_tick = all.last_tick.max(f.last_tick);
+        }
+        Ok(LiveView {
+            followers: self.followers.iter().map(|(id, f)| Self::view_of(id, f, window)).collect(),
+            overall: (!self.followers.is_empty()).then(|| Self::view_of("all", &all, None)),
+        })
+    }
+}
+
+/// Serves live statistics until the session ends or the process is stopped.
+pub async fn serve(session: zenoh::Session, keys: FleetKeys, keep_seconds: f64) -> Result<()> {
+    let stats = Arc::new(Mutex::new(LiveStats::new(keep_seconds)));
+    let s = Arc::clone(&stats);
+    let _errors = session
+        .declare_subscriber(keys.every_robot("error"))
+        .callback(move |sample| {
+            match decode_sample::<v1::TrackingErrorSample>(&sample)
+                .map_err(|e| e.to_string())
+                .and_then(|m| Stamped::<TrackingError>::try_from(m).map_err(|e| e.to_string()))
+            {
+                Ok(st) => s.lock().unwrap_or_else(std::sync::PoisonError::into_inner).push(
+                    st.stamp.robot_id.as_str(),
+                    st.stamp.tick,
+                    st.stamp.sequence,
+                    st.stamp.sim_time.as_secs_f64(),
+                    &st.value.error,
+                ),
+                Err(e) => warn!(key = %sample.key_expr(), error = %e, "malformed error sample ignored"),
+            }
+        })
+        .await
+        .map_err(|e| anyhow!("error subscriber: {e}"))?;
+    let queryable = session
+        .declare_queryable(format!("{}/analysis/rms", keys.root()))
+        .await
+        .map_err(|e| anyhow!("queryable: {e}"))?;
+    let summary = session
+        .declare_publisher(format!("{}/analysis/summary", keys.root()))
+        .encoding(Encoding::APPLICATION_JSON)
+        .await
+        .map_err(|e| anyhow!("summary publisher: {e}"))?;
+    info!(fleet = keys.root(), "live analysis up");
+    let mut every_second = tokio::time::interval(Duration::from_secs(1));
+    loop {
+        tokio::select! {
+            query = queryable.recv_async() => {
+                let query = query.map_err(|e| anyhow!("queryable closed: {e}"))?;
+                let params = query.parameters();
+                let robot = params.get("robot").map(str::to_owned);
+                let window = match params.get("window").map(str::parse::<f64>) {
+                    None => Ok(None),
+                    Some(Ok(w)) => Ok(Some(w)),
+                    Some(Err(_)) => Err("window must be a number of seconds".to_owned()),
+                };
+                let unknown: Vec<String> = params.iter().map(|(k, _)| k.to_owned()).filter(|k| k != "robot" && k != "window" && !k.starts_with('_')).collect();
+                let answer = if unknown.is_empty() {
+                    window.and_then(|w| stats.lock().unwrap_or_else(std::sync::PoisonError::into_inner).view(robot.as_deref(), w))
+                } else {
+                    Err(format!("unknown parameter `{}`; known: robot, window", unknown.join("`, `")))
+                };
+                let sent = match answer.and_then(|v| serde_json::to_vec(&v).map_err(|e| e.to_string())) {
+                    Ok(bytes) => query.reply(query.key_expr().clone(), bytes).encoding(Encoding::APPLICATION_JSON).await,
+                    Err(message) => query.reply_err(message).encoding(Encoding::TEXT_PLAIN).await,
+                };
+                if let Err(e) = sent {
+                    warn!(error = %e, "reply failed");
+                }
+            }
+            _ = every_second.tick() => {
+                let view = stats.lock().unwrap_or_else(std::sync::PoisonError::into_inner).view(None, None);
+                if let Ok(view) = view
+                    && !view.followers.is_empty()
+                    && let Ok(bytes) = serde_json::to_vec(&view)
+                    && let Err(e) = summary.put(bytes).await
+                {
+                    warn!(error = %e, "summary not published");
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn window_and_gaps() {
+        let mut s = LiveStats::new(10.0);
+        for k in 0..100u64 {
+            let e = ErrorPosture { x: if k < 50 { 1.0 } else { 0.0 }, y: 0.0, theta: 0.0 };
+            // Sequence 60 is missing.
+            if k != 60 {
+                s.push("f1", k, k, k as f64 * 0.1, &e);
+            }
+        }
+        let v = s.view(Some("f1"), Some(4.0)).unwrap();
+        let f = &v.followers[0];
+        assert_eq!(f.samples, 99);
+        assert_eq!(f.gaps, 1);
+        let w = f.window.as_ref().unwrap();
+        assert_eq!(w.rms.x, 0.0, "the last 4 s are all zero");
+        assert!((f.rms.x - (50.0f64 / 99.0).sqrt()).abs() < 1e-12);
+        assert!(s.view(Some("ghost"), None).is_err());
+        assert!(s.view(None, Some(11.0)).is_err());
+        assert!(s.view(None, Some(f64::NAN)).is_err());
+    }
+}
