@@ -126,45 +126,32 @@ fn real_time_fleet_keeps_formation() {
 
 #[test]
 fn bad_configuration_exits_2_before_any_session() {
-    let o = run_with_timeout(
-        Command::new(binary("flotilla-plant")).args([
-            "--scenario",
-            "preset:nope",
-            "--connect",
-            "tcp/127.0.0.1:1",
-        ]),
-        Duration::from_secs(30),
-    );
-    assert_eq!(o.status.code(), Some(2));
-    assert!(text(&o.stderr).contains("unknown preset `nope`"), "{}", text(&o.stderr));
-    let o = run_with_timeout(
-        Command::new(binary("flotilla-follower")).args([
-            "--scenario",
-            "preset:paper-fit",
-            "--id",
-            "f9",
-            "--connect",
-            "tcp/127.0.0.1:1",
-        ]),
-        Duration::from_secs(30),
-    );
-    assert_eq!(o.status.code(), Some(2));
-    assert!(text(&o.stderr).contains("--id f9: not a follower"), "{}", text(&o.stderr));
-    let o = run_with_timeout(
-        Command::new(binary("flotilla-leader")).args([
-            "--scenario",
-            "preset:paper-fit",
-            "--connect",
-            "localhost",
-        ]),
-        Duration::from_secs(30),
-    );
-    assert_eq!(o.status.code(), Some(2));
-    assert!(text(&o.stderr).contains("must look like tcp/HOST:PORT"), "{}", text(&o.stderr));
-    let o = run_with_timeout(
-        Command::new(binary("flotilla-plant")).args(["--scenario", "preset:paper-fit", "--level", "7"]),
-        Duration::from_secs(30),
-    );
-    assert_eq!(o.status.code(), Some(2));
-    assert!(text(&o.stderr).contains("--level 7 is out of range"), "{}", text(&o.stderr));
+    let cases: [(&str, &[&str], &str); 5] = [
+        (
+            "flotilla-plant",
+            &["--scenario", "preset:nope", "--connect", "tcp/127.0.0.1:1"],
+            "unknown preset `nope`",
+        ),
+        (
+            "flotilla-follower",
+            &["--scenario", "preset:paper-fit", "--id", "f9", "--connect", "tcp/127.0.0.1:1"],
+            "--id f9: not a follower",
+        ),
+        (
+            "flotilla-leader",
+            &["--scenario", "preset:paper-fit", "--connect", "localhost"],
+            "must look like tcp/HOST:PORT",
+        ),
+        ("flotilla-plant", &["--scenario", "preset:paper-fit", "--level", "7"], "--level 7 is out of range"),
+        (
+            "flotilla-recorder",
+            &["record", "--scenario", "preset:paper-fit", "--id", "bad id", "--out", "/tmp"],
+            "--id `bad id`",
+        ),
+    ];
+    for (program, args, expected) in cases {
+        let o = run_with_timeout(Command::new(binary(program)).args(args), Duration::from_secs(30));
+        assert_eq!(o.status.code(), Some(2), "{program} {args:?}: {}", text(&o.stderr));
+        assert!(text(&o.stderr).contains(expected), "{program} {args:?}: {}", text(&o.stderr));
+    }
 }
