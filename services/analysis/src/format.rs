@@ -202,29 +202,13 @@ fn aligned(out: &mut String, header: &[&str], rows: &[Vec<String>]) {
     }
 }
 
-/// The terminal table: per group a line per follower and an `all` line, then Table 1 beside
-/// the paper's for the groups it has.
-#[must_use]
-pub fn text_table(report: &Report) -> String {
-    let mut out = String::new();
-    let _ = writeln!(
-        out,
-        "{} file(s); x, y in m, θ in degrees; settled: |x_e|, |y_e| < {} m from then on",
-        report.files.len(),
-        report.convergence_threshold_m
-    );
-    for g in &report.groups {
-        let _ = writeln!(out, "\n{}", group_title(g));
-        let rows: Vec<Vec<String>> = g.followers.iter().chain([&g.overall]).map(cells).collect();
-        aligned(&mut out, &COLUMNS, &rows);
-    }
-    let paper = paper_rows(report);
-    if !paper.is_empty() {
-        let _ = writeln!(out, "\nTable 1 beside the paper's (ratio: ours / paper):");
-        let rows: Vec<Vec<String>> = paper.into_iter().map(Vec::from).collect();
-        aligned(&mut out, &PAPER_COLUMNS, &rows);
-    }
-    out
+/// How [`render`] lays the tables out.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Style {
+    /// Aligned columns for a terminal.
+    Text,
+    /// Markdown tables, bold headings, warnings as quotes.
+    Markdown,
 }
 
 fn markdown_table(out: &mut String, header: &[&str], rows: &[Vec<String>]) {
@@ -235,10 +219,14 @@ fn markdown_table(out: &mut String, header: &[&str], rows: &[Vec<String>]) {
     }
 }
 
-/// The same tables in Markdown.
-#[must_use]
-pub fn markdown(report: &Report) -> String {
+/// Per group a line per follower and an `all` line, then Table 1 beside the paper's for
+/// the groups it has, in `style`.
+fn render(report: &Report, style: Style) -> String {
     let mut out = String::new();
+    let table = |out: &mut String, header: &[&str], rows: &[Vec<String>]| match style {
+        Style::Text => aligned(out, header, rows),
+        Style::Markdown => markdown_table(out, header, rows),
+    };
     let _ = writeln!(
         out,
         "{} file(s); x, y in m, θ in degrees; settled: |x_e|, |y_e| < {} m from then on",
@@ -246,20 +234,44 @@ pub fn markdown(report: &Report) -> String {
         report.convergence_threshold_m
     );
     for g in &report.groups {
-        let _ = writeln!(out, "\n**{}**\n", group_title(g));
+        match style {
+            Style::Text => writeln!(out, "\n{}", group_title(g)),
+            Style::Markdown => writeln!(out, "\n**{}**\n", group_title(g)),
+        }
+        .ok();
         let rows: Vec<Vec<String>> = g.followers.iter().chain([&g.overall]).map(cells).collect();
-        markdown_table(&mut out, &COLUMNS, &rows);
+        table(&mut out, &COLUMNS, &rows);
     }
     let paper = paper_rows(report);
     if !paper.is_empty() {
-        let _ = writeln!(out, "\n**Table 1 beside the paper's** (ratio: ours / paper)\n");
+        match style {
+            Style::Text => writeln!(out, "\nTable 1 beside the paper's (ratio: ours / paper):"),
+            Style::Markdown => writeln!(out, "\n**Table 1 beside the paper's** (ratio: ours / paper)\n"),
+        }
+        .ok();
         let rows: Vec<Vec<String>> = paper.into_iter().map(Vec::from).collect();
-        markdown_table(&mut out, &PAPER_COLUMNS, &rows);
+        table(&mut out, &PAPER_COLUMNS, &rows);
     }
-    for w in &report.warnings {
-        let _ = writeln!(out, "\n> {w}");
+    // The terminal table leaves warnings to stderr (the binary prints them there).
+    if style == Style::Markdown {
+        for w in &report.warnings {
+            let _ = writeln!(out, "\n> {w}");
+        }
     }
     out
+}
+
+/// The terminal table: per group a line per follower and an `all` line, then Table 1 beside
+/// the paper's for the groups it has.
+#[must_use]
+pub fn text_table(report: &Report) -> String {
+    render(report, Style::Text)
+}
+
+/// The same tables in Markdown.
+#[must_use]
+pub fn markdown(report: &Report) -> String {
+    render(report, Style::Markdown)
 }
 
 /// The JSON document, pretty-printed (fields in the module header).

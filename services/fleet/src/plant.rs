@@ -87,6 +87,11 @@ struct Shared {
     stopped_robots: BTreeSet<String>,
 }
 
+/// The shared state, whoever held it last: a panic elsewhere must not stop the plant.
+fn lock(shared: &Mutex<Shared>) -> std::sync::MutexGuard<'_, Shared> {
+    shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 const HISTORY: usize = 64;
 const DELAY_WINDOW: usize = 100_000;
 
@@ -220,7 +225,7 @@ pub async fn run(
     };
     let on_liveliness = |sample: zenoh::sample::Sample, shared: &Mutex<Shared>| {
         if let Some((role, id)) = keys.alive_of(sample.key_expr()) {
-            let mut s = shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+            let mut s = lock(shared);
             match sample.kind() {
                 SampleKind::Put => {
                     info!(role = role.as_str(), id, "peer alive");
@@ -238,7 +243,7 @@ pub async fn run(
         let deadline = Instant::now() + options.start_timeout;
         loop {
             let (live, recorder) = {
-                let s = shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                let s = lock(&shared);
                 (live_controllers(&s), s.live.iter().any(|(r, _)| *r == Role::Recorder))
             };
             let mut missing: Vec<&str> = if options.wait_for_controllers {
@@ -275,7 +280,7 @@ pub async fn run(
     loop {
         // Paused: wait for resume, still tracking presence.
         loop {
-            let paused = shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner).paused;
+            let paused = lock(&shared).paused;
             if !paused {
                 break;
             }
@@ -309,7 +314,7 @@ pub async fn run(
             }
         }
         let (epoch, expected, recorders) = {
-            let mut s = shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+            let mut s = lock(&shared);
             s.next_tick = k + 1;
             s.finished = finished;
             let recorders: BTreeSet<String> =
@@ -367,7 +372,7 @@ pub async fn run(
                                 on_liveliness(sample, &shared);
                                 // A controller that left is no longer waited for; one
                                 // that joined is waited for from the next tick.
-                                let live = live_controllers(&shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner));
+                                let live = live_controllers(&lock(&shared));
                                 expected.retain(|i| live.contains(i));
                             }
                         }
@@ -399,7 +404,7 @@ pub async fn run(
                         sample = liveliness.recv_async() => {
                             if let Ok(sample) = sample {
                                 on_liveliness(sample, &shared);
-                                let s = shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                                let s = lock(&shared);
                                 recorders.retain(|r| s.live.contains(&(Role::Recorder, r.clone())));
                             }
                         }
@@ -409,7 +414,7 @@ pub async fn run(
                         }
                     }
                 }
-                let mut s = shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                let mut s = lock(&shared);
                 s.stopped_robots =
                     (0..ids.len()).filter(|i| !expected.contains(i)).map(|i| ids[i].clone()).collect();
             }
@@ -430,7 +435,7 @@ pub async fn run(
                                 let now = Instant::now();
                                 latest[i] = Some((tick, v, now));
                                 if let Some((_, published)) = publish_times.iter().find(|(t, _)| *t == tick) {
-                                    let mut s = shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                                    let mut s = lock(&shared);
                                     s.latencies_us.push_back(u64::try_from(now.duration_since(*published).as_micros()).unwrap_or(u64::MAX));
                                     if s.latencies_us.len() > DELAY_WINDOW {
                                         s.latencies_us.pop_front();
@@ -443,8 +448,7 @@ pub async fn run(
                     }
                 }
                 let now = Instant::now();
-                let live =
-                    live_controllers(&shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner));
+                let live = live_controllers(&lock(&shared));
                 let mut stopped = BTreeSet::new();
                 for (i, slot) in latest.iter().enumerate() {
                     match slot {
@@ -453,7 +457,7 @@ pub async fn run(
                         {
                             commands[i] = *v;
                             if let Some((_, published)) = publish_times.iter().find(|(t, _)| t == tick) {
-                                let mut s = shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                                let mut s = lock(&shared);
                                 s.delays_us.push_back(
                                     u64::try_from(now.duration_since(*published).as_micros())
                                         .unwrap_or(u64::MAX),
@@ -468,7 +472,7 @@ pub async fn run(
                         }
                     }
                 }
-                shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner).stopped_robots = stopped;
+                lock(&shared).stopped_robots = stopped;
             }
         }
         debug!(tick = k, "step");
@@ -511,7 +515,7 @@ fn decode_command(
 
 /// EKF followers re-parented by a formation change measure their new leader.
 fn retarget_sensors(plant: &mut Plant, shared: &Mutex<Shared>, ids: &[String]) {
-    let s = shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let s = lock(shared);
     for f in s.book.settings().followers() {
         if let (Some(i), Some(l)) = (
             ids.iter().position(|n| n == f.slot.id.as_str()),
@@ -577,7 +581,7 @@ async fn answer(
         }
         "/control/status" => {
             let status = {
-                let s = shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                let s = lock(shared);
                 let mut delays: Vec<u64> = s.delays_us.iter().copied().collect();
                 delays.sort_unstable();
                 let mut latencies: Vec<u64> = s.latencies_us.iter().copied().collect();
@@ -603,7 +607,7 @@ async fn answer(
         "/control/stop" | "/control/resume" => {
             let pause = rest == "/control/stop";
             let tick = {
-                let mut s = shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                let mut s = lock(shared);
                 s.paused = pause;
                 s.next_tick
             };
@@ -641,7 +645,7 @@ async fn formation_query(
         Err(e) => return reply_error(query, &e.to_string()).await,
     };
     let outcome = {
-        let mut s = shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        let mut s = lock(shared);
         if let Some(id) = robot
             && s.book.settings().follower(&RobotId::new(id)).is_none()
         {
@@ -689,7 +693,7 @@ async fn formation_query(
         (None, _) => reply_proto(query, &proto).await,
         (Some(id), ReplyFormat::Json) => {
             let follower = {
-                let s = shared.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                let s = lock(shared);
                 s.book.settings().follower(&RobotId::new(id)).map(view_of)
             };
             reply_json(query, &follower).await;
