@@ -27,6 +27,23 @@ if [ ${#missing[@]} -gt 0 ]; then
   python3 -m pip install --quiet --disable-pip-version-check "${missing[@]}"
 fi
 
+# The compose end-to-end test builds the fleet's image (strip, from binutils) and runs it
+# with Docker Engine and Compose (`docker compose` or `docker-compose`).
+if ! command -v strip >/dev/null; then
+  echo "== installing binutils"
+  as_root apt-get update -qq
+  as_root env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends binutils
+fi
+if ! docker compose version >/dev/null 2>&1 && ! command -v docker-compose >/dev/null; then
+  echo "== installing docker-compose"
+  as_root apt-get update -qq
+  as_root env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends docker-compose
+fi
+if ! docker info >/dev/null 2>&1; then
+  echo "error: the Docker engine is not reachable (docker info failed): the compose tests need it running" >&2
+  exit 1
+fi
+
 echo "== cargo fmt --check"
 cargo fmt --all --check
 
@@ -35,6 +52,9 @@ cargo clippy --workspace --all-targets --locked -- -D warnings
 
 echo "== cargo build (binaries for the end-to-end tests)"
 cargo build --workspace --bins --locked
+
+echo "== cargo build --release (the binaries the fleet's container image carries)"
+cargo build --release --workspace --bins --locked
 
 echo "== cargo test"
 cargo test --workspace --locked --no-fail-fast

@@ -1,7 +1,10 @@
 """A stock Zenoh client (the eclipse-zenoh package, nothing of Flotilla's installed)
 reading and changing a running fleet's formation through key expressions.
 
-Usage: formation_client.py ENDPOINT FLEET
+Usage: formation_client.py [--client] ENDPOINT FLEET
+
+--client joins as a Zenoh client (as a host tool reaches a compose fleet through its
+published port); otherwise as a peer listening on loopback only.
 
 Exits non-zero with a message on the first check that fails; on success prints one JSON
 line with the tick from which the final formation applies.
@@ -14,12 +17,13 @@ import time
 import zenoh
 
 
-def open_session(endpoint):
+def open_session(endpoint, client):
     conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("mode", '"client"' if client else '"peer"')
     conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    # Loopback only: peers connect to each other's advertised listening locators.
-    conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+    if not client:
+        # Loopback only: peers connect to each other's advertised listening locators.
+        conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
     conf.insert_json5("scouting/multicast/enabled", "false")
     return zenoh.open(conf)
 
@@ -51,9 +55,11 @@ def check(condition, message):
 
 
 def main():
-    endpoint, fleet = sys.argv[1], sys.argv[2]
+    args = sys.argv[1:]
+    client = "--client" in args
+    endpoint, fleet = [a for a in args if a != "--client"]
     root = f"flotilla/{fleet}"
-    session = open_session(endpoint)
+    session = open_session(endpoint, client)
 
     ok, text = get(session, f"{root}/formation")
     check(ok, f"read failed: {text}")

@@ -3,7 +3,9 @@
 //! JSON (`format_version` 1) is the [`Report`] serialised: `convergence_threshold_m`;
 //! `files` (per file: `path`, `scenario`, `method`, `sigma_v`, `sigma_omega`, `run`,
 //! `messages`, `error_samples`, `state_samples`, `followers`, `robots`, `truncated` —
-//! `null` or `{ file_bytes, reason }` —, `last_sim_time_s`, `min_distance_m`); `groups` (per
+//! `null` or `{ file_bytes, reason }` —, `last_sim_time_s`, `min_distance_m`, `events` —
+//! each `{ tick, time_s, kind, subject, role, formation_epoch, detail }` —,
+//! `events_not_listed`); `groups` (per
 //! method × noise level: `method`, `sigma_v`, `sigma_omega`, `files`, `dt`, `ticks`,
 //! `followers` and `overall` — each `{ id, samples, per_run, ensemble, max_abs,
 //! final_error, convergence_time_s, unconverged }` where every triple is
@@ -175,6 +177,8 @@ const PAPER_COLUMNS: [&str; 11] = [
     "ratio",
 ];
 
+const EVENT_COLUMNS: [&str; 6] = ["t (s)", "tick", "event", "about", "epoch", "detail"];
+
 fn aligned(out: &mut String, header: &[&str], rows: &[Vec<String>]) {
     let mut widths: Vec<usize> = header.iter().map(|h| h.chars().count()).collect();
     for row in rows {
@@ -251,6 +255,37 @@ fn render(report: &Report, style: Style) -> String {
         .ok();
         let rows: Vec<Vec<String>> = paper.into_iter().map(Vec::from).collect();
         table(&mut out, &PAPER_COLUMNS, &rows);
+    }
+    // The fleet's events, per file that has any.
+    for f in report.files.iter().filter(|f| !f.events.is_empty()) {
+        let title = format!("Events of {} ({} listed", f.path, f.events.len());
+        let title = if f.events_not_listed > 0 {
+            format!("{title}, {} more not listed)", f.events_not_listed)
+        } else {
+            format!("{title})")
+        };
+        match style {
+            Style::Text => writeln!(out, "\n{title}:"),
+            Style::Markdown => writeln!(out, "\n**{title}**\n"),
+        }
+        .ok();
+        let rows: Vec<Vec<String>> = f
+            .events
+            .iter()
+            .map(|e| {
+                let subject =
+                    if e.role.is_empty() { e.subject.clone() } else { format!("{}/{}", e.role, e.subject) };
+                vec![
+                    format!("{:.2}", e.time_s),
+                    e.tick.to_string(),
+                    e.kind.clone(),
+                    subject,
+                    e.formation_epoch.to_string(),
+                    e.detail.clone(),
+                ]
+            })
+            .collect();
+        table(&mut out, &EVENT_COLUMNS, &rows);
     }
     // The terminal table leaves warnings to stderr (the binary prints them there).
     if style == Style::Markdown {

@@ -186,6 +186,11 @@ pub async fn serve(session: zenoh::Session, keys: FleetKeys, keep_seconds: f64) 
         .encoding(Encoding::APPLICATION_JSON)
         .await
         .map_err(|e| anyhow!("summary publisher: {e}"))?;
+    let _token = session
+        .liveliness()
+        .declare_token(keys.alive(flotilla_fleet::keys::Role::Analysis, "analysis"))
+        .await
+        .map_err(|e| anyhow!("liveliness token: {e}"))?;
     info!(fleet = keys.root(), "live analysis up");
     let mut every_second = tokio::time::interval(Duration::from_secs(1));
     loop {

@@ -4,7 +4,7 @@
 //! memory map: the workspace forbids `unsafe`), so at most one record and one decompressed
 //! chunk are in memory, whatever the file's length. Only the topics the analysis needs are
 //! decoded: `/robot/<id>/error` (`flotilla.v1.TrackingErrorSample`) and `/robot/<id>/state`
-//! (`flotilla.v1.RobotState`), converted to core types with `flotilla-proto`'s `TryFrom`;
+//! (`flotilla.v1.RobotState`) and `/events` (`flotilla.v1.FleetEvent`), converted to core types with `flotilla-proto`'s `TryFrom`;
 //! metadata records are passed on whole.
 //!
 //! A file cut short (a crash: no footer, a chunk still open, a record half-written) is read
@@ -37,6 +37,8 @@ pub trait Visitor {
     fn error(&mut self, _sample: &Stamped<TrackingError>) {}
     /// One robot's state.
     fn state(&mut self, _sample: &Stamped<RobotState>) {}
+    /// One fleet event (a peer joined or left, a robot stopped, the formation changed, …).
+    fn event(&mut self, _event: &v1::FleetEvent) {}
 }
 
 /// Where the reader stopped early in a file cut short.
@@ -91,6 +93,7 @@ impl ReadSummary {
 enum Topic {
     Error,
     State,
+    Event,
     Other,
 }
 
@@ -153,6 +156,9 @@ pub fn read_recording(path: &Path, visitor: &mut impl Visitor) -> Result<ReadSum
                                 robots.insert(id.to_owned());
                                 Topic::State
                             }
+                            None if header.topic == "/events" && header.message_encoding == "protobuf" => {
+                                Topic::Event
+                            }
                             _ => Topic::Other,
                         };
                         channels.insert(header.id, (topic, header.topic));
@@ -182,6 +188,7 @@ pub fn read_recording(path: &Path, visitor: &mut impl Visitor) -> Result<ReadSum
                                 summary.state_samples += 1;
                                 visitor.state(&sample);
                             }
+                            Topic::Event => visitor.event(&decode::<v1::FleetEvent>(&data).map_err(bad)?),
                             Topic::Other => {}
                         }
                     }

@@ -25,7 +25,7 @@ use std::path::PathBuf;
 use flotilla_core::angle::wrap_angle;
 use flotilla_core::sim::{Method, RobotState};
 use flotilla_core::stats::{EnsembleSeries, ErrorStats, RmsTriple};
-use flotilla_proto::{Stamped, TrackingError};
+use flotilla_proto::{Stamped, TrackingError, v1};
 use flotilla_record::RUN_METADATA;
 use flotilla_scenario::paper;
 use serde::{Deserialize, Serialize};
@@ -135,6 +135,48 @@ pub struct FileReport {
     pub read: ReadSummary,
     /// Smallest distance between two robots at one tick (m).
     pub min_distance_m: Option<f64>,
+    /// The fleet events of the run (`/events`), in file order; at most [`MAX_EVENTS`].
+    pub events: Vec<EventReport>,
+    /// Events beyond [`MAX_EVENTS`], counted but not listed.
+    pub events_not_listed: u64,
+}
+
+/// Events listed per file; more are counted in [`FileReport::events_not_listed`].
+pub const MAX_EVENTS: usize = 10_000;
+
+/// One fleet event of a recording.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EventReport {
+    /// The tick at which the plant saw it.
+    pub tick: u64,
+    /// Simulated time, seconds.
+    pub time_s: f64,
+    /// `peer-joined`, `peer-left`, `robot-stopped`, `robot-resumed`, `formation-changed`,
+    /// `clock-paused`, `clock-resumed`.
+    pub kind: String,
+    /// The robot or peer it is about (empty for fleet-wide events).
+    pub subject: String,
+    /// The peer's role, for peer events.
+    pub role: String,
+    /// The formation epoch after it.
+    pub formation_epoch: u64,
+    /// Why, in words (e.g. `command timeout (last command 520 ms old)`).
+    pub detail: String,
+}
+
+impl From<&v1::FleetEvent> for EventReport {
+    fn from(e: &v1::FleetEvent) -> Self {
+        let time_s = e.sim_time.map_or(0.0, |t| t.seconds as f64 + f64::from(t.nanos) * 1e-9);
+        Self {
+            tick: e.tick,
+            time_s,
+            kind: e.kind_name().to_owned(),
+            subject: e.subject.clone(),
+            role: e.role.clone(),
+            formation_epoch: e.formation_epoch,
+            detail: e.detail.clone(),
+        }
+    }
 }
 
 /// Everything `report` computes.
@@ -209,6 +251,8 @@ struct FileVisitor<'a> {
     states: VecDeque<(u64, Vec<(f64, f64)>)>,
     min_distance: Option<f64>,
     ignored: u64,
+    events: Vec<EventReport>,
+    events_not_listed: u64,
 }
 
 fn parse_f64(fields: Option<&BTreeMap<String, String>>, key: &str) -> Option<f64> {
@@ -301,6 +345,14 @@ impl FileVisitor<'_> {
 }
 
 impl Visitor for FileVisitor<'_> {
+    fn event(&mut self, event: &v1::FleetEvent) {
+        if self.events.len() < MAX_EVENTS {
+            self.events.push(event.into());
+        } else {
+            self.events_not_listed += 1;
+        }
+    }
+
     fn metadata(&mut self, name: &str, fields: &BTreeMap<String, String>) {
         if name == RUN_METADATA && self.run.is_none() {
             self.run = Some(fields.clone());
@@ -386,9 +438,13 @@ pub(crate) fn accumulate(files: &[PathBuf], options: &ReportOptions) -> Result<A
             states: VecDeque::new(),
             min_distance: None,
             ignored: 0,
+            events: Vec::new(),
+            events_not_listed: 0,
         };
         let read = read_recording(path, &mut visitor)?;
         let run = visitor.run.clone();
+        let events = std::mem::take(&mut visitor.events);
+        let events_not_listed = visitor.events_not_listed;
         let shown = path.display().to_string();
         let (group, min_distance, ignored) = visitor.finish(&shown);
         if let Some(w) = read.warning(path) {
@@ -410,6 +466,8 @@ pub(crate) fn accumulate(files: &[PathBuf], options: &ReportOptions) -> Result<A
             run: field("run"),
             read,
             min_distance_m: min_distance,
+            events,
+            events_not_listed,
         });
     }
     Ok((groups, reports, warnings))

@@ -504,8 +504,20 @@ impl Plant {
 
     /// Applies `commands[i]` (plus input noise) to robot `i` for one step.
     pub fn step(&mut self, commands: &[Velocity]) {
+        self.step_holding(commands, &[]);
+    }
+
+    /// As [`Plant::step`], but robot `i` with `held[i]` true stays exactly where it is, at
+    /// zero velocity: a robot braked to a stop does not drift with actuator noise. Its noise
+    /// is drawn all the same, so each robot's noise at a tick does not depend on when it was
+    /// held before.
+    pub fn step_holding(&mut self, commands: &[Velocity], held: &[bool]) {
         for (r, command) in commands.iter().enumerate().take(self.states.len()) {
             let applied = self.noise.apply(*command, self.dt, &mut self.noise_streams[r]);
+            if held.get(r).copied().unwrap_or(false) {
+                self.states[r].velocity = Velocity::ZERO;
+                continue;
+            }
             let (sin, cos) = self.trig[r];
             let pose = self.integrator.step_with_trig(&self.states[r].pose, sin, cos, applied, self.dt);
             self.states[r] = RobotState { pose, velocity: applied };
@@ -726,6 +738,24 @@ mod tests {
         let (d, beta) = (0.2, std::f64::consts::FRAC_PI_4);
         let slide_heading = (d * omega * beta.cos() / (0.3 + d * omega * beta.sin())).atan();
         assert!((e.theta - slide_heading).abs() < 0.1 * slide_heading, "{e:?} vs {slide_heading}");
+    }
+
+    #[test]
+    fn held_robots_stay_put_and_keep_their_noise_in_step() {
+        let c = config(Localisation::TruePose, 0.1);
+        let seeds = SeedTree::new(42);
+        let (mut free, mut held) = (Plant::new(&c, &seeds, 0).unwrap(), Plant::new(&c, &seeds, 0).unwrap());
+        let go = vec![Velocity::new(0.3, 0.1); free.states().len()];
+        free.step(&go);
+        let before = held.states()[1].pose;
+        held.step_holding(&go, &[false, true]);
+        assert_eq!(held.states()[1].pose, before);
+        assert_eq!(held.states()[1].velocity, Velocity::ZERO);
+        assert_eq!(held.states()[0], free.states()[0], "an unheld robot is untouched by another's hold");
+        // The next step draws the same noise as a plant that never held the robot.
+        free.step(&go);
+        held.step(&go);
+        assert_eq!(held.states()[1].velocity, free.states()[1].velocity);
     }
 
     #[test]

@@ -33,6 +33,20 @@ pub struct CommonArgs {
     /// Link lease in milliseconds: how soon a crashed peer's liveliness token disappears.
     #[arg(long, env = "FLOTILLA_LEASE_MS", default_value_t = 1000, value_name = "MS")]
     pub lease_ms: u64,
+    /// Zenoh mode: `peer` (every service) or `client` (a tool outside the fleet's network
+    /// that reaches it through one peer's published port, e.g. the host of a compose fleet).
+    #[arg(long = "zenoh-mode", env = "FLOTILLA_ZENOH_MODE", default_value = "peer", value_enum)]
+    pub zenoh_mode: ZenohMode,
+}
+
+/// How a process joins the Zenoh network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum ZenohMode {
+    /// A peer: listens, connects, and meets the other peers through gossip.
+    #[default]
+    Peer,
+    /// A client: connects to the given endpoints only; the peer it reaches routes for it.
+    Client,
 }
 
 fn check_endpoint(endpoint: &str) -> Result<()> {
@@ -79,13 +93,29 @@ impl CommonArgs {
         let set = |config: &mut zenoh::Config, key: &str, value: String| {
             config.insert_json5(key, &value).map_err(|e| anyhow::anyhow!("zenoh config {key} = {value}: {e}"))
         };
-        set(&mut config, "mode", "\"peer\"".into())?;
+        match self.zenoh_mode {
+            ZenohMode::Peer => set(&mut config, "mode", "\"peer\"".into())?,
+            ZenohMode::Client => {
+                if self.connect.is_empty() {
+                    bail!(
+                        "--zenoh-mode client needs --connect: a client only reaches the endpoints it is given"
+                    );
+                }
+                if !self.listen.is_empty() {
+                    bail!("--listen cannot be used with --zenoh-mode client: clients do not listen");
+                }
+                set(&mut config, "mode", "\"client\"".into())?;
+            }
+        }
         if !self.connect.is_empty() {
             set(&mut config, "connect/endpoints", serde_json::to_string(&self.connect)?)?;
         }
         if !self.listen.is_empty() {
             set(&mut config, "listen/endpoints", serde_json::to_string(&self.listen)?)?;
-        } else if !self.connect.is_empty() && self.connect.iter().all(|e| is_loopback(e)) {
+        } else if self.zenoh_mode == ZenohMode::Peer
+            && !self.connect.is_empty()
+            && self.connect.iter().all(|e| is_loopback(e))
+        {
             // A peer that only talks to loopback listens on loopback only: peers tell each
             // other their listening locators (gossip) and connect to them, and zenoh's
             // default (every interface) would send that traffic off the loopback.
@@ -150,7 +180,13 @@ impl RunArgs {
 pub fn init_tracing() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+    // Colours only on a terminal: container logs and test captures stay plain text.
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(ansi)
+        .try_init();
 }
 
 /// Runs a service: `validate` checks the configuration before any session opens (a bad
@@ -211,6 +247,7 @@ mod tests {
             listen: vec![],
             multicast_scouting: false,
             lease_ms: 1000,
+            zenoh_mode: ZenohMode::Peer,
         }
     }
 
@@ -224,6 +261,18 @@ mod tests {
         let mut a = args(&[]);
         a.fleet = "bad/name".into();
         assert!(a.zenoh_config().is_err());
+    }
+
+    #[test]
+    fn clients_connect_and_do_not_listen() {
+        let mut a = args(&["tcp/127.0.0.1:7447"]);
+        a.zenoh_mode = ZenohMode::Client;
+        assert!(a.zenoh_config().is_ok());
+        a.listen = vec!["tcp/127.0.0.1:0".into()];
+        assert!(a.zenoh_config().unwrap_err().to_string().contains("clients do not listen"));
+        let mut a = args(&[]);
+        a.zenoh_mode = ZenohMode::Client;
+        assert!(a.zenoh_config().unwrap_err().to_string().contains("needs --connect"));
     }
 
     #[test]

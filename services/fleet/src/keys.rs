@@ -11,7 +11,9 @@
 //! | `formation` | queryable: `Formation` (get, set) | plant |
 //! | `robot/<id>/formation` | queryable: one follower's `FollowerSpec` (get, set) | plant |
 //! | `control/{status,stop,resume}` | queryable: JSON | plant |
+//! | `events` | `FleetEvent` | plant, when a peer joins or leaves, a robot stops or moves again, the formation changes, the clock pauses or resumes |
 //! | `recorder/ack` | `RecorderAck` | recorder, once it holds every sample of a tick |
+//! | `analysis/rms`, `analysis/summary` | queryable / JSON | live analysis |
 //! | `alive/<role>/<id>` | liveliness token | every peer |
 
 use zenoh::key_expr::KeyExpr;
@@ -37,6 +39,8 @@ pub enum Role {
     Operator,
     /// An MCAP recorder.
     Recorder,
+    /// The live analysis service.
+    Analysis,
 }
 
 impl Role {
@@ -49,6 +53,7 @@ impl Role {
             Role::Follower => "follower",
             Role::Operator => "operator",
             Role::Recorder => "recorder",
+            Role::Analysis => "analysis",
         }
     }
 
@@ -61,6 +66,7 @@ impl Role {
             "follower" => Some(Role::Follower),
             "operator" => Some(Role::Operator),
             "recorder" => Some(Role::Recorder),
+            "analysis" => Some(Role::Analysis),
             _ => None,
         }
     }
@@ -143,6 +149,12 @@ impl FleetKeys {
     #[must_use]
     pub fn control(&self) -> String {
         format!("{}/control", self.root)
+    }
+
+    /// `events`: what happened to the fleet, as the plant saw it.
+    #[must_use]
+    pub fn events(&self) -> String {
+        format!("{}/events", self.root)
     }
 
     /// `recorder/ack`: recorders acknowledge each tick they hold completely.

@@ -85,6 +85,15 @@ struct Shared {
     /// Real time: state-published → command-received latencies, microseconds.
     latencies_us: VecDeque<u64>,
     stopped_robots: BTreeSet<String>,
+    /// Events seen since the last tick was published; the loop publishes them before the
+    /// next tick's states.
+    events: Vec<v1::FleetEvent>,
+}
+
+impl Shared {
+    fn event(&mut self, kind: v1::FleetEventKind, subject: &str, role: &str, detail: impl Into<String>) {
+        self.events.push(v1::FleetEvent::about(kind, subject, role, detail));
+    }
 }
 
 /// The shared state, whoever held it last: a panic elsewhere must not stop the plant.
@@ -159,6 +168,7 @@ pub async fn run(
         delays_us: VecDeque::new(),
         latencies_us: VecDeque::new(),
         stopped_robots: BTreeSet::new(),
+        events: Vec::new(),
     }));
     let (resume_tx, mut resume_rx) = watch::channel(0u64);
 
@@ -177,6 +187,7 @@ pub async fn run(
         }
     }
     let mut clock_pub = MessagePublisher::<v1::Clock>::declare(&session, keys.clock()).await?;
+    let mut event_pub = MessagePublisher::<v1::FleetEvent>::declare(&session, keys.events()).await?;
     let command_sub = session
         .declare_subscriber(keys.every_robot("cmd"))
         .await
@@ -229,11 +240,15 @@ pub async fn run(
             match sample.kind() {
                 SampleKind::Put => {
                     info!(role = role.as_str(), id, "peer alive");
-                    s.live.insert((role, id));
+                    if s.live.insert((role, id.clone())) {
+                        s.event(v1::FleetEventKind::PeerJoined, &id, role.as_str(), "");
+                    }
                 }
                 SampleKind::Delete => {
                     warn!(role = role.as_str(), id, "peer gone");
-                    s.live.remove(&(role, id));
+                    if s.live.remove(&(role, id.clone())) {
+                        s.event(v1::FleetEventKind::PeerLeft, &id, role.as_str(), "liveliness token gone");
+                    }
                 }
             }
         }
@@ -274,6 +289,8 @@ pub async fn run(
     let period = Duration::from_secs_f64(dt);
     let mut published_epoch = u64::MAX;
     let mut latest: Vec<Option<(u64, Velocity, Instant)>> = vec![None; ids.len()];
+    // Real time: a robot that never had a command is standing, not stopped.
+    let mut ever_commanded = vec![false; ids.len()];
     let mut publish_times: VecDeque<(u64, Instant)> = VecDeque::new();
     let mut next_deadline = Instant::now();
     let mut k: u64 = 0;
@@ -292,6 +309,18 @@ pub async fn run(
         }
         let finished = total_ticks > 0 && k >= total_ticks;
         let sim_time = Duration::from_secs_f64(k as f64 * dt);
+        let (events, epoch_now) = {
+            let mut s = lock(&shared);
+            (std::mem::take(&mut s.events), s.book.epoch())
+        };
+        for mut event in events {
+            event.tick = k;
+            event.sequence = event_pub.take_sequence();
+            event.sim_time = Some(flotilla_proto::convert::duration_to_wire(sim_time));
+            event.formation_epoch = epoch_now;
+            info!(tick = k, event = event.describe(), "fleet event");
+            event_pub.put(&event).await?;
+        }
         // Publish tick k: states, due measurements, then the clock.
         for (i, state) in plant.states().iter().enumerate() {
             let seq = state_pubs[i].take_sequence();
@@ -414,9 +443,11 @@ pub async fn run(
                         }
                     }
                 }
-                let mut s = lock(&shared);
-                s.stopped_robots =
-                    (0..ids.len()).filter(|i| !expected.contains(i)).map(|i| ids[i].clone()).collect();
+                let stopped: BTreeMap<String, String> = (0..ids.len())
+                    .filter(|i| !expected.contains(i))
+                    .map(|i| (ids[i].clone(), "controller not alive".to_owned()))
+                    .collect();
+                set_stopped(&mut lock(&shared), stopped);
             }
             ClockMode::RealTime => {
                 next_deadline += period;
@@ -449,13 +480,14 @@ pub async fn run(
                 }
                 let now = Instant::now();
                 let live = live_controllers(&lock(&shared));
-                let mut stopped = BTreeSet::new();
+                let mut stopped = BTreeMap::new();
                 for (i, slot) in latest.iter().enumerate() {
                     match slot {
                         Some((tick, v, at))
                             if live.contains(&i) && now.duration_since(*at) <= options.command_timeout =>
                         {
                             commands[i] = *v;
+                            ever_commanded[i] = true;
                             if let Some((_, published)) = publish_times.iter().find(|(t, _)| t == tick) {
                                 let mut s = lock(&shared);
                                 s.delays_us.push_back(
@@ -467,18 +499,47 @@ pub async fn run(
                                 }
                             }
                         }
+                        _ if !ever_commanded[i] => {}
+                        Some((_, _, at)) if live.contains(&i) => {
+                            let age = now.duration_since(*at).as_millis();
+                            stopped.insert(
+                                ids[i].clone(),
+                                format!("command timeout (last command {age} ms old)"),
+                            );
+                        }
                         _ => {
-                            stopped.insert(ids[i].clone());
+                            stopped.insert(ids[i].clone(), "controller not alive".to_owned());
                         }
                     }
                 }
-                lock(&shared).stopped_robots = stopped;
+                set_stopped(&mut lock(&shared), stopped);
             }
         }
         debug!(tick = k, "step");
-        plant.step(&commands);
+        // Robots the plant stops are held still, not left to drift with input noise.
+        let held: Vec<bool> = {
+            let s = lock(&shared);
+            ids.iter().map(|id| s.stopped_robots.contains(id)).collect()
+        };
+        plant.step_holding(&commands, &held);
         k += 1;
     }
+}
+
+/// Records which robots the plant now holds still (with why), as events when that changes.
+fn set_stopped(s: &mut Shared, stopped: BTreeMap<String, String>) {
+    let before = std::mem::take(&mut s.stopped_robots);
+    for (id, reason) in &stopped {
+        if !before.contains(id) {
+            warn!(robot = id.as_str(), reason = reason.as_str(), "robot stopped");
+            s.event(v1::FleetEventKind::RobotStopped, id, "", reason.clone());
+        }
+    }
+    for id in before.iter().filter(|id| !stopped.contains_key(*id)) {
+        info!(robot = id.as_str(), "robot moves again");
+        s.event(v1::FleetEventKind::RobotResumed, id, "", "");
+    }
+    s.stopped_robots = stopped.into_keys().collect();
 }
 
 async fn next_sample(
@@ -608,6 +669,14 @@ async fn answer(
             let pause = rest == "/control/stop";
             let tick = {
                 let mut s = lock(shared);
+                if s.paused != pause {
+                    let kind = if pause {
+                        v1::FleetEventKind::ClockPaused
+                    } else {
+                        v1::FleetEventKind::ClockResumed
+                    };
+                    s.event(kind, "", "", "");
+                }
                 s.paused = pause;
                 s.next_tick
             };
@@ -626,6 +695,17 @@ async fn answer(
             .await;
         }
         _ => {}
+    }
+}
+
+/// How a formation change was asked for, for its event: `shape=line;spacing=0.3`, or
+/// `f2: d=0.25;beta=0.7`, or `payload` when it came in the query's payload.
+fn change_detail(robot: Option<&str>, params: &[(String, String)]) -> String {
+    let asked: Vec<String> = params.iter().map(|(k, v)| format!("{k}={v}")).collect();
+    let asked = if asked.is_empty() { "payload".to_owned() } else { asked.join(";") };
+    match robot {
+        Some(id) => format!("{id}: {asked}"),
+        None => asked,
     }
 }
 
@@ -660,6 +740,8 @@ async fn formation_query(
                         let tick = s.next_tick;
                         let result = s.book.apply(&change, tick).map_err(|e| e.to_string());
                         if result.is_ok() {
+                            let detail = change_detail(robot, params);
+                            s.event(v1::FleetEventKind::FormationChanged, "", "", detail);
                             let entry = (s.book.epoch(), s.book.to_proto());
                             s.history.push_back(entry);
                             while s.history.len() > HISTORY {

@@ -93,6 +93,8 @@ pub async fn run(
         .map_err(|e| anyhow!("robot subscriber: {e}"))?;
     let clock =
         session.declare_subscriber(keys.clock()).await.map_err(|e| anyhow!("clock subscriber: {e}"))?;
+    let events =
+        session.declare_subscriber(keys.events()).await.map_err(|e| anyhow!("events subscriber: {e}"))?;
     let mut ack = MessagePublisher::<v1::RecorderAck>::declare(&session, keys.recorder_ack()).await?;
     let _token = session
         .liveliness()
@@ -158,6 +160,18 @@ pub async fn run(
                     tick_entry(&mut ticks, c.tick).clock = Some(c);
                 }
             }
+            sample = events.recv_async() => {
+                let Ok(sample) = sample else { break Err(anyhow!("events subscriber closed")) };
+                if let Some(event) = decode::<v1::FleetEvent>(&sample)
+                    && let Err(e) = recorder.record(Sample::Event(&event), Instant::now())
+                {
+                    if e.is_sample_error() {
+                        error!(error = %e, "event not recorded");
+                    } else {
+                        break Err(anyhow!("cannot write the recording: {e}"));
+                    }
+                }
+            }
             _ = flush.tick() => {
                 if let Err(e) = recorder.idle(Instant::now()) {
                     break Err(anyhow!("cannot write the recording: {e}"));
@@ -186,13 +200,16 @@ pub async fn run(
                 ticks.remove(&k);
                 continue;
             };
-            if !complete {
+            let lockstep = clock.mode == v1::ClockMode::Lockstep as i32;
+            // In real time a silent controller is the plant's business (it stops the robot
+            // and says so in an event); only in lockstep is an incomplete tick a loss.
+            if !complete && lockstep {
                 error!(
                     tick = k,
                     "tick incomplete after the timeout: acknowledged anyway; see the file's gap counts"
                 );
             }
-            if clock.mode == v1::ClockMode::Lockstep as i32 {
+            if lockstep {
                 let sequence = ack.take_sequence();
                 ack.put(&v1::RecorderAck { recorder_id: options.id.clone(), tick: k, sequence }).await?;
             }

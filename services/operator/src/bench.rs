@@ -52,6 +52,7 @@ fn loopback(port: u16, listen: bool) -> CommonArgs {
         listen: if listen { vec![endpoint] } else { vec![] },
         multicast_scouting: false,
         lease_ms: 1000,
+        zenoh_mode: flotilla_fleet::args::ZenohMode::Peer,
     }
 }
 

@@ -174,3 +174,38 @@ pub async fn teleop(common: &CommonArgs, leader: &str, v: f64, omega: f64) -> Re
     println!("sent v = {v} m/s, omega = {omega} rad/s to {key}");
     Ok(())
 }
+
+/// `flotilla health ROLE/ID`: succeeds when that peer's liveliness token is present. As a
+/// container healthcheck it asks the container's own peer, as a Zenoh client (a peer would
+/// join the whole fleet's mesh for one question).
+pub async fn health(common: &CommonArgs, peer: &str, timeout: Duration) -> Result<()> {
+    let keys = common.keys()?;
+    let (role, id) = peer.split_once('/').context("the peer must look like ROLE/ID, e.g. follower/f1")?;
+    let role = flotilla_fleet::keys::Role::parse(role).with_context(|| {
+        format!("unknown role `{role}`: use plant, leader, follower, operator, recorder or analysis")
+    })?;
+    let key = keys.alive(role, id);
+    let mut common = common.clone();
+    common.zenoh_mode = flotilla_fleet::args::ZenohMode::Client;
+    common.listen.clear();
+    let session = session(&common).await?;
+    let deadline = tokio::time::Instant::now() + timeout;
+    loop {
+        let replies = session
+            .liveliness()
+            .get(&key)
+            .timeout(Duration::from_millis(500))
+            .await
+            .map_err(|e| anyhow::anyhow!("liveliness get {key}: {e}"))?;
+        while let Ok(reply) = replies.recv_async().await {
+            if reply.result().is_ok() {
+                println!("{peer}: alive");
+                return Ok(());
+            }
+        }
+        if tokio::time::Instant::now() >= deadline {
+            bail!("{peer}: no liveliness token on {key}");
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}

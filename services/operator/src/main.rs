@@ -34,6 +34,18 @@ enum Command {
         #[command(flatten)]
         common: CommonArgs,
     },
+    /// Exit 0 when a peer's liveliness token is present (a container healthcheck): asks as
+    /// a Zenoh client, by default the peer listening on this host's port 7447.
+    Health {
+        /// The peer, as ROLE/ID: plant/plant, leader/leader, follower/f1, recorder/recorder,
+        /// analysis/analysis.
+        peer: String,
+        /// How long to keep asking, seconds.
+        #[arg(long, default_value_t = 2.0)]
+        timeout: f64,
+        #[command(flatten)]
+        common: CommonArgs,
+    },
     /// Pause the fleet's clock.
     Stop {
         #[command(flatten)]
@@ -82,6 +94,11 @@ fn main() -> ExitCode {
             Command::Up(args) => up::run(args).await,
             Command::Formation { action } => client::formation(action).await,
             Command::Status { common } => client::control(&common, "status").await,
+            Command::Health { peer, timeout, common } => {
+                let timeout = std::time::Duration::try_from_secs_f64(timeout)
+                    .map_err(|_| anyhow::anyhow!("--timeout must be a non-negative number of seconds"))?;
+                client::health(&common, &peer, timeout).await
+            }
             Command::Stop { common } => client::control(&common, "stop").await,
             Command::Resume { common } => client::control(&common, "resume").await,
             Command::Bench(args) => bench::run(args).await,

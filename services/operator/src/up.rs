@@ -239,6 +239,7 @@ impl LocalFleet {
             listen: vec![],
             multicast_scouting: false,
             lease_ms: 1000,
+            zenoh_mode: flotilla_fleet::args::ZenohMode::Peer,
         }
     }
 

@@ -50,6 +50,7 @@ wire_messages!(
     Clock,
     ErrorPosture,
     Estimate,
+    FleetEvent,
     FollowerSpec,
     Formation,
     Measurement,

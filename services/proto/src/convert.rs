@@ -82,7 +82,9 @@ fn known<E: TryFrom<i32>>(message: &'static str, field: &'static str, value: i32
     E::try_from(value).map_err(|_| WireError::UnknownEnum { message, field, value })
 }
 
-fn duration_to_wire(d: Duration) -> prost_types::Duration {
+/// A `std` duration as the wire's `google.protobuf.Duration` (seconds saturate at `i64::MAX`).
+#[must_use]
+pub fn duration_to_wire(d: Duration) -> prost_types::Duration {
     prost_types::Duration {
         seconds: i64::try_from(d.as_secs()).unwrap_or(i64::MAX),
         // Always below 10⁹, so it fits.

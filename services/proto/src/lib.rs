@@ -13,6 +13,7 @@
 //!   tracking error samples and Table 1 rows.
 //! - [`codec`]: the one encode/decode entry point ([`encode`], [`decode`]) and, per message,
 //!   its full name and the Zenoh encoding string ([`WireMessage`]).
+//! - [`event`]: fleet events ([`v1::FleetEvent`]) in plain words.
 //! - [`descriptor`]: the embedded `FileDescriptorSet` ([`FILE_DESCRIPTOR_SET`]) and the
 //!   self-contained set for each message ([`descriptor_set_for`]), ready for MCAP schemas.
 //!
@@ -41,6 +42,7 @@ pub mod codec;
 pub mod convert;
 pub mod descriptor;
 pub mod error;
+pub mod event;
 pub mod model;
 
 /// The generated `flotilla.v1` messages. Field comments carry the units; see

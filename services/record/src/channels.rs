@@ -2,7 +2,7 @@
 //!
 //! One channel per topic, and per robot for the robot topics: `/robot/<id>/state`, `cmd`,
 //! `error`, `estimate`, `measurement` and `pose`, each with `robot_id` in its channel
-//! metadata; `/clock`, `/tf` and `/scene` for the fleet. Every channel is `protobuf`, its
+//! metadata; `/clock`, `/events`, `/log`, `/tf` and `/scene` for the fleet. Every channel is `protobuf`, its
 //! schema named by the message's full name with a self-contained `FileDescriptorSet`.
 
 use std::borrow::Cow;
@@ -27,6 +27,8 @@ pub(crate) enum Kind {
     Estimate,
     Measurement,
     Clock,
+    Event,
+    Log,
     Tf,
     Pose,
     Scene,
@@ -43,6 +45,8 @@ impl Kind {
             Self::Measurement => "measurement",
             Self::Pose => "pose",
             Self::Clock => "/clock",
+            Self::Event => "/events",
+            Self::Log => "/log",
             Self::Tf => "/tf",
             Self::Scene => "/scene",
         }
@@ -50,12 +54,12 @@ impl Kind {
 
     /// Whether the topic is per robot (`/robot/<id>/…`).
     pub(crate) fn per_robot(self) -> bool {
-        !matches!(self, Self::Clock | Self::Tf | Self::Scene)
+        !matches!(self, Self::Clock | Self::Event | Self::Log | Self::Tf | Self::Scene)
     }
 
     /// Whether messages carry a flotilla sequence number to check.
     pub(crate) fn sequenced(self) -> bool {
-        !matches!(self, Self::Tf | Self::Pose | Self::Scene)
+        !matches!(self, Self::Log | Self::Tf | Self::Pose | Self::Scene)
     }
 
     /// The topic, given the robot for per-robot kinds.
@@ -85,6 +89,8 @@ impl Kind {
             Self::Estimate => ours::<v1::Estimate>(),
             Self::Measurement => ours::<v1::Measurement>(),
             Self::Clock => ours::<v1::Clock>(),
+            Self::Event => ours::<v1::FleetEvent>(),
+            Self::Log => foxglove::<foxglove::messages::Log>("foxglove.Log"),
             Self::Tf => foxglove::<foxglove::messages::FrameTransforms>("foxglove.FrameTransforms"),
             Self::Pose => foxglove::<foxglove::messages::PoseInFrame>("foxglove.PoseInFrame"),
             Self::Scene => foxglove::<foxglove::messages::SceneUpdate>("foxglove.SceneUpdate"),
@@ -122,6 +128,8 @@ mod tests {
         assert_eq!(Kind::Pose.topic("f2"), "/robot/f2/pose");
         assert_eq!(Kind::Clock.topic("ignored"), "/clock");
         assert_eq!(Kind::Tf.topic(""), "/tf");
+        assert_eq!(Kind::Event.topic(""), "/events");
+        assert_eq!(Kind::Log.topic(""), "/log");
         assert_eq!(Kind::Scene.topic(""), "/scene");
     }
 
@@ -134,6 +142,8 @@ mod tests {
             Kind::Estimate,
             Kind::Measurement,
             Kind::Clock,
+            Kind::Event,
+            Kind::Log,
             Kind::Tf,
             Kind::Pose,
             Kind::Scene,

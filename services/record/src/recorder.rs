@@ -168,6 +168,8 @@ pub enum Sample<'a> {
     Measurement(&'a v1::Measurement),
     /// `clock` from the plant, after every state of its tick.
     Clock(&'a v1::Clock),
+    /// `events` from the plant: a peer joined or left, a robot stopped or moved again, …
+    Event(&'a v1::FleetEvent),
 }
 
 impl Sample<'_> {
@@ -179,6 +181,7 @@ impl Sample<'_> {
             Self::Estimate(_) => Kind::Estimate,
             Self::Measurement(_) => Kind::Measurement,
             Self::Clock(_) => Kind::Clock,
+            Self::Event(_) => Kind::Event,
         }
     }
 
@@ -189,7 +192,7 @@ impl Sample<'_> {
             Self::Error(m) => &m.robot_id,
             Self::Estimate(m) => &m.robot_id,
             Self::Measurement(m) => &m.robot_id,
-            Self::Clock(_) => "",
+            Self::Clock(_) | Self::Event(_) => "",
         }
     }
 
@@ -201,6 +204,7 @@ impl Sample<'_> {
             Self::Estimate(m) => m.sequence,
             Self::Measurement(m) => m.sequence,
             Self::Clock(m) => m.sequence,
+            Self::Event(m) => m.sequence,
         }
     }
 
@@ -212,6 +216,7 @@ impl Sample<'_> {
             Self::Estimate(m) => m.sim_time.as_ref(),
             Self::Measurement(m) => m.sim_time.as_ref(),
             Self::Clock(m) => m.sim_time.as_ref(),
+            Self::Event(m) => m.sim_time.as_ref(),
         }
     }
 
@@ -223,6 +228,7 @@ impl Sample<'_> {
             Self::Estimate(m) => m.encode_to_vec(),
             Self::Measurement(m) => m.encode_to_vec(),
             Self::Clock(m) => m.encode_to_vec(),
+            Self::Event(m) => m.encode_to_vec(),
         }
     }
 
@@ -389,6 +395,10 @@ impl Recorder {
                     let update = self.scene.update(time);
                     self.write_foxglove(Kind::Scene, "", time, &update)?;
                 }
+            }
+            // Events also go to Foxglove's Log panel, in plain words.
+            Sample::Event(event) => {
+                self.write_foxglove(Kind::Log, "", time, &scene::log_entry(event, time))?
             }
             Sample::Command(_) | Sample::Estimate(_) | Sample::Measurement(_) => {}
         }

@@ -30,6 +30,19 @@ pub(crate) fn timestamp(ns: u64) -> Timestamp {
     Timestamp::new(sec, nsec)
 }
 
+/// `/log` for one fleet event: Foxglove's Log panel shows what happened to the fleet.
+pub(crate) fn log_entry(event: &v1::FleetEvent, time_ns: u64) -> foxglove::messages::Log {
+    use foxglove::messages::log::Level;
+    foxglove::messages::Log {
+        timestamp: Some(timestamp(time_ns)),
+        level: if event.is_warning() { Level::Warning } else { Level::Info } as i32,
+        message: format!("tick {}: {}", event.tick, event.describe()),
+        name: "plant".to_owned(),
+        file: String::new(),
+        line: 0,
+    }
+}
+
 /// The rotation of heading `theta` about the z axis.
 fn yaw(theta: f64) -> Quaternion {
     let half = theta / 2.0;

@@ -1,0 +1,316 @@
+//! The docker-compose fleet end to end: the image built from the release binaries, one
+//! container per peer on a Docker network, driven from the host through the published
+//! port exactly as a user drives it.
+//!
+//! 1. Build the image, bring the fleet up in real time, wait until the formation has formed
+//!    and every container is healthy (healthchecks ask for the peer's liveliness token).
+//! 2. Change the formation from the host with the stock Python Zenoh client (and read it
+//!    with the operator CLI as a Zenoh client); the followers reach the new shape.
+//! 3. `docker kill` a follower: the plant stops its robot; start it again: it rejoins and
+//!    converges. Crash another follower's process: its restart policy brings it back.
+//! 4. Cut a follower off the network: its robot brakes to a stop while the rest of the
+//!    fleet carries on; reconnect it: it recovers.
+//! 5. `compose down`: the MCAP file on the host is complete, the Python reader opens it and
+//!    `flotilla-analysis report` lists the run's events.
+//!
+//! Everything is taken down (containers, network, image) whether the test passes or not.
+
+#![allow(clippy::unwrap_used)]
+
+use std::process::Command;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use flotilla_e2e::compose::{ComposeFleet, Observed, client, docker, observe};
+use flotilla_e2e::{binary, run_with_timeout, workspace_root};
+
+const FOLLOWERS: [&str; 3] = ["f1", "f2", "f3"];
+/// Tracking error (m) under which a follower counts as in formation.
+const FORMED: f64 = 0.05;
+
+/// Waits until `condition` has held for `hold` without a break, for at most `timeout`.
+async fn settle(
+    observed: &Arc<Mutex<Observed>>,
+    timeout: Duration,
+    hold: Duration,
+    condition: impl Fn(&Observed) -> bool,
+) -> bool {
+    let deadline = Instant::now() + timeout;
+    let mut since: Option<Instant> = None;
+    while Instant::now() < deadline {
+        if condition(&observed.lock().unwrap()) {
+            let start = *since.get_or_insert_with(Instant::now);
+            if start.elapsed() >= hold {
+                return true;
+            }
+        } else {
+            since = None;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    false
+}
+
+fn stopped(o: &Observed, robot: &str) -> bool {
+    o.applied(robot).is_some_and(|[v, w]| v == 0.0 && w == 0.0)
+}
+
+fn moving(o: &Observed, robot: &str) -> bool {
+    o.applied(robot).is_some_and(|[v, w]| v != 0.0 || w != 0.0)
+}
+
+/// Events seen from index `from` on, as `kind subject` lines.
+fn events_since(o: &Observed, from: usize) -> Vec<String> {
+    o.events[from.min(o.events.len())..].iter().map(|e| format!("{} {}", e.kind_name(), e.subject)).collect()
+}
+
+async fn blocking<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> T {
+    tokio::task::spawn_blocking(f).await.unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn compose_fleet_end_to_end() {
+    let started = Instant::now();
+    let mut fleet = blocking(|| ComposeFleet::up("e2e")).await;
+    let session = client(&fleet.endpoint()).await;
+    let (observed, _subscribers) = observe(&session, &fleet.fleet).await;
+
+    // 1. The fleet forms, and every container reports healthy.
+    assert!(
+        settle(&observed, Duration::from_secs(120), Duration::from_secs(2), |o| o.formed(&FOLLOWERS, FORMED))
+            .await,
+        "the formation never formed: {:?}\n{}",
+        observed.lock().unwrap().errors,
+        fleet.logs()
+    );
+    let services = ["plant", "leader", "follower-f1", "follower-f2", "follower-f3", "recorder", "analysis"];
+    let deadline = Instant::now() + Duration::from_secs(60);
+    for service in services {
+        while fleet.inspect(service, "{{.State.Health.Status}}") != "healthy" {
+            assert!(Instant::now() < deadline, "{service} never became healthy\n{}", fleet.logs());
+            tokio::time::sleep(Duration::from_millis(500)).await;
+        }
+    }
+    eprintln!("formed and healthy after {:.1} s", started.elapsed().as_secs_f64());
+
+    // 2. A stock Zenoh client on the host changes the formation (bad requests refused, then
+    //    f2's distance and bearing, then a line abreast); the followers reach the new shape.
+    let endpoint = fleet.endpoint();
+    let name = fleet.fleet.clone();
+    let out = blocking(move || {
+        run_with_timeout(
+            Command::new("python3")
+                .arg(workspace_root().join("tests/python/formation_client.py"))
+                .args(["--client", &endpoint, &name]),
+            Duration::from_secs(120),
+        )
+    })
+    .await;
+    assert!(
+        out.status.success(),
+        "python client failed:\n{}{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+        fleet.logs()
+    );
+    let (endpoint, name) = (fleet.endpoint(), fleet.fleet.clone());
+    let cli = blocking(move || {
+        // The release CLI, the one the image carries.
+        let flotilla = workspace_root().join("target/release/flotilla");
+        run_with_timeout(
+            Command::new(flotilla).args([
+                "formation",
+                "get",
+                "--zenoh-mode",
+                "client",
+                "-e",
+                &endpoint,
+                "--fleet",
+                &name,
+            ]),
+            Duration::from_secs(60),
+        )
+    })
+    .await;
+    let text = String::from_utf8_lossy(&cli.stdout).into_owned();
+    assert!(cli.status.success(), "flotilla formation get: {text}{}", String::from_utf8_lossy(&cli.stderr));
+    let formation: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(formation["epoch"], 2, "{formation}");
+    assert!(
+        settle(&observed, Duration::from_secs(5), Duration::ZERO, |o| !o.formed(&FOLLOWERS, FORMED)).await,
+        "the new shape moved no waypoint"
+    );
+    assert!(
+        settle(&observed, Duration::from_secs(120), Duration::from_secs(2), |o| o.formed(&FOLLOWERS, FORMED))
+            .await,
+        "the followers never reached the new shape: {:?}\n{}",
+        observed.lock().unwrap().errors,
+        fleet.logs()
+    );
+    assert!(observed.lock().unwrap().saw("formation-changed", ""), "no formation-changed event");
+    eprintln!("new shape reached after {:.1} s", started.elapsed().as_secs_f64());
+
+    // 3. Kill a follower's container: the plant stops its robot; start it: it rejoins.
+    let mark = observed.lock().unwrap().events.len();
+    let f2 = fleet.container("follower-f2");
+    assert!(docker(&["kill", &f2]).status.success());
+    assert!(
+        settle(&observed, Duration::from_secs(10), Duration::from_secs(1), |o| stopped(o, "f2")).await,
+        "the plant did not stop f2's robot: {:?}\n{}",
+        observed.lock().unwrap().states.get("f2"),
+        fleet.logs()
+    );
+    {
+        let o = observed.lock().unwrap();
+        let seen = events_since(&o, mark);
+        assert!(seen.contains(&"robot-stopped f2".to_owned()), "{seen:?}");
+        assert!(
+            moving(&o, "leader") && moving(&o, "f1"),
+            "the rest of the fleet stopped too: {:?}",
+            o.states
+        );
+    }
+    assert!(settle(&observed, Duration::from_secs(10), Duration::ZERO, |o| o.saw("peer-left", "f2")).await);
+    assert!(docker(&["start", &f2]).status.success());
+    assert!(
+        settle(&observed, Duration::from_secs(60), Duration::from_secs(2), |o| {
+            events_since(o, mark).contains(&"peer-joined f2".to_owned()) && o.formed(&FOLLOWERS, FORMED)
+        })
+        .await,
+        "f2 did not rejoin and converge: {:?}\n{}",
+        events_since(&observed.lock().unwrap(), mark),
+        fleet.logs()
+    );
+
+    // A crashed process (not a manual stop) is restarted by the restart policy.
+    let mark = observed.lock().unwrap().events.len();
+    let pid = fleet.inspect("follower-f1", "{{.State.Pid}}");
+    assert!(
+        run_with_timeout(Command::new("kill").args(["-KILL", &pid]), Duration::from_secs(10))
+            .status
+            .success()
+    );
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while fleet.inspect("follower-f1", "{{.RestartCount}}") == "0" {
+        assert!(Instant::now() < deadline, "follower-f1 was not restarted\n{}", fleet.logs());
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    assert!(
+        settle(&observed, Duration::from_secs(60), Duration::from_secs(2), |o| {
+            events_since(o, mark).contains(&"peer-joined f1".to_owned()) && o.formed(&FOLLOWERS, FORMED)
+        })
+        .await,
+        "f1 did not come back after its crash: {:?}\n{}",
+        events_since(&observed.lock().unwrap(), mark),
+        fleet.logs()
+    );
+    eprintln!("kill, restart and crash handled after {:.1} s", started.elapsed().as_secs_f64());
+
+    // 4. Cut f3 off the network: it brakes to a stop rather than driving blind, and the rest
+    //    of the fleet carries on; reconnect it: it recovers.
+    let mark = observed.lock().unwrap().events.len();
+    let f3 = fleet.container("follower-f3");
+    let network = fleet.network();
+    assert!(docker(&["network", "disconnect", &network, &f3]).status.success());
+    let cut = Instant::now();
+    assert!(
+        settle(&observed, Duration::from_secs(10), Duration::from_secs(2), |o| stopped(o, "f3")).await,
+        "f3's robot did not stop when cut off: {:?}\n{}",
+        observed.lock().unwrap().states.get("f3"),
+        fleet.logs()
+    );
+    // Held still for the whole cut (at least 3 s), while the others keep moving.
+    assert!(
+        settle(&observed, Duration::from_secs(10), Duration::from_secs(1), |o| {
+            stopped(o, "f3") && moving(o, "leader") && moving(o, "f1") && moving(o, "f2")
+        })
+        .await
+    );
+    while cut.elapsed() < Duration::from_secs(3) {
+        assert!(stopped(&observed.lock().unwrap(), "f3"), "f3 moved while cut off");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    {
+        let o = observed.lock().unwrap();
+        let seen = events_since(&o, mark);
+        assert!(seen.contains(&"robot-stopped f3".to_owned()), "{seen:?}");
+        for other in ["leader", "f1", "f2"] {
+            assert!(
+                !seen.contains(&format!("robot-stopped {other}")),
+                "cutting f3 off stopped {other}: {seen:?}"
+            );
+        }
+    }
+    assert!(docker(&["network", "connect", &network, &f3]).status.success());
+    assert!(
+        settle(&observed, Duration::from_secs(60), Duration::from_secs(2), |o| {
+            events_since(o, mark).contains(&"robot-resumed f3".to_owned()) && o.formed(&FOLLOWERS, FORMED)
+        })
+        .await,
+        "f3 did not recover after reconnecting: {:?}\n{}",
+        events_since(&observed.lock().unwrap(), mark),
+        fleet.logs()
+    );
+    eprintln!("network cut handled after {:.1} s", started.elapsed().as_secs_f64());
+    drop(session);
+
+    // 5. Down: the recorder finishes its file on SIGTERM; it needs no recovery.
+    let out = blocking(move || {
+        let out = fleet.down();
+        (fleet, out)
+    })
+    .await;
+    let (fleet, down) = out;
+    assert!(down.status.success(), "compose down: {}", String::from_utf8_lossy(&down.stderr));
+    let files: Vec<_> = std::fs::read_dir(fleet.record_dir())
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    assert_eq!(files.len(), 1, "one recording expected: {files:?}");
+    let file = files[0].clone();
+    let reader = run_with_timeout(
+        Command::new("python3").arg(workspace_root().join("tests/python/read_mcap.py")).arg(&file),
+        Duration::from_secs(300),
+    );
+    let read = String::from_utf8_lossy(&reader.stdout).into_owned();
+    assert!(
+        reader.status.success(),
+        "the Python reader failed: {read}{}",
+        String::from_utf8_lossy(&reader.stderr)
+    );
+    let read: serde_json::Value = serde_json::from_str(&read).unwrap();
+    for topic in ["/robot/f3/state", "/robot/f1/error", "/events", "/log", "/tf", "/scene"] {
+        assert!(read["messages"][topic].as_u64().unwrap_or(0) > 0, "{topic} missing: {read}");
+    }
+    let report = run_with_timeout(
+        Command::new(binary("flotilla-analysis")).args(["report", "--format", "json"]).arg(&file),
+        Duration::from_secs(120),
+    );
+    assert!(report.status.success(), "analysis report: {}", String::from_utf8_lossy(&report.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&report.stdout).unwrap();
+    let recorded = &report["files"][0];
+    assert!(recorded["truncated"].is_null(), "the file was cut: {recorded}");
+    let events: Vec<String> = recorded["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| format!("{} {}", e["kind"].as_str().unwrap(), e["subject"].as_str().unwrap()))
+        .collect();
+    for expected in [
+        "formation-changed ",
+        "robot-stopped f2",
+        "peer-left f2",
+        "peer-joined f2",
+        "peer-left f1",
+        "peer-joined f1",
+        "robot-stopped f3",
+        "robot-resumed f3",
+    ] {
+        assert!(events.iter().any(|e| e == expected), "`{expected}` not in the report's events: {events:?}");
+    }
+    let changes = events.iter().filter(|e| e.starts_with("formation-changed")).count();
+    assert_eq!(changes, 2, "{events:?}");
+    assert!(report["groups"][0]["overall"]["samples"].as_u64().unwrap() > 1000, "{}", report["groups"]);
+    eprintln!("compose end to end in {:.1} s", started.elapsed().as_secs_f64());
+}

@@ -1,0 +1,260 @@
+//! A docker-compose fleet for the end-to-end tests: builds the image from the release
+//! binaries with `scripts/build-images.sh`, brings `deploy/docker-compose.yml` up under a
+//! project name of its own, and always takes everything down again (containers, network,
+//! image) when dropped, whether the test passed or not.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::process::{Command, Output};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use flotilla_proto::{decode, v1};
+
+use crate::{free_port, run_with_timeout, workspace_root};
+
+/// The Compose command this machine has: `docker compose` (the plugin) or `docker-compose`.
+fn compose_command() -> Vec<String> {
+    let plugin = Command::new("docker").args(["compose", "version"]).output();
+    if plugin.is_ok_and(|o| o.status.success()) {
+        return vec!["docker".into(), "compose".into()];
+    }
+    let standalone = Command::new("docker-compose").arg("version").output();
+    assert!(
+        standalone.is_ok_and(|o| o.status.success()),
+        "neither `docker compose` nor `docker-compose` runs: the compose tests need Docker Engine and Compose"
+    );
+    vec!["docker-compose".into()]
+}
+
+fn text(out: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
+}
+
+/// Runs `docker ARGS`, returning its output.
+pub fn docker(args: &[&str]) -> Output {
+    run_with_timeout(Command::new("docker").args(args), Duration::from_secs(120))
+}
+
+/// A running compose fleet.
+pub struct ComposeFleet {
+    compose: Vec<String>,
+    project: String,
+    image: String,
+    /// The fleet name (`flotilla/<fleet>/…`).
+    pub fleet: String,
+    /// The plant's port published on the host's loopback.
+    pub port: u16,
+    record_dir: tempfile::TempDir,
+    down: bool,
+}
+
+impl ComposeFleet {
+    /// Builds the image (tagged for this test run) and brings the fleet up.
+    ///
+    /// # Panics
+    /// When the release binaries are missing, the image does not build or Compose fails.
+    #[must_use]
+    pub fn up(fleet: &str) -> Self {
+        let compose = compose_command();
+        let id = std::process::id();
+        let image = format!("flotilla-e2e:{id}");
+        let build = run_with_timeout(
+            Command::new("bash")
+                .arg(workspace_root().join("scripts/build-images.sh"))
+                .args(["--no-build", "--tag", &image])
+                .current_dir(workspace_root()),
+            Duration::from_secs(300),
+        );
+        assert!(
+            build.status.success(),
+            "image build failed (the test script builds the release binaries first: \
+             cargo build --release --workspace --bins):\n{}",
+            text(&build)
+        );
+        let this = Self {
+            compose,
+            project: format!("flotilla-e2e-{id}"),
+            image,
+            fleet: fleet.to_owned(),
+            port: free_port(),
+            record_dir: tempfile::tempdir().unwrap(),
+            down: false,
+        };
+        let out = this.compose(&["up", "-d", "--no-build"]);
+        assert!(out.status.success(), "compose up failed:\n{}\n{}", text(&out), this.logs());
+        this
+    }
+
+    /// `<compose> -p PROJECT -f deploy/docker-compose.yml ARGS` with this fleet's settings.
+    pub fn compose(&self, args: &[&str]) -> Output {
+        let mut command = Command::new(&self.compose[0]);
+        command
+            .args(&self.compose[1..])
+            .arg("-p")
+            .arg(&self.project)
+            .arg("-f")
+            .arg(workspace_root().join("deploy/docker-compose.yml"))
+            .args(args)
+            .env("FLOTILLA_IMAGE", &self.image)
+            .env("FLOTILLA_FLEET", &self.fleet)
+            .env("FLOTILLA_PORT", self.port.to_string())
+            .env("FLOTILLA_RECORD_DIR", self.record_dir.path());
+        run_with_timeout(&mut command, Duration::from_secs(180))
+    }
+
+    /// The container id of a service.
+    ///
+    /// # Panics
+    /// When the service has no container.
+    #[must_use]
+    pub fn container(&self, service: &str) -> String {
+        let out = self.compose(&["ps", "-q", service]);
+        let id = String::from_utf8_lossy(&out.stdout).trim().to_owned();
+        assert!(!id.is_empty(), "no container for {service}:\n{}", text(&out));
+        id
+    }
+
+    /// The Docker network the fleet runs on.
+    #[must_use]
+    pub fn network(&self) -> String {
+        // Compose names it <project>_<network>; the project name is lower-cased.
+        format!("{}_fleet", self.project.to_lowercase())
+    }
+
+    /// `docker inspect -f FORMAT` of a service's container.
+    #[must_use]
+    pub fn inspect(&self, service: &str, format: &str) -> String {
+        let out = docker(&["inspect", "-f", format, &self.container(service)]);
+        String::from_utf8_lossy(&out.stdout).trim().to_owned()
+    }
+
+    /// The endpoint host tools connect to.
+    #[must_use]
+    pub fn endpoint(&self) -> String {
+        format!("tcp/127.0.0.1:{}", self.port)
+    }
+
+    /// Where the recorder writes, on the host.
+    #[must_use]
+    pub fn record_dir(&self) -> PathBuf {
+        self.record_dir.path().to_path_buf()
+    }
+
+    /// The last lines of every container's log.
+    #[must_use]
+    pub fn logs(&self) -> String {
+        text(&self.compose(&["logs", "--no-color", "--tail", "60"]))
+    }
+
+    /// `compose down`: every container gets SIGTERM and its grace period.
+    pub fn down(&mut self) -> Output {
+        self.down = true;
+        self.compose(&["down", "--remove-orphans", "--timeout", "30"])
+    }
+}
+
+impl Drop for ComposeFleet {
+    fn drop(&mut self) {
+        if !self.down {
+            let _ = self.compose(&["down", "--remove-orphans", "--volumes", "--timeout", "10"]);
+        }
+        let _ = docker(&["image", "rm", "--force", &self.image]);
+    }
+}
+
+/// What a host-side Zenoh client has seen of the fleet, latest first per robot.
+#[derive(Debug, Default)]
+pub struct Observed {
+    /// Per robot: when the latest state arrived, its pose (x, y) and applied (v, ω).
+    pub states: BTreeMap<String, (Instant, [f64; 2], [f64; 2])>,
+    /// Per follower: when the latest error sample arrived and its |(x_e, y_e)|.
+    pub errors: BTreeMap<String, (Instant, f64)>,
+    /// Every fleet event, in arrival order.
+    pub events: Vec<v1::FleetEvent>,
+}
+
+impl Observed {
+    /// Whether every follower's latest error is under `threshold` metres and fresh.
+    #[must_use]
+    pub fn formed(&self, followers: &[&str], threshold: f64) -> bool {
+        followers.iter().all(|id| {
+            self.errors
+                .get(*id)
+                .is_some_and(|(at, e)| at.elapsed() < Duration::from_millis(500) && *e < threshold)
+        })
+    }
+
+    /// The latest applied (v, ω) of a robot, if its state is fresh.
+    #[must_use]
+    pub fn applied(&self, robot: &str) -> Option<[f64; 2]> {
+        self.states.get(robot).filter(|(at, _, _)| at.elapsed() < Duration::from_millis(500)).map(|s| s.2)
+    }
+
+    /// Whether an event of `kind` about `subject` has been seen.
+    #[must_use]
+    pub fn saw(&self, kind: &str, subject: &str) -> bool {
+        self.events.iter().any(|e| e.kind_name() == kind && e.subject == subject)
+    }
+}
+
+/// Subscribes a Zenoh client session to the fleet's states, errors and events.
+pub async fn observe(
+    session: &zenoh::Session,
+    fleet: &str,
+) -> (Arc<Mutex<Observed>>, Vec<zenoh::pubsub::Subscriber<()>>) {
+    let observed = Arc::new(Mutex::new(Observed::default()));
+    let lock = |o: &Arc<Mutex<Observed>>| Arc::clone(o);
+    let o = lock(&observed);
+    let states = session
+        .declare_subscriber(format!("flotilla/{fleet}/robot/*/state"))
+        .callback(move |sample| {
+            if let Ok(m) = decode::<v1::RobotState>(&sample.payload().to_bytes()) {
+                let pose = m.pose.unwrap_or_default();
+                let applied = m.applied.unwrap_or_default();
+                o.lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner)
+                    .states
+                    .insert(m.robot_id, (Instant::now(), [pose.x, pose.y], [applied.v, applied.omega]));
+            }
+        })
+        .await
+        .unwrap();
+    let o = lock(&observed);
+    let errors = session
+        .declare_subscriber(format!("flotilla/{fleet}/robot/*/error"))
+        .callback(move |sample| {
+            if let Ok(m) = decode::<v1::TrackingErrorSample>(&sample.payload().to_bytes()) {
+                let e = m.error.unwrap_or_default();
+                o.lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner)
+                    .errors
+                    .insert(m.robot_id, (Instant::now(), e.x_e.hypot(e.y_e)));
+            }
+        })
+        .await
+        .unwrap();
+    let o = lock(&observed);
+    let events = session
+        .declare_subscriber(format!("flotilla/{fleet}/events"))
+        .callback(move |sample| {
+            if let Ok(m) = decode::<v1::FleetEvent>(&sample.payload().to_bytes()) {
+                o.lock().unwrap_or_else(std::sync::PoisonError::into_inner).events.push(m);
+            }
+        })
+        .await
+        .unwrap();
+    (observed, vec![states, errors, events])
+}
+
+/// A Zenoh client session through the fleet's published port.
+pub async fn client(endpoint: &str) -> zenoh::Session {
+    let mut config = zenoh::Config::default();
+    let set = |c: &mut zenoh::Config, k: &str, v: String| {
+        c.insert_json5(k, &v).unwrap_or_else(|e| panic!("{k}: {e}"))
+    };
+    set(&mut config, "mode", "\"client\"".into());
+    set(&mut config, "connect/endpoints", format!("[\"{endpoint}\"]"));
+    set(&mut config, "scouting/multicast/enabled", "false".into());
+    zenoh::open(config).await.unwrap_or_else(|e| panic!("zenoh open: {e}"))
+}
