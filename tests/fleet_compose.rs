@@ -91,6 +91,15 @@ async fn compose_fleet_end_to_end() {
             tokio::time::sleep(Duration::from_millis(500)).await;
         }
     }
+    // The live analysis container answers from the host too.
+    let rms =
+        flotilla_e2e::fleet::get_text(&session, &format!("flotilla/{}/analysis/rms", fleet.fleet), None)
+            .await;
+    let rms: serde_json::Value =
+        serde_json::from_str(&rms).unwrap_or_else(|e| panic!("analysis/rms: {e}: {rms}\n{}", fleet.logs()));
+    let live: Vec<&str> =
+        rms["followers"].as_array().unwrap().iter().map(|f| f["id"].as_str().unwrap()).collect();
+    assert_eq!(live, FOLLOWERS, "{rms}");
     eprintln!("formed and healthy after {:.1} s", started.elapsed().as_secs_f64());
 
     // 2. A stock Zenoh client on the host changes the formation (bad requests refused, then

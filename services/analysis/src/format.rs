@@ -177,9 +177,11 @@ const PAPER_COLUMNS: [&str; 11] = [
     "ratio",
 ];
 
-const EVENT_COLUMNS: [&str; 6] = ["t (s)", "tick", "event", "about", "epoch", "detail"];
+const EVENT_COLUMNS: [&str; 6] = ["t (s)", "tick", "epoch", "event", "about", "detail"];
 
-fn aligned(out: &mut String, header: &[&str], rows: &[Vec<String>]) {
+/// Aligned columns: numbers to the right; the first column, and the last `left_tail` ones
+/// (words, such as an event's reason), to the left.
+fn aligned(out: &mut String, header: &[&str], rows: &[Vec<String>], left_tail: usize) {
     let mut widths: Vec<usize> = header.iter().map(|h| h.chars().count()).collect();
     for row in rows {
         for (w, c) in widths.iter_mut().zip(row) {
@@ -193,10 +195,16 @@ fn aligned(out: &mut String, header: &[&str], rows: &[Vec<String>]) {
             .enumerate()
             .map(|(i, (c, w))| {
                 let pad = w.saturating_sub(c.chars().count());
-                if i == 0 { format!("{c}{}", " ".repeat(pad)) } else { format!("{}{c}", " ".repeat(pad)) }
+                if i == 0 || i + left_tail >= widths.len() {
+                    format!("{c}{}", " ".repeat(pad))
+                } else {
+                    format!("{}{c}", " ".repeat(pad))
+                }
             })
             .collect::<Vec<_>>()
             .join("  ")
+            .trim_end()
+            .to_owned()
     };
     let _ = writeln!(out, "{}", line(header.iter().map(|h| (*h).to_owned()).collect()));
     let _ =
@@ -227,8 +235,8 @@ fn markdown_table(out: &mut String, header: &[&str], rows: &[Vec<String>]) {
 /// the groups it has, in `style`.
 fn render(report: &Report, style: Style) -> String {
     let mut out = String::new();
-    let table = |out: &mut String, header: &[&str], rows: &[Vec<String>]| match style {
-        Style::Text => aligned(out, header, rows),
+    let table = |out: &mut String, header: &[&str], rows: &[Vec<String>], left_tail: usize| match style {
+        Style::Text => aligned(out, header, rows, left_tail),
         Style::Markdown => markdown_table(out, header, rows),
     };
     let _ = writeln!(
@@ -244,7 +252,7 @@ fn render(report: &Report, style: Style) -> String {
         }
         .ok();
         let rows: Vec<Vec<String>> = g.followers.iter().chain([&g.overall]).map(cells).collect();
-        table(&mut out, &COLUMNS, &rows);
+        table(&mut out, &COLUMNS, &rows, 0);
     }
     let paper = paper_rows(report);
     if !paper.is_empty() {
@@ -254,7 +262,7 @@ fn render(report: &Report, style: Style) -> String {
         }
         .ok();
         let rows: Vec<Vec<String>> = paper.into_iter().map(Vec::from).collect();
-        table(&mut out, &PAPER_COLUMNS, &rows);
+        table(&mut out, &PAPER_COLUMNS, &rows, 0);
     }
     // The fleet's events, per file that has any.
     for f in report.files.iter().filter(|f| !f.events.is_empty()) {
@@ -278,14 +286,15 @@ fn render(report: &Report, style: Style) -> String {
                 vec![
                     format!("{:.2}", e.time_s),
                     e.tick.to_string(),
+                    e.formation_epoch.to_string(),
                     e.kind.clone(),
                     subject,
-                    e.formation_epoch.to_string(),
                     e.detail.clone(),
                 ]
             })
             .collect();
-        table(&mut out, &EVENT_COLUMNS, &rows);
+        // The event, whom it is about and why are words.
+        table(&mut out, &EVENT_COLUMNS, &rows, 3);
     }
     // The terminal table leaves warnings to stderr (the binary prints them there).
     if style == Style::Markdown {

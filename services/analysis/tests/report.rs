@@ -12,6 +12,7 @@ use common::{RUNS, rel};
 use flotilla_analysis::format::{CSV_HEADER, csv, json, markdown, text_table};
 use flotilla_analysis::{AnalysisError, ReportOptions, analyse};
 use flotilla_core::sim::Method;
+use flotilla_proto::v1;
 use flotilla_repro::{RunOptions, run_experiment};
 
 fn close(a: f64, b: f64, what: &str) {
@@ -141,6 +142,47 @@ fn max_final_convergence_and_distance_by_hand() {
     let strict = analyse(&[path], &ReportOptions { convergence_threshold: 0.001 }).unwrap();
     assert_eq!(strict.groups[0].followers[0].convergence_time_s, None);
     assert_eq!(strict.groups[0].overall.unconverged, 2);
+}
+
+#[test]
+fn the_runs_events_are_listed_in_every_format() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("events.mcap");
+    let positions = [[(0.0, 0.0), (0.3, 0.4), (1.0, 0.0)]; 3];
+    let errors = [[(0.0, 0.0, 0.0); 2]; 3];
+    let event = |tick, sequence, kind, subject: &str, role: &str, detail: &str| v1::FleetEvent {
+        tick,
+        sequence,
+        formation_epoch: 1,
+        ..v1::FleetEvent::about(kind, subject, role, detail)
+    };
+    let events = [
+        event(1, 0, v1::FleetEventKind::RobotStopped, "f2", "", "command timeout (last command 510 ms old)"),
+        event(1, 1, v1::FleetEventKind::PeerLeft, "f2", "follower", "liveliness token gone"),
+        event(2, 2, v1::FleetEventKind::FormationChanged, "", "", "shape=line;spacing=0.3"),
+    ];
+    common::synthetic_with_events(&path, meta("stable-tracking", "0.01"), &positions, &errors, &events);
+    let report = analyse(std::slice::from_ref(&path), &ReportOptions::default()).unwrap();
+    let listed = &report.files[0].events;
+    assert_eq!(listed.len(), 3, "{listed:?}");
+    assert_eq!(
+        (listed[0].kind.as_str(), listed[0].subject.as_str(), listed[0].tick),
+        ("robot-stopped", "f2", 1)
+    );
+    assert!((listed[0].time_s - 0.1).abs() < 1e-12);
+    assert_eq!((listed[1].kind.as_str(), listed[1].role.as_str()), ("peer-left", "follower"));
+    assert_eq!(listed[2].detail, "shape=line;spacing=0.3");
+    assert_eq!(report.files[0].events_not_listed, 0);
+    let text = text_table(&report);
+    assert!(text.contains("robot-stopped      f2"), "{text}");
+    assert!(text.contains("command timeout (last command 510 ms old)"), "{text}");
+    let markdown = markdown(&report);
+    assert!(
+        markdown.contains("| 0.20 | 2 | 1 | formation-changed |  | shape=line;spacing=0.3 |"),
+        "{markdown}"
+    );
+    let json: serde_json::Value = serde_json::from_str(&json(&report).unwrap()).unwrap();
+    assert_eq!(json["files"][0]["events"][1]["subject"], "f2");
 }
 
 #[test]

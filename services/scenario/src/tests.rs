@@ -30,6 +30,26 @@ fn preset_files_match_the_embedded_copies() {
 }
 
 #[test]
+fn every_shipped_scenario_file_builds() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios");
+    let mut names: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+    names.sort();
+    assert!(names.len() >= 3, "{names:?}");
+    for path in names.iter().filter(|p| p.extension().is_some_and(|e| e == "toml")) {
+        let s = load(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        for method in &s.methods {
+            s.sim_config(*method, 0).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        }
+    }
+    // The compose deployment's six-follower fleet: f4-f6 follow f1-f3.
+    let six = load(&dir.join("fleet-six.toml")).unwrap();
+    let c = six.sim_config(Method::StableTracking, 0).unwrap();
+    let leaders: Vec<(&str, &str)> =
+        c.formation.followers().iter().map(|f| (f.id.as_str(), f.leader.as_str())).collect();
+    assert_eq!(leaders[3..], [("f4", "f1"), ("f5", "f2"), ("f6", "f3")]);
+}
+
+#[test]
 fn ekf_timing_in_ticks() {
     let s = presets::load("paper-fit").unwrap().unwrap();
     let c = s.sim_config(Method::Ekf, 1).unwrap();

@@ -129,11 +129,26 @@ pub fn synthetic(
     positions: &[[(f64, f64); 3]],
     errors: &[[(f64, f64, f64); 2]],
 ) {
+    synthetic_with_events(path, metadata, positions, errors, &[]);
+}
+
+/// As [`synthetic`], with fleet events recorded at the start of their ticks.
+pub fn synthetic_with_events(
+    path: &Path,
+    metadata: BTreeMap<String, String>,
+    positions: &[[(f64, f64); 3]],
+    errors: &[[(f64, f64, f64); 2]],
+    events: &[v1::FleetEvent],
+) {
     let mut recorder =
         Recorder::create(RecorderOptions::new(path, RUN_START_NS), RunMetadata::new(metadata)).unwrap();
     let now = Instant::now();
     for (k, (pos, err)) in positions.iter().zip(errors).enumerate() {
         let k = k as u64;
+        for event in events.iter().filter(|e| e.tick == k) {
+            let event = v1::FleetEvent { sim_time: duration(k), ..event.clone() };
+            recorder.record(Sample::Event(&event), now).unwrap();
+        }
         for (i, id) in ["leader", "f1", "f2"].into_iter().enumerate() {
             let state = v1::RobotState {
                 robot_id: id.into(),
