@@ -64,6 +64,23 @@ fn events_since(o: &Observed, from: usize) -> Vec<String> {
     o.events[from.min(o.events.len())..].iter().map(|e| format!("{} {}", e.kind_name(), e.subject)).collect()
 }
 
+/// Waits until `event` (`kind subject`) has been seen since `mark` and the formation has
+/// formed again, held for 2 s; fails with the events since `mark` and the fleet's logs.
+async fn back_in_formation(
+    observed: &Arc<Mutex<Observed>>,
+    fleet: &ComposeFleet,
+    mark: usize,
+    event: &str,
+    what: &str,
+) {
+    let event = event.to_owned();
+    let ok = settle(observed, Duration::from_secs(60), Duration::from_secs(2), |o| {
+        events_since(o, mark).contains(&event) && o.formed(&FOLLOWERS, FORMED)
+    })
+    .await;
+    assert!(ok, "{what}: {:?}\n{}", events_since(&observed.lock().unwrap(), mark), fleet.logs());
+}
+
 async fn blocking<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> T {
     tokio::task::spawn_blocking(f).await.unwrap()
 }
@@ -181,15 +198,7 @@ async fn compose_fleet_end_to_end() {
     }
     assert!(settle(&observed, Duration::from_secs(10), Duration::ZERO, |o| o.saw("peer-left", "f2")).await);
     assert!(docker(&["start", &f2]).status.success());
-    assert!(
-        settle(&observed, Duration::from_secs(60), Duration::from_secs(2), |o| {
-            events_since(o, mark).contains(&"peer-joined f2".to_owned()) && o.formed(&FOLLOWERS, FORMED)
-        })
-        .await,
-        "f2 did not rejoin and converge: {:?}\n{}",
-        events_since(&observed.lock().unwrap(), mark),
-        fleet.logs()
-    );
+    back_in_formation(&observed, &fleet, mark, "peer-joined f2", "f2 did not rejoin and converge").await;
 
     // A crashed process (not a manual stop) is restarted by the restart policy.
     let mark = observed.lock().unwrap().events.len();
@@ -204,15 +213,8 @@ async fn compose_fleet_end_to_end() {
         assert!(Instant::now() < deadline, "follower-f1 was not restarted\n{}", fleet.logs());
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
-    assert!(
-        settle(&observed, Duration::from_secs(60), Duration::from_secs(2), |o| {
-            events_since(o, mark).contains(&"peer-joined f1".to_owned()) && o.formed(&FOLLOWERS, FORMED)
-        })
-        .await,
-        "f1 did not come back after its crash: {:?}\n{}",
-        events_since(&observed.lock().unwrap(), mark),
-        fleet.logs()
-    );
+    back_in_formation(&observed, &fleet, mark, "peer-joined f1", "f1 did not come back after its crash")
+        .await;
     eprintln!("kill, restart and crash handled after {:.1} s", started.elapsed().as_secs_f64());
 
     // 4. Cut f3 off the network: it brakes to a stop rather than driving blind, and the rest
@@ -251,15 +253,8 @@ async fn compose_fleet_end_to_end() {
         }
     }
     assert!(docker(&["network", "connect", &network, &f3]).status.success());
-    assert!(
-        settle(&observed, Duration::from_secs(60), Duration::from_secs(2), |o| {
-            events_since(o, mark).contains(&"robot-resumed f3".to_owned()) && o.formed(&FOLLOWERS, FORMED)
-        })
-        .await,
-        "f3 did not recover after reconnecting: {:?}\n{}",
-        events_since(&observed.lock().unwrap(), mark),
-        fleet.logs()
-    );
+    back_in_formation(&observed, &fleet, mark, "robot-resumed f3", "f3 did not recover after reconnecting")
+        .await;
     eprintln!("network cut handled after {:.1} s", started.elapsed().as_secs_f64());
     drop(session);
 
