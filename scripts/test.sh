@@ -7,6 +7,18 @@ cd "$(dirname "$0")/.."
 
 as_root() { if [ "$(id -u)" -eq 0 ]; then "$@"; else sudo "$@"; fi; }
 
+# Compilers' and tests' temporary files go beside the build, on the checkout's filesystem:
+# a small /tmp (a tmpfs, say) has been seen to fill up while C dependencies compiled.
+export TMPDIR="$PWD/target/tmp"
+mkdir -p "$TMPDIR"
+# A full build of both profiles and the tests' recordings need several GiB; say so up
+# front rather than deep inside a compiler's error.
+free_kib=$(df -Pk . | awk 'NR == 2 { print $4 }')
+echo "== disk: $((free_kib / 1024 / 1024)) GiB free for target/ ($(df -Ph . | awk 'NR == 2 { print $1 }'))"
+if [ "$free_kib" -lt $((8 * 1024 * 1024)) ]; then
+  echo "warning: less than 8 GiB free on the checkout's filesystem: the build may run out of space" >&2
+fi
+
 # Figures are drawn with DejaVu Sans (Debian: fonts-dejavu-core).
 if [ -z "${FLOTILLA_FONT:-}" ] && [ ! -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ]; then
   echo "== installing fonts-dejavu-core"

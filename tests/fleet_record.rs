@@ -108,6 +108,9 @@ async fn lockstep_recording_holds_every_sample() {
     let batch: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let group = &batch["groups"][0];
     assert_eq!(group["method"], "ekf", "{group}");
+    // A lockstep run of the paper's scenario (formation fixed, no robot stopped) is the
+    // paper's experiment: set beside its Table 1 row.
+    assert!(group["paper"].is_object() && group["paper_left_out"].is_null(), "{group}");
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs().max(1e-300);
     for id in ["f1", "f2", "f3", "all"] {
         let b = if id == "all" {

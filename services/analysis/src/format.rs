@@ -10,11 +10,13 @@
 //! `followers` and `overall` — each `{ id, samples, per_run, ensemble, max_abs,
 //! final_error, convergence_time_s, unconverged }` where every triple is
 //! `{ x, y, theta_deg }` —, `min_distance_m`, `paper` — `null` or `{ paper,
-//! ensemble_ratio, per_run_ratio }`); `warnings`.
+//! ensemble_ratio, per_run_ratio }`, `paper_left_out` — `null` or why a group with
+//! Table 1's method and σ is not compared —); `warnings`.
 //!
 //! CSV: header [`CSV_HEADER`]; one line per group and follower, then the group's `all`
 //! line; x, y in metres, θ in degrees, times in seconds; empty cells for unknown values
-//! (σ, convergence when a run never settles, the paper's columns when it has no such row).
+//! (σ, convergence when a run never settles, the paper's columns when it has no such row or
+//! leaves it out).
 
 use std::fmt::Write as _;
 
@@ -263,6 +265,12 @@ fn render(report: &Report, style: Style) -> String {
         .ok();
         let rows: Vec<Vec<String>> = paper.into_iter().map(Vec::from).collect();
         table(&mut out, &PAPER_COLUMNS, &rows, 0);
+    }
+    for g in &report.groups {
+        if let Some(why) = &g.paper_left_out {
+            let group = format!("{}, σ = {}", method_label(g.method), sigma_label(g));
+            let _ = writeln!(out, "\nTable 1 beside the paper's: left out for {group}: {why}");
+        }
     }
     // The fleet's events, per file that has any.
     for f in report.files.iter().filter(|f| !f.events.is_empty()) {

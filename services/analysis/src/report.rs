@@ -111,8 +111,12 @@ pub struct GroupReport {
     pub overall: AxisReport,
     /// Smallest distance between two robots at one tick, over the group (m).
     pub min_distance_m: Option<f64>,
-    /// The paper's row, when the group is one of Table 1's.
+    /// The paper's row, when the group is one of Table 1's and its runs are the paper's
+    /// experiment.
     pub paper: Option<PaperComparison>,
+    /// Why a group with Table 1's method and σ is not set beside it: some of its runs
+    /// changed formation or had robots stopped, so they are not the paper's experiment.
+    pub paper_left_out: Option<String>,
 }
 
 /// One file as read.
@@ -217,6 +221,8 @@ pub(crate) struct GroupAcc {
     pub(crate) series: EnsembleSeries,
     per_run: ErrorStats,
     min_distance: Option<f64>,
+    /// Files of the group whose run departed from a fixed-formation experiment.
+    departed: Vec<String>,
 }
 
 impl GroupAcc {
@@ -253,6 +259,9 @@ struct FileVisitor<'a> {
     ignored: u64,
     events: Vec<EventReport>,
     events_not_listed: u64,
+    /// Events that make the run other than the paper's experiment (formation changes,
+    /// robots stopped), listed or not.
+    departures: u64,
 }
 
 fn parse_f64(fields: Option<&BTreeMap<String, String>>, key: &str) -> Option<f64> {
@@ -293,6 +302,7 @@ impl FileVisitor<'_> {
                     series: EnsembleSeries::default(),
                     per_run: ErrorStats::default(),
                     min_distance: None,
+                    departed: Vec::new(),
                 });
                 self.groups.len() - 1
             }
@@ -320,6 +330,9 @@ impl FileVisitor<'_> {
         let Some(g) = self.group else { return (None, self.min_distance, self.ignored) };
         let group = &mut self.groups[g];
         group.files.push(path.to_owned());
+        if self.departures > 0 {
+            group.departed.push(path.to_owned());
+        }
         let mut pooled = ErrorStats::default();
         for (id, f) in &self.followers {
             let acc = group.followers.entry(id.clone()).or_default();
@@ -346,6 +359,12 @@ impl FileVisitor<'_> {
 
 impl Visitor for FileVisitor<'_> {
     fn event(&mut self, event: &v1::FleetEvent) {
+        if matches!(
+            v1::FleetEventKind::try_from(event.kind),
+            Ok(v1::FleetEventKind::FormationChanged | v1::FleetEventKind::RobotStopped)
+        ) {
+            self.departures += 1;
+        }
         if self.events.len() < MAX_EVENTS {
             self.events.push(event.into());
         } else {
@@ -440,6 +459,7 @@ pub(crate) fn accumulate(files: &[PathBuf], options: &ReportOptions) -> Result<A
             ignored: 0,
             events: Vec::new(),
             events_not_listed: 0,
+            departures: 0,
         };
         let read = read_recording(path, &mut visitor)?;
         let run = visitor.run.clone();
@@ -536,17 +556,27 @@ fn group_report(g: &GroupAcc) -> GroupReport {
         convergence_time_s: (unconverged == 0).then_some(worst),
         unconverged,
     };
-    let paper = match (g.method, g.sigma_v, g.sigma_omega) {
-        (Some(m), Some(v), Some(w)) => paper::row(m, v, w).map(|p| {
-            let p = RmsTriple { x: p.x, y: p.y, theta_deg: p.theta_deg };
-            PaperComparison {
-                paper: p,
-                ensemble_ratio: ratio(&overall.ensemble, &p),
-                per_run_ratio: ratio(&overall.per_run, &p),
-            }
-        }),
+    let table_row = match (g.method, g.sigma_v, g.sigma_omega) {
+        (Some(m), Some(v), Some(w)) => paper::row(m, v, w),
         _ => None,
     };
+    let paper_left_out = (table_row.is_some() && !g.departed.is_empty()).then(|| {
+        format!(
+            "{} of {} file(s) changed formation or had robots stopped (see their events), so \
+             they are not the paper's experiment: {}",
+            g.departed.len(),
+            g.files.len(),
+            g.departed.join(", ")
+        )
+    });
+    let paper = table_row.filter(|_| paper_left_out.is_none()).map(|p| {
+        let p = RmsTriple { x: p.x, y: p.y, theta_deg: p.theta_deg };
+        PaperComparison {
+            paper: p,
+            ensemble_ratio: ratio(&overall.ensemble, &p),
+            per_run_ratio: ratio(&overall.per_run, &p),
+        }
+    });
     GroupReport {
         method: g.method,
         sigma_v: g.sigma_v,
@@ -558,6 +588,7 @@ fn group_report(g: &GroupAcc) -> GroupReport {
         overall,
         min_distance_m: g.min_distance,
         paper,
+        paper_left_out,
     }
 }
 

@@ -186,6 +186,44 @@ fn the_runs_events_are_listed_in_every_format() {
 }
 
 #[test]
+fn runs_that_changed_formation_or_stopped_robots_are_not_set_beside_table_1() {
+    let dir = tempfile::tempdir().unwrap();
+    let positions = [[(0.0, 0.0), (0.3, 0.4), (1.0, 0.0)]; 3];
+    let errors = [[(0.001, 0.0, 0.0); 2]; 3];
+    let event = |kind, subject: &str, role: &str| v1::FleetEvent {
+        tick: 1,
+        ..v1::FleetEvent::about(kind, subject, role, "")
+    };
+    // Peers coming and going alone leave the experiment as it was; a formation change or
+    // a stopped robot does not.
+    let cases = [
+        ("joined", vec![event(v1::FleetEventKind::PeerJoined, "f1", "follower")], true),
+        ("changed", vec![event(v1::FleetEventKind::FormationChanged, "", "")], false),
+        ("stopped", vec![event(v1::FleetEventKind::RobotStopped, "f2", "")], false),
+    ];
+    let clean = dir.path().join("clean.mcap");
+    common::synthetic(&clean, meta("stable-tracking", "0.01"), &positions, &errors);
+    for (name, events, compared) in cases {
+        let path = dir.path().join(format!("{name}.mcap"));
+        common::synthetic_with_events(&path, meta("stable-tracking", "0.01"), &positions, &errors, &events);
+        let report = analyse(&[clean.clone(), path.clone()], &ReportOptions::default()).unwrap();
+        let g = &report.groups[0];
+        assert_eq!(g.paper.is_some(), compared, "{name}: {g:?}");
+        assert_eq!(g.paper_left_out.is_none(), compared, "{name}: {g:?}");
+        if !compared {
+            let why = g.paper_left_out.as_deref().unwrap();
+            assert!(why.starts_with("1 of 2 file(s) changed formation or had robots stopped"), "{why}");
+            assert!(why.ends_with(&path.display().to_string()), "{why}");
+            let text = text_table(&report);
+            assert!(text.contains("Table 1 beside the paper's: left out for stable tracking"), "{text}");
+            assert!(!text.contains("(ratio: ours / paper)"), "{text}");
+            let json: serde_json::Value = serde_json::from_str(&json(&report).unwrap()).unwrap();
+            assert_eq!(json["groups"][0]["paper_left_out"], why);
+        }
+    }
+}
+
+#[test]
 fn groups_by_method_and_noise() {
     let dir = tempfile::tempdir().unwrap();
     let positions = [[(0.0, 0.0), (1.0, 0.0), (2.0, 0.0)]; 3];

@@ -304,23 +304,16 @@ pub async fn run(
             tokio::select! {
                 _ = resume_rx.changed() => {}
                 sample = liveliness.recv_async() => if let Ok(sample) = sample { on_liveliness(sample, &shared) },
+                // What happens while paused (the pause itself, peers coming and going) is
+                // told now, not when the clock moves again.
+                () = tokio::time::sleep(Duration::from_millis(200)) => {}
             }
+            publish_events(&mut event_pub, &shared, k, dt).await?;
             next_deadline = Instant::now();
         }
         let finished = total_ticks > 0 && k >= total_ticks;
         let sim_time = Duration::from_secs_f64(k as f64 * dt);
-        let (events, epoch_now) = {
-            let mut s = lock(&shared);
-            (std::mem::take(&mut s.events), s.book.epoch())
-        };
-        for mut event in events {
-            event.tick = k;
-            event.sequence = event_pub.take_sequence();
-            event.sim_time = Some(flotilla_proto::convert::duration_to_wire(sim_time));
-            event.formation_epoch = epoch_now;
-            info!(tick = k, event = event.describe(), "fleet event");
-            event_pub.put(&event).await?;
-        }
+        publish_events(&mut event_pub, &shared, k, dt).await?;
         // Publish tick k: states, due measurements, then the clock.
         for (i, state) in plant.states().iter().enumerate() {
             let seq = state_pubs[i].take_sequence();
@@ -524,6 +517,30 @@ pub async fn run(
         plant.step_holding(&commands, &held);
         k += 1;
     }
+}
+
+/// Publishes the events seen since the last call, stamped with tick `k` (the next tick
+/// the plant publishes) and the formation epoch now in force.
+async fn publish_events(
+    publisher: &mut MessagePublisher<v1::FleetEvent>,
+    shared: &Mutex<Shared>,
+    k: u64,
+    dt: f64,
+) -> Result<()> {
+    let (events, epoch) = {
+        let mut s = lock(shared);
+        (std::mem::take(&mut s.events), s.book.epoch())
+    };
+    let sim_time = flotilla_proto::convert::duration_to_wire(Duration::from_secs_f64(k as f64 * dt));
+    for mut event in events {
+        event.tick = k;
+        event.sequence = publisher.take_sequence();
+        event.sim_time = Some(sim_time);
+        event.formation_epoch = epoch;
+        info!(tick = k, event = event.describe(), "fleet event");
+        publisher.put(&event).await?;
+    }
+    Ok(())
 }
 
 /// Records which robots the plant now holds still (with why), as events when that changes.
