@@ -3,13 +3,14 @@
 //! every channel from the embedded schemas alone; the counts are exactly ticks × robots per
 //! topic, and its RMS equals the in-process simulation's. A recorder killed with SIGKILL
 //! leaves a file that `flotilla-recorder recover` repairs and the reader then opens; one
-//! stopped with SIGTERM finishes its file itself.
+//! stopped with SIGTERM finishes its file itself. A recorder that joins a running
+//! real-time fleet stamps log times on the wall clock.
 
 #![allow(clippy::unwrap_used)] // test: a panic is the failure report
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::time::Duration;
+use std::time::{Duration, SystemTime};
 
 use flotilla_core::rng::SeedTree;
 use flotilla_core::sim::{FleetSim, FollowerSample, Method, RobotState};
@@ -195,4 +196,55 @@ async fn killed_recorder_leaves_a_recoverable_file_and_sigterm_finishes_it() {
     assert!(report["messages"]["/robot/f1/state"].as_u64().unwrap() > 10, "{report}");
     assert!(report["metadata"].get("flotilla.run").is_some(), "{report}");
     assert!(!report["attachments"].as_array().unwrap().is_empty(), "{report}");
+}
+
+fn unix_now_ns() -> u64 {
+    u64::try_from(SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).unwrap().as_nanos()).unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_recorder_joining_a_real_time_fleet_keeps_log_times_on_the_wall_clock() {
+    let mut fleet = Fleet::new("late", "preset:paper-fit", &[]);
+    let out = fleet.dir().join("recordings");
+    fleet.plant(&["--mode", "real-time", "--ticks", "0", "--no-wait"]);
+    fleet.leader(&[]);
+    fleet.followers(&[]);
+    let session = client(&fleet).await;
+    let keys = FleetKeys::new(&fleet.name).unwrap();
+    // Let the fleet run 6 s of simulated time (at most as much wall time) before joining.
+    let status = format!("{}/control/status", keys.root());
+    let mut tick = 0;
+    for _ in 0..600 {
+        let s: serde_json::Value = serde_json::from_str(&get_text(&session, &status, None).await).unwrap();
+        tick = s["tick"].as_u64().unwrap_or(0);
+        if tick >= 600 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    assert!(tick >= 600, "the real-time plant did not reach tick 600\n{}", fleet.logs());
+    let joined_ns = unix_now_ns();
+    fleet.recorder(&["--out", out.to_str().unwrap()]);
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let stopped_ns = unix_now_ns();
+    fleet.terminate("recorder");
+    assert!(fleet.wait("recorder", Duration::from_secs(30)), "SIGTERM: clean exit\n{}", fleet.logs());
+    let exited_ns = unix_now_ns();
+
+    let files = mcap_files(&out);
+    assert_eq!(files.len(), 1, "{files:?}");
+    let report = read_mcap(&files[0]).unwrap_or_else(|e| panic!("unreadable: {e}"));
+    let first = report["log_time"]["first"].as_u64().unwrap();
+    let last = report["log_time"]["last"].as_u64().unwrap();
+    // Log time = run start + simulated time, the run start placed by the first sample:
+    // the file starts when the recorder joined, not 6 s (the time it missed) later.
+    assert!(
+        joined_ns.saturating_sub(500_000_000) <= first && first <= stopped_ns,
+        "first log time {first} outside [{joined_ns} - 0.5 s, {stopped_ns}]"
+    );
+    assert!(last <= exited_ns + 500_000_000, "last log time {last} ahead of the wall clock {exited_ns}");
+    let run_start: u64 =
+        report["metadata"]["flotilla.run"]["run_start_ns"].as_str().unwrap().parse().unwrap();
+    assert!(run_start + 2_000_000_000 < joined_ns, "run start {run_start} is not before joining {joined_ns}");
+    assert_eq!(report["metadata"]["flotilla.file"]["run_start_ns"].as_str().unwrap(), run_start.to_string());
 }

@@ -6,7 +6,8 @@ Usage: read_mcap.py FILE.mcap
 
 Prints one JSON object:
   {"messages": {topic: count}, "metadata": {name: {key: value}}, "attachments": [name],
-   "errors": [message], "rms": {robot: {"x": m, "y": m, "theta_deg": deg}}}
+   "errors": [message], "rms": {robot: {"x": m, "y": m, "theta_deg": deg}},
+   "log_time": {"first": ns, "last": ns} (null for a file without messages)}
 where "rms" is the RMS of each follower's error posture (x_e, y_e, theta_e of
 flotilla.v1.TrackingErrorSample.error) over the file's /robot/<id>/error messages.
 
@@ -38,7 +39,8 @@ def main(argv):
         print(__doc__.strip().splitlines()[3], file=sys.stderr)
         return 2
     path = argv[1]
-    result = {"messages": {}, "metadata": {}, "attachments": [], "errors": [], "rms": {}}
+    result = {"messages": {}, "metadata": {}, "attachments": [], "errors": [], "rms": {},
+              "log_time": None}
     try:
         stream = open(path, "rb")
     except OSError as e:
@@ -64,6 +66,10 @@ def main(argv):
             for schema, channel, message in reader.iter_messages(log_time_order=False):
                 topic = channel.topic
                 result["messages"][topic] = result["messages"].get(topic, 0) + 1
+                span = result["log_time"] or {"first": message.log_time, "last": message.log_time}
+                span["first"] = min(span["first"], message.log_time)
+                span["last"] = max(span["last"], message.log_time)
+                result["log_time"] = span
                 if channel.id not in decoders:
                     name = schema.name if schema else None
                     try:

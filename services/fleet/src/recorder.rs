@@ -10,11 +10,11 @@
 //! gap counts (from sequence numbers) say what was lost.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{Result, anyhow};
 use flotilla_proto::{WireMessage, v1};
-use flotilla_record::{Recorder, Sample, Summary};
+use flotilla_record::{RecordError, Recorder, Sample, Summary};
 use tracing::{error, info, warn};
 use zenoh::Session;
 
@@ -32,6 +32,73 @@ pub struct RecorderServiceOptions {
     pub estimates: bool,
     /// Acknowledge an incomplete tick after this long anyway.
     pub ack_timeout: Duration,
+}
+
+/// Opens the recording for a run that started at the given Unix-epoch nanoseconds.
+pub type OpenRecording = Box<dyn FnOnce(u64) -> Result<Recorder, RecordError> + Send>;
+
+/// The recording the service writes to: open from the start when the run's start is
+/// given, or opened at the first sample otherwise.
+pub struct Recording {
+    recorder: Option<Recorder>,
+    open: Option<OpenRecording>,
+}
+
+impl Recording {
+    /// A recording already open (its run start was given).
+    #[must_use]
+    pub fn open(recorder: Recorder) -> Self {
+        Self { recorder: Some(recorder), open: None }
+    }
+
+    /// A recording opened at the first sample, with the run's start put where that
+    /// sample says: the wall clock then, minus its simulated time. A recorder that joins
+    /// a running real-time fleet (or is restarted in one) so stamps log times on the wall
+    /// clock, as every other file of the run, not ahead of it by the time it missed.
+    #[must_use]
+    pub fn at_first_sample(open: OpenRecording) -> Self {
+        Self { recorder: None, open: Some(open) }
+    }
+
+    /// Records `sample`, opening the file first if it is the first.
+    fn record(&mut self, sample: Sample<'_>, wall_now: Instant) -> Result<(), RecordError> {
+        if let Some(recorder) = &mut self.recorder {
+            return recorder.record(sample, wall_now);
+        }
+        // A sample the file would refuse does not decide the run's start.
+        let sim_ns = sample
+            .sim_time_ns()
+            .map_err(|reason| RecordError::InvalidSample { topic: sample.topic(), reason })?;
+        self.open_at(unix_now_ns().saturating_sub(sim_ns))?.record(sample, wall_now)
+    }
+
+    fn open_at(&mut self, run_start_ns: u64) -> Result<&mut Recorder, RecordError> {
+        if let Some(open) = self.open.take() {
+            self.recorder = Some(open(run_start_ns)?);
+        }
+        self.recorder.as_mut().ok_or_else(|| RecordError::InvalidOptions {
+            option: "recording",
+            reason: "a recording that failed to open cannot be written".into(),
+        })
+    }
+
+    /// Flushes if due; nothing before the file is open.
+    fn idle(&mut self, wall_now: Instant) -> Result<(), RecordError> {
+        self.recorder.as_mut().map_or(Ok(()), |r| r.idle(wall_now))
+    }
+
+    /// Finishes the file; a run that sent nothing still leaves one (its metadata, no
+    /// messages), started now.
+    fn finish(mut self) -> Result<Summary, RecordError> {
+        self.open_at(unix_now_ns())?;
+        self.recorder.take().map_or_else(|| Ok(Summary::default()), Recorder::finish)
+    }
+}
+
+fn unix_now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
 }
 
 struct TickCounts {
@@ -83,7 +150,7 @@ fn decode<M: WireMessage>(sample: &zenoh::sample::Sample) -> Option<M> {
 pub async fn run(
     session: Session,
     keys: FleetKeys,
-    mut recorder: Recorder,
+    mut recorder: Recording,
     options: RecorderServiceOptions,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<Summary> {

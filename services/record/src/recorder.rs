@@ -238,8 +238,9 @@ impl Sample<'_> {
         self.kind().topic(self.robot_id())
     }
 
-    /// Simulated time in nanoseconds, checked.
-    fn sim_time_ns(&self) -> Result<u64, String> {
+    /// Simulated time in nanoseconds, checked: the reason when it is missing, negative,
+    /// not normalised or too large (such a sample is refused by [`Recorder::record`]).
+    pub fn sim_time_ns(&self) -> Result<u64, String> {
         let t = self.sim_time().ok_or("no sim_time")?;
         if t.seconds < 0 || !(0..1_000_000_000).contains(&t.nanos) {
             return Err(format!("sim_time {}s {}ns is negative or not normalised", t.seconds, t.nanos));

@@ -12,7 +12,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use flotilla_core::sim::{Localisation, Method};
 use flotilla_fleet::formation::FormationBook;
-use flotilla_fleet::recorder::{self, RecorderServiceOptions};
+use flotilla_fleet::recorder::{self, RecorderServiceOptions, Recording};
 use flotilla_fleet::{CommonArgs, RunArgs};
 use flotilla_record::{Recorder, RecorderOptions, RunMetadata};
 use flotilla_scenario::presets;
@@ -59,7 +59,8 @@ struct RecordArgs {
     /// Start a new file after this many seconds of log time.
     #[arg(long, value_name = "SECONDS")]
     rotate_seconds: Option<u64>,
-    /// Unix-epoch nanoseconds of simulated t = 0 (default: now); log time = this + sim time.
+    /// Unix-epoch nanoseconds of simulated t = 0; log time = this + sim time. Default: the
+    /// wall clock at the first sample minus its simulated time.
     #[arg(long)]
     run_start_ns: Option<u64>,
     /// The recorder's id (its liveliness token and acknowledgements).
@@ -94,36 +95,33 @@ fn recover(input: &std::path::Path, output: Option<&std::path::Path>) -> Result<
 
 fn prepare(
     args: &RecordArgs,
-) -> Result<(zenoh::Config, flotilla_fleet::FleetKeys, Recorder, RecorderServiceOptions)> {
+) -> Result<(zenoh::Config, flotilla_fleet::FleetKeys, Recording, RecorderServiceOptions)> {
     let keys = args.common.keys()?;
     let zenoh_config = args.common.zenoh_config()?;
     let (scenario, config) = args.run.load()?;
     if !flotilla_core::formation::is_valid_robot_id(&args.id) {
         bail!("--id `{}`: use 1-64 characters from [A-Za-z0-9_-]", args.id);
     }
-    let run_start_ns = match args.run_start_ns {
-        Some(ns) => ns,
-        None => {
-            u64::try_from(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?.as_nanos())?
-        }
-    };
     let method = args.run.method;
-    let file = args.file.clone().unwrap_or_else(|| {
-        format!(
-            "{}-{}-{}-level{}-run{}-{}.mcap",
-            args.common.fleet,
-            scenario.name,
-            method.as_str(),
-            args.run.level,
-            args.run.run,
-            run_start_ns / 1_000_000_000
-        )
-    });
+    let fleet = args.common.fleet.clone();
+    let (scenario_name, level, run_index) = (scenario.name.clone(), args.run.level, args.run.run);
+    let chosen_file = args.file.clone();
+    let file_name = move |run_start_ns: u64| {
+        chosen_file.clone().unwrap_or_else(|| {
+            format!(
+                "{fleet}-{scenario_name}-{}-level{level}-run{run_index}-{}.mcap",
+                method.as_str(),
+                run_start_ns / 1_000_000_000
+            )
+        })
+    };
     std::fs::create_dir_all(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
-    let mut options = RecorderOptions::new(args.out.join(file), run_start_ns);
-    options.rotate_bytes = args.rotate_mib.map(|m| m * 1024 * 1024);
-    options.rotate_duration = args.rotate_seconds.map(Duration::from_secs);
-    options.overwrite = args.overwrite;
+    if let Some(file) = &args.file
+        && !args.overwrite
+        && args.out.join(file).exists()
+    {
+        bail!("--file {}: exists in {} (give --overwrite to replace it)", file, args.out.display());
+    }
 
     let book = FormationBook::new(&config, flotilla_core::formation::FormationLimits::default())
         .map_err(anyhow::Error::msg)?;
@@ -136,9 +134,9 @@ fn prepare(
     run.insert("method".to_owned(), method.as_str().to_owned());
     run.insert("controller".to_owned(), method.as_str().to_owned());
     run.insert("noise_level".to_owned(), args.run.level.to_string());
-    let level = scenario.noise.levels.get_ref()[args.run.level];
-    run.insert("sigma_v".to_owned(), level.sigma_v.get().to_string());
-    run.insert("sigma_omega".to_owned(), level.sigma_omega.get().to_string());
+    let noise = scenario.noise.levels.get_ref()[args.run.level];
+    run.insert("sigma_v".to_owned(), noise.sigma_v.get().to_string());
+    run.insert("sigma_omega".to_owned(), noise.sigma_omega.get().to_string());
     run.insert("run".to_owned(), args.run.run.to_string());
     run.insert("dt".to_owned(), config.dt.to_string());
     run.insert("ticks".to_owned(), config.ticks.to_string());
@@ -146,7 +144,6 @@ fn prepare(
     if let Some(t) = tracking {
         run.insert("gains".to_owned(), serde_json::to_string(&t)?);
     }
-    run.insert("run_start_ns".to_owned(), run_start_ns.to_string());
     run.insert("flotilla_version".to_owned(), env!("CARGO_PKG_VERSION").to_owned());
     run.insert("zenoh_version".to_owned(), "1.10.2".to_owned());
     let (toml_name, toml) = match args.run.scenario.strip_prefix("preset:") {
@@ -159,7 +156,23 @@ fn prepare(
             (name, std::fs::read_to_string(&path).with_context(|| format!("--scenario {}", path.display()))?)
         }
     };
-    let recorder = Recorder::create(options, RunMetadata::new(run).with_scenario_toml(toml_name, toml))?;
+    let (out, rotate_mib, rotate_seconds, overwrite) =
+        (args.out.clone(), args.rotate_mib, args.rotate_seconds, args.overwrite);
+    let open = move |run_start_ns: u64| {
+        let mut options = RecorderOptions::new(out.join(file_name(run_start_ns)), run_start_ns);
+        options.rotate_bytes = rotate_mib.map(|m| m * 1024 * 1024);
+        options.rotate_duration = rotate_seconds.map(Duration::from_secs);
+        options.overwrite = overwrite;
+        let mut run = run;
+        run.insert("run_start_ns".to_owned(), run_start_ns.to_string());
+        Recorder::create(options, RunMetadata::new(run).with_scenario_toml(toml_name, toml))
+    };
+    // A given run start opens the file now; otherwise the first sample places it, so a
+    // recorder joining a running real-time fleet keeps log times on the wall clock.
+    let recording = match args.run_start_ns {
+        Some(ns) => Recording::open(open(ns)?),
+        None => Recording::at_first_sample(Box::new(open)),
+    };
     let service = RecorderServiceOptions {
         id: args.id.clone(),
         robots: config.formation.followers().len() + 1,
@@ -167,7 +180,7 @@ fn prepare(
             && config.followers.iter().all(|f| matches!(f.localisation, Localisation::Ekf(_))),
         ack_timeout: Duration::from_millis(args.ack_timeout_ms),
     };
-    Ok((zenoh_config, keys, recorder, service))
+    Ok((zenoh_config, keys, recording, service))
 }
 
 fn main() -> ExitCode {
