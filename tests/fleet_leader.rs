@@ -55,7 +55,7 @@ async fn leader_follows_a_path_and_stops_at_its_end() {
     assert!(leader.velocity.v.abs() < 0.01, "leader stopped: {leader:?}");
     // The followers stopped with it, near their corners of the square. Not exactly there:
     // once the leader stands still (v_w = 0) the law has no lateral authority left
-    // (PAPER.md §5), so a follower keeps whatever sideways offset it had when it stopped.
+    // (the paper's §5), so a follower keeps whatever sideways offset it had when it stopped.
     for id in ["f1", "f2"] {
         let d = latest[id].1.pose.distance_to(&leader.pose);
         assert!((d - 0.2).abs() < 0.1, "{id} {d:.3} m from the leader");

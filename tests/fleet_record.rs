@@ -134,6 +134,9 @@ async fn lockstep_recording_holds_every_sample() {
     assert!(bad.starts_with("ERR: window must be a number"), "{bad}");
     let bad = get_text(&session, &format!("{live_key}?robot=ghost"), None).await;
     assert!(bad.starts_with("ERR: no error samples from robot `ghost`"), "{bad}");
+    // SIGTERM (what `docker compose down` sends) ends the live service cleanly.
+    fleet.terminate("analysis");
+    assert!(fleet.wait("analysis", Duration::from_secs(20)), "analysis: SIGTERM\n{}", fleet.logs());
 
     // The reader's RMS equals the in-process run's, follower by follower.
     let scenario = flotilla_scenario::presets::load("paper-fit").unwrap().unwrap();

@@ -126,7 +126,7 @@ fn real_time_fleet_keeps_formation() {
 
 #[test]
 fn bad_configuration_exits_2_before_any_session() {
-    let cases: [(&str, &[&str], &str); 5] = [
+    let cases: [(&str, &[&str], &str); 7] = [
         (
             "flotilla-plant",
             &["--scenario", "preset:nope", "--connect", "tcp/127.0.0.1:1"],
@@ -148,6 +148,12 @@ fn bad_configuration_exits_2_before_any_session() {
             &["record", "--scenario", "preset:paper-fit", "--id", "bad id", "--out", "/tmp"],
             "--id `bad id`",
         ),
+        (
+            "flotilla-analysis",
+            &["serve", "--keep-seconds=-1", "--connect", "tcp/127.0.0.1:1"],
+            "--keep-seconds: expected a positive number, got -1",
+        ),
+        ("flotilla-analysis", &["serve", "--fleet", "no/slash"], "fleet name `no/slash` is invalid"),
     ];
     for (program, args, expected) in cases {
         let o = run_with_timeout(Command::new(binary(program)).args(args), Duration::from_secs(30));

@@ -92,7 +92,7 @@ fn warn(warnings: &[String]) {
     }
 }
 
-fn run(cli: Cli) -> Result<()> {
+fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Report { files, format: fmt, output, threshold } => {
             if !(threshold.is_finite() && threshold > 0.0) {
@@ -134,29 +134,29 @@ fn run(cli: Cli) -> Result<()> {
             let result = bench::bench(&files, repeat)?;
             println!("{}", result.text());
         }
+        // As every fleet service: a bad configuration exits 2 before a session opens;
+        // SIGINT and SIGTERM (`docker compose down`) close the session and exit 0.
         Command::Serve { common, keep_seconds } => {
-            if !(keep_seconds.is_finite() && keep_seconds > 0.0) {
-                anyhow::bail!("--keep-seconds: expected a positive number, got {keep_seconds}");
-            }
-            let keys = common.keys()?;
-            let config = common.zenoh_config()?;
-            flotilla_fleet::args::init_tracing();
-            let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
-            runtime.block_on(async move {
-                let session = flotilla_fleet::args::open(config).await?;
-                tokio::select! {
-                    result = flotilla_analysis::live::serve(session, keys, keep_seconds) => result,
-                    _ = tokio::signal::ctrl_c() => Ok(()),
-                }
-            })?;
+            return Ok(flotilla_fleet::args::service_main(
+                || {
+                    if !(keep_seconds.is_finite() && keep_seconds > 0.0) {
+                        anyhow::bail!("--keep-seconds: expected a positive number, got {keep_seconds}");
+                    }
+                    Ok((common.keys()?, common.zenoh_config()?))
+                },
+                |(keys, config)| async move {
+                    let session = flotilla_fleet::args::open(config).await?;
+                    flotilla_analysis::live::serve(session, keys, keep_seconds).await
+                },
+            ));
         }
     }
-    Ok(())
+    Ok(ExitCode::SUCCESS)
 }
 
 fn main() -> ExitCode {
     match run(Cli::parse()) {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE

@@ -1,6 +1,6 @@
 //! Scenario files: everything an experiment chooses, as TOML.
 //!
-//! Every choice the paper leaves open (PAPER.md §8) is a field: step, integrator, gains and
+//! Every choice the paper leaves open is a field: step, integrator, gains and
 //! law form, reference velocity, noise levels and scaling, the leader's turn profile, where
 //! followers start, duration, runs, seed, aggregation, and the EKF's measurement model,
 //! rate, latency and noise. Unknown fields are rejected, and every error names the file,

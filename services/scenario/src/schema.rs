@@ -367,7 +367,7 @@ impl Scenario {
                 return Err(at_ekf(
                     "ekf.rate_hz",
                     format!(
-                        "a period of {} s is not a whole number (≥ 1) of steps of dt = {dt} s",
+                        "a period of {:.4} s is not a whole number (≥ 1) of steps of dt = {dt} s",
                         1.0 / ekf.rate_hz.get()
                     ),
                 ));
