@@ -68,5 +68,10 @@ cargo build --workspace --bins --locked
 echo "== cargo build --release (the binaries the fleet's container image carries)"
 cargo build --release --workspace --bins --locked
 
+# Property tests draw their cases from a fixed seed here, so a run is repeatable; unset
+# it (or choose another) to explore new cases. Failures found are kept in each crate's
+# proptest-regressions/ and re-run first.
+export PROPTEST_RNG_SEED="${PROPTEST_RNG_SEED:-2010}"
+
 echo "== cargo test"
 cargo test --workspace --locked --no-fail-fast

@@ -18,9 +18,6 @@ pub enum Integrator {
     ExactArc,
 }
 
-/// Below this `|ω dt|` the arc is evaluated by its series, where `v/ω` would lose precision.
-const ARC_SERIES_THRESHOLD: f64 = 1e-6;
-
 impl Integrator {
     /// The pose after holding `input` for `dt` seconds from `pose`.
     #[must_use]
@@ -39,17 +36,14 @@ impl Integrator {
                 Pose::new(pose.x + v * dt * cos, pose.y + v * dt * sin, pose.theta + omega * dt)
             }
             Integrator::ExactArc => {
-                let turn = omega * dt;
-                if turn.abs() < ARC_SERIES_THRESHOLD {
-                    // Chord of a nearly straight arc: heading at the midpoint, length v·dt
-                    // (exact to O(turn²), far below f64 precision at this threshold).
-                    let (s, c) = (pose.theta + 0.5 * turn).sin_cos();
-                    Pose::new(pose.x + v * dt * c, pose.y + v * dt * s, pose.theta + turn)
-                } else {
-                    let (s1, c1) = (pose.theta + turn).sin_cos();
-                    let radius = v / omega;
-                    Pose::new(pose.x + radius * (s1 - sin), pose.y - radius * (c1 - cos), pose.theta + turn)
-                }
+                // The arc's chord: along the mid-step heading, of length v·dt·sinc(turn/2).
+                // The same as (v/ω)(sin θ₁ − sin θ₀, cos θ₀ − cos θ₁), without the
+                // cancellation that formula suffers when the turn is small.
+                let half = 0.5 * omega * dt;
+                let sinc = if half == 0.0 { 1.0 } else { half.sin() / half };
+                let chord = v * dt * sinc;
+                let (s, c) = (pose.theta + half).sin_cos();
+                Pose::new(pose.x + chord * c, pose.y + chord * s, pose.theta + 2.0 * half)
             }
         }
     }
