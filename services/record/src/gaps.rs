@@ -18,6 +18,8 @@ impl SequenceTracker {
     /// the last one is not a loss: 0 means the publisher restarted (counting resumes from
     /// it); anything else is a duplicate or late arrival and is ignored, so a gap already
     /// counted is not counted twice.
+    ///
+    /// Any `u64` is accepted: the counts saturate at `u64::MAX` rather than overflow.
     pub(crate) fn observe(&mut self, sequence: u64) -> u64 {
         let Some(last) = self.last else {
             // The first message seen: whatever came before it was before the recording.
@@ -25,13 +27,14 @@ impl SequenceTracker {
             return 0;
         };
         if sequence > last {
+            // `sequence > last`, so this cannot underflow.
             let missing = sequence - last - 1;
-            self.gaps += missing;
+            self.gaps = self.gaps.saturating_add(missing);
             self.last = Some(sequence);
             missing
         } else {
             if sequence == 0 && last > 0 {
-                self.restarts += 1;
+                self.restarts = self.restarts.saturating_add(1);
                 self.last = Some(0);
             }
             0
@@ -73,5 +76,17 @@ mod tests {
         assert_eq!(t.observe(0), 0); // restarted publisher
         assert_eq!(t.observe(1), 0);
         assert_eq!((t.gaps, t.restarts), (1, 1));
+    }
+
+    #[test]
+    fn extreme_numbers_saturate_instead_of_overflowing() {
+        let mut t = SequenceTracker::default();
+        assert_eq!(t.observe(u64::MAX), 0); // first seen: nothing before it counts
+        assert_eq!(t.observe(u64::MAX), 0); // duplicate of the largest number
+        assert_eq!(t.observe(0), 0); // restart
+        assert_eq!(t.observe(u64::MAX), u64::MAX - 1);
+        assert_eq!(t.observe(0), 0);
+        assert_eq!(t.observe(u64::MAX), u64::MAX - 1);
+        assert_eq!((t.gaps, t.restarts), (u64::MAX, 2));
     }
 }

@@ -11,6 +11,8 @@
 //!   with the [`RUN_METADATA`] record and the scenario attachment, and closes with the
 //!   [`GAPS_METADATA`] record: the sequence numbers each channel is missing.
 //! - [`recover`] turns a file cut short by a crash into a valid, indexed one.
+//! - [`limits`]: what a reader of a recording accepts (record, chunk, name and schema
+//!   sizes, ticks, robots), so a file cannot make its readers allocate what it does not hold.
 //!
 //! The crate does no networking and reads no clock: a service subscribes to the fleet and
 //! passes each sample with the instant it arrived.
@@ -42,6 +44,7 @@
 mod channels;
 pub mod error;
 mod gaps;
+pub mod limits;
 pub mod recorder;
 pub mod recover;
 mod scene;

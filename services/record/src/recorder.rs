@@ -590,8 +590,9 @@ impl Recorder {
             let tracker = self.sequences.entry(topic.clone()).or_default();
             let missing = tracker.observe(sequence);
             let restarts = tracker.restarts;
-            *file.gaps.entry(topic.clone()).or_default() += missing;
-            *self.summary.gaps.entry(topic.clone()).or_default() += missing;
+            let add = |n: &mut u64| *n = n.saturating_add(missing);
+            add(file.gaps.entry(topic.clone()).or_default());
+            add(self.summary.gaps.entry(topic.clone()).or_default());
             if restarts > 0 {
                 self.summary.restarts.insert(topic.clone(), restarts);
             }

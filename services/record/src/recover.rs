@@ -8,6 +8,11 @@
 //! as its compressed stream reached the disk. Message order, channel ids, sequence numbers
 //! and log times are kept. A `flotilla.recovered` metadata record says where the input
 //! came from and what was done.
+//!
+//! Nothing the input declares sizes an allocation: records, chunks (compressed and
+//! uncompressed), names, schemas, the summary section and the number of metadata records,
+//! attachments and warnings are held to [`crate::limits`]; what is beyond a limit is
+//! dropped with a warning.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::{self, File};
@@ -18,13 +23,13 @@ use mcap::records::{self, Metadata, op};
 use mcap::{Attachment, Compression, MAGIC, McapError, WriteOptions, Writer};
 
 use crate::error::RecordError;
+use crate::limits::{
+    MAX_ATTACHMENTS, MAX_CHUNK_UNCOMPRESSED_BYTES, MAX_DEFINITION_BYTES, MAX_METADATA_RECORDS,
+    MAX_NAME_BYTES, MAX_RECORD_BYTES, MAX_SCHEMA_BYTES, MAX_SUMMARY_BYTES, MAX_WARNINGS,
+};
 
 /// Name of the metadata record `recover` adds to its output.
 pub const RECOVERED_METADATA: &str = "flotilla.recovered";
-
-/// Most compressed bytes read from a chunk whose length is unknown (still open) or runs
-/// past the end of the file: far above any chunk this crate writes.
-const MAX_SALVAGE_BYTES: u64 = 256 * 1024 * 1024;
 
 /// What [`recover`] found and kept.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
@@ -60,6 +65,8 @@ enum Next {
     CutChunk { at: u64, body: Vec<u8> },
     /// A record that is not whole, at `at`.
     Cut { at: u64 },
+    /// A whole record longer than [`MAX_RECORD_BYTES`], skipped unread.
+    TooLarge { at: u64, opcode: u8, len: u64 },
     /// The end of the file, between records.
     End,
 }
@@ -83,15 +90,25 @@ impl Scanner {
         Ok(())
     }
 
+    /// Reads `len` bytes; the callers hold `len` to [`MAX_RECORD_BYTES`].
     fn read_vec(&mut self, len: u64) -> Result<Vec<u8>, RecordError> {
-        let mut body = vec![0; usize::try_from(len).unwrap_or(usize::MAX)];
+        let mut body = vec![0; usize::try_from(len.min(MAX_RECORD_BYTES)).unwrap_or(0)];
         self.read_exact(&mut body)?;
         Ok(body)
     }
 
+    /// Moves past `len` bytes without reading them (`len` is within the file).
+    fn skip(&mut self, len: u64) -> Result<(), RecordError> {
+        let io = |source| RecordError::Io { path: self.path.clone(), action: "seek in", source };
+        let by = i64::try_from(len).map_err(|_| io(io::Error::other("offset out of range")))?;
+        self.reader.seek_relative(by).map_err(io)?;
+        self.offset += len;
+        Ok(())
+    }
+
     fn next(&mut self) -> Result<Next, RecordError> {
         let at = self.offset;
-        let remaining = self.len - at;
+        let remaining = self.len.saturating_sub(at);
         if remaining == 0 {
             return Ok(Next::End);
         }
@@ -106,12 +123,16 @@ impl Scanner {
         let len = u64::from_le_bytes(len);
         let available = remaining - 9;
         if len <= available {
+            if len > MAX_RECORD_BYTES {
+                self.skip(len)?;
+                return Ok(Next::TooLarge { at, opcode, len });
+            }
             let body = self.read_vec(len)?;
             return Ok(Next::Record { at, opcode, body });
         }
         if opcode == op::CHUNK {
             // An open chunk has a placeholder length (all ones) until the writer closes it.
-            let body = self.read_vec(available.min(MAX_SALVAGE_BYTES))?;
+            let body = self.read_vec(available.min(MAX_RECORD_BYTES))?;
             return Ok(Next::CutChunk { at, body });
         }
         Ok(Next::Cut { at })
@@ -158,7 +179,7 @@ fn decompress_prefix(compression: &str, data: &[u8], limit: u64) -> (Vec<u8>, Op
                 Ok(n) => {
                     out.extend_from_slice(&buf[..n]);
                     if out.len() as u64 > limit {
-                        return (out, Some(format!("decompresses to more than the {limit} bytes announced")));
+                        return (out, Some(format!("decompresses to more than {limit} bytes")));
                     }
                 }
                 Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
@@ -208,6 +229,10 @@ struct Output {
     channels: HashMap<u16, String>,
     report: RecoverReport,
     dropped_unknown_channel: u64,
+    /// Bytes of the schema and channel records kept (held to [`MAX_DEFINITION_BYTES`]).
+    definition_bytes: u64,
+    /// Warnings beyond [`MAX_WARNINGS`], counted.
+    warnings_not_listed: u64,
     /// Schemas and channels of the input's summary section, if it has one: for channels
     /// whose record in the data section was lost with a damaged chunk.
     spare: Spare,
@@ -226,34 +251,70 @@ impl Output {
         move |source| RecordError::Mcap { path: self.path.clone(), action, source }
     }
 
+    /// Adds a warning, or counts it once [`MAX_WARNINGS`] are listed.
+    fn warn(&mut self, text: String) {
+        if self.report.warnings.len() < MAX_WARNINGS {
+            self.report.warnings.push(text);
+        } else {
+            self.warnings_not_listed += 1;
+        }
+    }
+
+    /// Why a schema or channel record of `len` bytes with these names cannot be kept, if so.
+    fn refuse_definition(&self, known: bool, len: usize, names: &[&str]) -> Option<String> {
+        if let Some(long) = names.iter().find(|n| n.len() > MAX_NAME_BYTES) {
+            return Some(format!("a name of {} bytes, more than the limit of {MAX_NAME_BYTES}", long.len()));
+        }
+        let total = self.definition_bytes.saturating_add(len as u64);
+        (!known && total > MAX_DEFINITION_BYTES)
+            .then(|| format!("more than {MAX_DEFINITION_BYTES} bytes of schemas and channels in one file"))
+    }
+
     /// Writes one record found in the data section (`in_chunk`: inside a chunk). Returns
     /// whether it was a message that was written.
     fn record(&mut self, at: u64, opcode: u8, body: &[u8], in_chunk: bool) -> Result<bool, RecordError> {
         let record = match mcap::parse_record(opcode, body) {
             Ok(record) => record,
             Err(e) => {
-                self.report.warnings.push(format!("record 0x{opcode:02x} at byte {at}: {e}: dropped"));
+                self.warn(format!("record 0x{opcode:02x} at byte {at}: {e}: dropped"));
                 return Ok(false);
             }
         };
         match record {
             records::Record::Schema { header, data } => {
-                if let Err(e) =
+                let known = self.schemas.contains_key(&header.id);
+                let name = crate::limits::clip(&header.name, MAX_NAME_BYTES);
+                if data.len() > MAX_SCHEMA_BYTES {
+                    self.warn(format!(
+                        "schema {} `{name}` at byte {at}: {} bytes, more than the limit of {MAX_SCHEMA_BYTES}: dropped",
+                        header.id,
+                        data.len()
+                    ));
+                } else if let Some(why) =
+                    self.refuse_definition(known, body.len(), &[&header.name, &header.encoding])
+                {
+                    self.warn(format!("schema {} `{name}` at byte {at}: {why}: dropped", header.id));
+                } else if let Err(e) =
                     self.writer.add_schema_with_id(header.id, &header.name, &header.encoding, &data)
                 {
-                    self.report
-                        .warnings
-                        .push(format!("schema {} `{}` at byte {at}: {e}: dropped", header.id, header.name));
-                } else {
+                    self.warn(format!("schema {} `{name}` at byte {at}: {e}: dropped", header.id));
+                } else if !known {
+                    self.definition_bytes += body.len() as u64;
                     self.schemas.insert(header.id, header.name);
                 }
             }
             records::Record::Channel(c) => {
+                let known = self.channels.contains_key(&c.id);
+                let topic = crate::limits::clip(&c.topic, MAX_NAME_BYTES);
                 if c.schema_id != 0 && !self.schemas.contains_key(&c.schema_id) {
-                    self.report.warnings.push(format!(
-                        "channel {} `{}` at byte {at} refers to schema {}, which is not in the file: dropped",
-                        c.id, c.topic, c.schema_id
+                    self.warn(format!(
+                        "channel {} `{topic}` at byte {at} refers to schema {}, which is not in the file: dropped",
+                        c.id, c.schema_id
                     ));
+                } else if let Some(why) =
+                    self.refuse_definition(known, body.len(), &[&c.topic, &c.message_encoding])
+                {
+                    self.warn(format!("channel {} `{topic}` at byte {at}: {why}: dropped", c.id));
                 } else if let Err(e) = self.writer.add_channel_with_id(
                     c.id,
                     c.schema_id,
@@ -261,10 +322,9 @@ impl Output {
                     &c.message_encoding,
                     &c.metadata,
                 ) {
-                    self.report
-                        .warnings
-                        .push(format!("channel {} `{}` at byte {at}: {e}: dropped", c.id, c.topic));
-                } else {
+                    self.warn(format!("channel {} `{topic}` at byte {at}: {e}: dropped", c.id));
+                } else if !known {
+                    self.definition_bytes += body.len() as u64;
                     self.channels.insert(c.id, c.topic);
                 }
             }
@@ -287,10 +347,38 @@ impl Output {
                 return Ok(true);
             }
             records::Record::Metadata(m) => {
+                let name = crate::limits::clip(&m.name, MAX_NAME_BYTES);
+                if m.name.len() > MAX_NAME_BYTES {
+                    self.warn(format!(
+                        "metadata `{name}` at byte {at}: a name of {} bytes, more than the limit of \
+                         {MAX_NAME_BYTES}: dropped",
+                        m.name.len()
+                    ));
+                    return Ok(false);
+                }
+                if self.report.metadata.len() >= MAX_METADATA_RECORDS {
+                    self.warn(format!(
+                        "metadata `{name}` at byte {at}: more than {MAX_METADATA_RECORDS} metadata records \
+                         in one file: dropped"
+                    ));
+                    return Ok(false);
+                }
                 self.writer.write_metadata(&m).map_err(self.mcap(format!("write metadata {}", m.name)))?;
                 self.report.metadata.push(m.name);
             }
             records::Record::Attachment { header, data, .. } => {
+                let name = crate::limits::clip(&header.name, MAX_NAME_BYTES);
+                let why = if header.name.len() > MAX_NAME_BYTES || header.media_type.len() > MAX_NAME_BYTES {
+                    Some(format!("a name or media type longer than the limit of {MAX_NAME_BYTES} bytes"))
+                } else if self.report.attachments.len() >= MAX_ATTACHMENTS {
+                    Some(format!("more than {MAX_ATTACHMENTS} attachments in one file"))
+                } else {
+                    None
+                };
+                if let Some(why) = why {
+                    self.warn(format!("attachment `{name}` at byte {at}: {why}: dropped"));
+                    return Ok(false);
+                }
                 let attachment = Attachment {
                     log_time: header.log_time,
                     create_time: header.create_time,
@@ -314,10 +402,10 @@ impl Output {
                     .map_err(self.mcap(format!("write private record 0x{opcode:02x}")))?;
             }
             records::Record::Unknown { opcode, .. } => {
-                self.report.warnings.push(format!("unknown record 0x{opcode:02x} at byte {at}: dropped"));
+                self.warn(format!("unknown record 0x{opcode:02x} at byte {at}: dropped"));
             }
             records::Record::Header(_) => {
-                self.report.warnings.push(format!("second header at byte {at}: ignored"));
+                self.warn(format!("second header at byte {at}: ignored"));
             }
             // Indexes and statistics are rebuilt by the writer; chunks are opened by the caller.
             records::Record::Chunk { .. }
@@ -337,9 +425,18 @@ impl Output {
     /// its topic, or `None` if the summary does not have it either.
     fn adopt_spare_channel(&mut self, id: u16) -> Option<String> {
         let channel = self.spare.channels.get(&id)?.clone();
+        let metadata_len: usize = channel.metadata.iter().map(|(k, v)| k.len() + v.len()).sum();
+        let len = channel.topic.len() + channel.message_encoding.len() + metadata_len;
+        self.refuse_definition(false, len, &[&channel.topic, &channel.message_encoding])
+            .is_none()
+            .then_some(())?;
         if channel.schema_id != 0 && !self.schemas.contains_key(&channel.schema_id) {
             let (name, encoding, data) = self.spare.schemas.get(&channel.schema_id)?;
+            let schema_len = name.len() + encoding.len() + data.len();
+            (data.len() <= MAX_SCHEMA_BYTES).then_some(())?;
+            self.refuse_definition(false, schema_len + len, &[name, encoding]).is_none().then_some(())?;
             self.writer.add_schema_with_id(channel.schema_id, name, encoding, data).ok()?;
+            self.definition_bytes += schema_len as u64;
             self.schemas.insert(channel.schema_id, name.clone());
         }
         self.writer
@@ -351,7 +448,8 @@ impl Output {
                 &channel.metadata,
             )
             .ok()?;
-        self.report.warnings.push(format!(
+        self.definition_bytes += len as u64;
+        self.warn(format!(
             "channel {id} `{}`: its record in the data section was lost; taken from the summary section",
             channel.topic
         ));
@@ -362,11 +460,19 @@ impl Output {
     /// Writes the records of a chunk. `whole`: the chunk record is complete in the file.
     fn chunk(&mut self, at: u64, body: &[u8], whole: bool) -> Result<(), RecordError> {
         let Some(head) = parse_chunk_head(body) else {
-            self.report
-                .warnings
-                .push(format!("chunk at byte {at}: its header is cut short or unreadable: dropped"));
+            self.warn(format!("chunk at byte {at}: its header is cut short or unreadable: dropped"));
             return Ok(());
         };
+        // An open chunk's placeholder size (all ones) says nothing; any other size above the
+        // limit is corrupt, and decompressing it would trust it.
+        if head.uncompressed_size != u64::MAX && head.uncompressed_size > MAX_CHUNK_UNCOMPRESSED_BYTES {
+            self.warn(format!(
+                "chunk at byte {at} declares {} uncompressed bytes, more than the limit of \
+                 {MAX_CHUNK_UNCOMPRESSED_BYTES}: dropped unread",
+                head.uncompressed_size
+            ));
+            return Ok(());
+        }
         let available = &body[head.data_start.min(body.len())..];
         let compressed = if whole || head.compressed_size <= available.len() as u64 {
             let end =
@@ -376,22 +482,19 @@ impl Output {
             available
         };
         let complete = compressed.len() as u64 == head.compressed_size;
-        let limit =
-            if head.uncompressed_size == u64::MAX { MAX_SALVAGE_BYTES * 8 } else { head.uncompressed_size };
+        let limit = head.uncompressed_size.min(MAX_CHUNK_UNCOMPRESSED_BYTES);
         let (data, problem) = decompress_prefix(&head.compression, compressed, limit);
         let intact = complete && problem.is_none() && data.len() as u64 == head.uncompressed_size;
         if complete && problem.is_some() {
             // A closed chunk that does not decompress is damaged, not cut: nothing in it can
             // be trusted.
-            self.report
-                .warnings
-                .push(format!("chunk at byte {at}: {}: dropped", problem.unwrap_or_default()));
+            self.warn(format!("chunk at byte {at}: {}: dropped", problem.unwrap_or_default()));
             return Ok(());
         }
         if intact && head.uncompressed_crc != 0 {
             let calculated = crc32fast::hash(&data);
             if calculated != head.uncompressed_crc {
-                self.report.warnings.push(format!(
+                self.warn(format!(
                     "chunk at byte {at}: CRC {calculated:08x} does not match the saved {:08x}: dropped",
                     head.uncompressed_crc
                 ));
@@ -410,7 +513,7 @@ impl Output {
         } else {
             self.report.partial_chunk_messages += messages;
             let state = if head.compressed_size == u64::MAX { "still open" } else { "cut short" };
-            self.report.warnings.push(format!(
+            self.warn(format!(
                 "chunk at byte {at} was {state} ({} of its compressed bytes in the file): \
                  {messages} whole messages salvaged, the rest lost",
                 compressed.len()
@@ -468,6 +571,11 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport, RecordError
         Next::Record { opcode, .. } => {
             return Err(not_mcap(format!("the first record is 0x{opcode:02x}, not a Header")));
         }
+        Next::TooLarge { opcode, len, .. } => {
+            return Err(not_mcap(format!(
+                "its first record (0x{opcode:02x}) declares {len} bytes, more than the limit of {MAX_RECORD_BYTES}"
+            )));
+        }
         Next::Cut { .. } | Next::CutChunk { .. } | Next::End => {
             return Err(not_mcap("it ends before its Header record is complete".into()));
         }
@@ -475,7 +583,7 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport, RecordError
 
     // A file that still has its footer may still have its summary: a spare copy of every
     // schema and channel.
-    let spare = read_summary(input, len);
+    let (spare, summary_warning) = read_summary(input, len);
     let complete = spare.is_some();
     let out_file = File::create_new(output).map_err(|source| {
         if source.kind() == io::ErrorKind::AlreadyExists {
@@ -503,50 +611,58 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport, RecordError
             channels: HashMap::new(),
             report: RecoverReport { input_bytes: len, ..RecoverReport::default() },
             dropped_unknown_channel: 0,
+            definition_bytes: 0,
+            warnings_not_listed: 0,
             spare: spare.unwrap_or_default(),
         };
+        if let Some(w) = summary_warning {
+            out.warn(w);
+        }
         loop {
             match scanner.next()? {
                 Next::Record { opcode: op::DATA_END, .. } => break,
                 Next::Record { opcode: op::FOOTER, at, .. } => {
-                    out.report
-                        .warnings
-                        .push(format!("footer at byte {at} without a Data End record before it"));
+                    out.warn(format!("footer at byte {at} without a Data End record before it"));
                     break;
                 }
                 Next::Record { at, opcode: op::CHUNK, body } => out.chunk(at, &body, true)?,
                 Next::Record { at, opcode, body } => {
                     out.record(at, opcode, &body, false)?;
                 }
+                Next::TooLarge { at, opcode, len } => out.warn(format!(
+                    "record 0x{opcode:02x} at byte {at} declares {len} bytes, more than the limit of \
+                     {MAX_RECORD_BYTES}: skipped unread"
+                )),
                 Next::CutChunk { at, body } => {
                     out.chunk(at, &body, false)?;
                     out.report.truncated_at_byte = Some(at);
                     break;
                 }
                 Next::Cut { at } => {
-                    out.report
-                        .warnings
-                        .push(format!("record at byte {at} is cut short by the end of the file: lost"));
+                    out.warn(format!("record at byte {at} is cut short by the end of the file: lost"));
                     out.report.truncated_at_byte = Some(at);
                     break;
                 }
                 Next::End => {
-                    out.report
-                        .warnings
-                        .push(format!("the file ends at byte {len} without a Data End record"));
+                    out.warn(format!("the file ends at byte {len} without a Data End record"));
                     out.report.truncated_at_byte = Some(len);
                     break;
                 }
             }
         }
         if out.report.truncated_at_byte.is_none() && !complete {
-            out.report.warnings.push("the summary section is incomplete: rebuilt".into());
+            out.warn("the summary section is incomplete: rebuilt".into());
         }
         if out.dropped_unknown_channel > 0 {
-            out.report.warnings.push(format!(
-                "{} messages refer to channels whose Channel record is not in the file: dropped",
-                out.dropped_unknown_channel
+            let n = out.dropped_unknown_channel;
+            out.warn(format!(
+                "{n} messages refer to channels whose Channel record is not in the file: dropped"
             ));
+        }
+        if out.warnings_not_listed > 0 {
+            // Past the limit: this one is always listed.
+            let n = out.warnings_not_listed;
+            out.report.warnings.push(format!("{n} more warnings not listed"));
         }
         let report = out.report.clone();
         let about = Metadata {
@@ -582,9 +698,24 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport, RecordError
 }
 
 /// The schemas and channels of the input's summary section, if the file ends with a
-/// footer and magic (`None` otherwise: the file was cut). Anything unreadable is skipped:
-/// this is only a spare copy.
-fn read_summary(path: &Path, len: u64) -> Option<Spare> {
+/// footer and magic (`None` otherwise: the file was cut), and a warning if it was not read
+/// because it is larger than [`MAX_SUMMARY_BYTES`]. Anything unreadable is skipped: this is
+/// only a spare copy.
+fn read_summary(path: &Path, len: u64) -> (Option<Spare>, Option<String>) {
+    match read_summary_inner(path, len) {
+        Some((spare, Some(size))) => (
+            Some(spare),
+            Some(format!(
+                "the summary section declares {size} bytes, more than the limit of {MAX_SUMMARY_BYTES}: \
+                 not read (it is rebuilt)"
+            )),
+        ),
+        Some((spare, None)) => (Some(spare), None),
+        None => (None, None),
+    }
+}
+
+fn read_summary_inner(path: &Path, len: u64) -> Option<(Spare, Option<u64>)> {
     use std::io::{Seek, SeekFrom};
     // Footer: opcode, length 20, summary start, summary offset start, CRC; then the magic.
     const FOOTER: u64 = 9 + 20;
@@ -603,10 +734,14 @@ fn read_summary(path: &Path, len: u64) -> Option<Spare> {
     let summary_start = u64::from_le_bytes(tail[9..17].try_into().ok()?);
     let footer_start = len - tail_len;
     if summary_start == 0 || summary_start >= footer_start {
-        return Some(spare);
+        return Some((spare, None));
+    }
+    let size = footer_start - summary_start;
+    if size > MAX_SUMMARY_BYTES {
+        return Some((spare, Some(size)));
     }
     file.seek(SeekFrom::Start(summary_start)).ok()?;
-    let mut summary = vec![0u8; usize::try_from(footer_start - summary_start).ok()?];
+    let mut summary = vec![0u8; usize::try_from(size).ok()?];
     file.read_exact(&mut summary).ok()?;
     let (found, _) = split_records(&summary);
     for (opcode, body) in found {
@@ -620,5 +755,5 @@ fn read_summary(path: &Path, len: u64) -> Option<Spare> {
             _ => {}
         }
     }
-    Some(spare)
+    Some((spare, None))
 }

@@ -78,7 +78,7 @@ fn recover(input: &std::path::Path, output: Option<&std::path::Path>) -> Result<
     let output = output.map_or_else(|| input.with_extension("recovered.mcap"), std::path::Path::to_path_buf);
     let report = flotilla_record::recover(input, &output)?;
     for w in &report.warnings {
-        eprintln!("warning: {w}");
+        eprintln!("warning: {}: {w}", input.display());
     }
     println!(
         "{}: {} messages saved ({} whole chunks, {} messages from a cut chunk), {} metadata records, {} attachments; wrote {}",
