@@ -4,6 +4,8 @@
 //! Monte Carlo, the distributed services and the analysis tools all run the same code:
 //!
 //! - [`plant`]: the unicycle model (eq. 1 of Dai et al.), its integrators and input noise;
+//! - [`actuator`]: the motors' limits (saturation, acceleration, refusal of non-finite
+//!   commands) that the simulated plant applies to every command;
 //! - [`formation`] and [`waypoint`]: the leader–waypoint–follower geometry (eq. 2) for a
 //!   validated formation graph;
 //! - [`control`]: the error posture (eq. 3) and the stable tracking law (eq. 5) in the
@@ -16,6 +18,7 @@
 //! Time is always passed in as a tick count and a step `dt`; randomness is always passed
 //! in as a seeded stream. The same inputs give the same bits.
 
+pub mod actuator;
 pub mod angle;
 pub mod control;
 pub mod ekf;
@@ -29,6 +32,7 @@ pub mod sim;
 pub mod stats;
 pub mod waypoint;
 
+pub use actuator::{ActuatorCounts, ActuatorLimits, ActuatorOutcome, Saturation};
 pub use angle::wrap_angle;
 pub use control::{ErrorPosture, Gains, StableTracking, TrackingLaw, VelocityLimits};
 pub use formation::{FollowerSlot, Formation, FormationError, FormationSpec, RobotId};

@@ -9,7 +9,9 @@
 //!    leader's state at `k` (pose and last applied velocity), computes its waypoint (eq. 2),
 //!    and commands the tracking law on its own pose: the true one (stable tracking) or its
 //!    EKF estimate (EKF baseline). The error sample of tick `k` is waypoint minus true pose.
-//! 3. The plant adds input noise to every command and integrates every robot to `k + 1`.
+//! 3. The plant adds input noise to every command, passes the result through the robots'
+//!    [`ActuatorLimits`] (saturation; a non-finite command is refused and the robot
+//!    brakes), and integrates every robot to `k + 1`.
 //!
 //! Randomness per robot comes from [`SeedTree`] streams addressed by the run and the
 //! robot's name, and is drawn in the same amounts whatever the method or noise level.
@@ -17,9 +19,10 @@
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::control::{ErrorPosture, StableTracking};
 use std::collections::VecDeque;
 
+use crate::actuator::{ActuatorCounts, ActuatorLimits, ActuatorOutcome};
+use crate::control::{ErrorPosture, StableTracking};
 use crate::ekf::{DelayedEkf, Ekf, EkfConfig, Estimate, StampedMeasurement};
 use crate::formation::{FollowerSlot, Formation};
 use crate::plant::{InputNoise, Integrator};
@@ -142,6 +145,10 @@ pub struct SimConfig {
     pub integrator: Integrator,
     /// Noise on every robot's commanded input.
     pub noise: InputNoise,
+    /// What every robot's motors can do: the plant applies these limits to every
+    /// (noisy) command it integrates. [`ActuatorLimits::DEFAULT`] never binds in the
+    /// paper's experiment.
+    pub actuator: ActuatorLimits,
     /// The leader's motion.
     pub leader_motion: LeaderMotion,
     /// The leader's pose at `t = 0`.
@@ -258,7 +265,8 @@ impl SimConfig {
 pub struct RobotState {
     /// True pose.
     pub pose: Pose,
-    /// The velocity the plant applied during the step that led here (noise included).
+    /// The velocity the plant applied during the step that led here (noise included,
+    /// within the actuator limits).
     pub velocity: Velocity,
 }
 
@@ -414,12 +422,18 @@ struct Sensor {
     stream: NoiseStream,
 }
 
-/// The plant: the true state of every robot, the input noise and the sensors.
+/// The plant: the true state of every robot, the input noise, the actuators and the
+/// sensors.
 pub struct Plant {
     dt: f64,
     integrator: Integrator,
     noise: InputNoise,
+    actuator: ActuatorLimits,
     states: Vec<RobotState>,
+    /// Per robot: what its actuators did on the last step (`None`: held, or no step yet).
+    outcomes: Vec<Option<ActuatorOutcome>>,
+    /// Per robot: commands saturated and refused since the start.
+    counts: Vec<ActuatorCounts>,
     trig: Vec<(f64, f64)>,
     noise_streams: Vec<NoiseStream>,
     /// Per robot (leader first); `Some` for EKF followers.
@@ -434,7 +448,8 @@ impl Plant {
         let formation = &config.formation;
         let names: Vec<&str> = formation.robots().map(|r| r.as_str()).collect();
         let index_of = |id: &str| names.iter().position(|n| *n == id).unwrap_or(0);
-        let initial_velocity = config.leader_motion.command_at(0.0);
+        // Nothing can have moved faster than its motors allow, even before the first step.
+        let initial_velocity = config.actuator.clamp(config.leader_motion.command_at(0.0));
         let mut states =
             vec![RobotState { pose: config.leader_start, velocity: initial_velocity }; names.len()];
         for &i in formation.topological_order() {
@@ -459,6 +474,9 @@ impl Plant {
             dt: config.dt,
             integrator: config.integrator,
             noise: config.noise,
+            actuator: config.actuator,
+            outcomes: vec![None; states.len()],
+            counts: vec![ActuatorCounts::default(); states.len()],
             trig: states.iter().map(|s| s.pose.theta.sin_cos()).collect(),
             noise_streams: names.iter().map(|n| seeds.stream(run, n, Purpose::InputNoise)).collect(),
             states,
@@ -502,7 +520,29 @@ impl Plant {
         }
     }
 
-    /// Applies `commands[i]` (plus input noise) to robot `i` for one step.
+    /// The actuator limits every robot's commands go through.
+    #[must_use]
+    pub fn actuator_limits(&self) -> ActuatorLimits {
+        self.actuator
+    }
+
+    /// What robot `index`'s actuators did with its command on the last step: `None` when
+    /// it was held (or not commanded), before the first step, or for an unknown index.
+    /// Comparing it with the step before tells when a robot starts being saturated.
+    #[must_use]
+    pub fn actuator_outcome(&self, index: usize) -> Option<ActuatorOutcome> {
+        self.outcomes.get(index).copied().flatten()
+    }
+
+    /// How many of robot `index`'s commands were saturated and refused since the start
+    /// (zero for an unknown index).
+    #[must_use]
+    pub fn actuator_counts(&self, index: usize) -> ActuatorCounts {
+        self.counts.get(index).copied().unwrap_or_default()
+    }
+
+    /// Applies `commands[i]` (plus input noise, within the actuator limits) to robot `i`
+    /// for one step.
     pub fn step(&mut self, commands: &[Velocity]) {
         self.step_holding(commands, &[]);
     }
@@ -510,14 +550,22 @@ impl Plant {
     /// As [`Plant::step`], but robot `i` with `held[i]` true stays exactly where it is, at
     /// zero velocity: a robot braked to a stop does not drift with actuator noise. Its noise
     /// is drawn all the same, so each robot's noise at a tick does not depend on when it was
-    /// held before.
+    /// held before; its command is ignored (neither limited nor counted).
+    ///
+    /// Every other command is noised, then limited by [`ActuatorLimits::limit`] from the
+    /// velocity applied on the previous step: a NaN or infinite command (or one the noise
+    /// made so) never reaches the integrator.
     pub fn step_holding(&mut self, commands: &[Velocity], held: &[bool]) {
         for (r, command) in commands.iter().enumerate().take(self.states.len()) {
-            let applied = self.noise.apply(*command, self.dt, &mut self.noise_streams[r]);
+            let noisy = self.noise.apply(*command, self.dt, &mut self.noise_streams[r]);
             if held.get(r).copied().unwrap_or(false) {
                 self.states[r].velocity = Velocity::ZERO;
+                self.outcomes[r] = None;
                 continue;
             }
+            let (applied, outcome) = self.actuator.limit(noisy, self.states[r].velocity, self.dt);
+            self.outcomes[r] = Some(outcome);
+            self.counts[r].record(outcome);
             let (sin, cos) = self.trig[r];
             let pose = self.integrator.step_with_trig(&self.states[r].pose, sin, cos, applied, self.dt);
             self.states[r] = RobotState { pose, velocity: applied };
@@ -607,6 +655,12 @@ impl FleetSim {
         self.plant.states()
     }
 
+    /// The plant, for its actuator counts and outcomes ([`Plant::actuator_counts`]).
+    #[must_use]
+    pub fn plant(&self) -> &Plant {
+        &self.plant
+    }
+
     /// Runs one tick: commands, the sink, then the plant step.
     pub fn step(&mut self, sink: &mut impl SampleSink) {
         let k = self.tick;
@@ -657,6 +711,7 @@ mod tests {
             ticks: 2000,
             integrator: Integrator::Euler,
             noise: InputNoise { sigma_v: noise, sigma_omega: noise, scaling: NoiseScaling::PerStep },
+            actuator: ActuatorLimits::DEFAULT,
             leader_motion: LeaderMotion {
                 speed: 0.3,
                 omega: OmegaProfile::Sine { amplitude: 0.002, period: 60.0, phase: 0.0 },
@@ -756,6 +811,41 @@ mod tests {
         free.step(&go);
         held.step(&go);
         assert_eq!(held.states()[1].velocity, free.states()[1].velocity);
+    }
+
+    #[test]
+    fn the_plant_saturates_refuses_and_counts_per_robot() {
+        let mut c = config(Localisation::TruePose, 0.0);
+        c.actuator = ActuatorLimits::new(0.5, 1.0, Some(10.0), None).unwrap();
+        let mut plant = Plant::new(&c, &SeedTree::new(1), 0).unwrap();
+        assert_eq!(plant.actuator_outcome(0), None, "no step yet");
+        let fast = Velocity::new(5.0, 0.2);
+        let nan = Velocity::new(f64::NAN, 0.0);
+        // Leader too fast, f1 NaN, f2 fine, f3 held with an infinite command.
+        let commands = [fast, nan, Velocity::new(0.3, 0.0), Velocity::new(f64::INFINITY, 0.0)];
+        let before = plant.states()[3];
+        plant.step_holding(&commands, &[false, false, false, true]);
+        let s = plant.states();
+        // Cut to v_max, then ramped from 0.3 m/s at the start by 10 m/s² × 0.01 s.
+        assert!((s[0].velocity.v - 0.4).abs() < 1e-12, "{:?}", s[0]);
+        assert!(matches!(plant.actuator_outcome(0), Some(ActuatorOutcome::Saturated(x)) if x.accel && x.v));
+        // The NaN is refused: braking from 0.3 m/s at 10 m/s², never integrated.
+        assert!((s[1].velocity.v - 0.2).abs() < 1e-12 && s[1].pose.is_finite(), "{:?}", s[1]);
+        assert_eq!(plant.actuator_outcome(1), Some(ActuatorOutcome::Refused));
+        assert_eq!(plant.actuator_outcome(2), Some(ActuatorOutcome::Applied));
+        assert_eq!((plant.actuator_outcome(3), s[3].pose), (None, before.pose), "held: ignored");
+        for _ in 0..99 {
+            plant.step(&commands);
+        }
+        let s = plant.states();
+        assert_eq!(s[0].velocity.v, 0.5);
+        assert!(s.iter().all(|r| r.pose.is_finite() && r.velocity.is_finite()), "{s:?}");
+        assert_eq!(plant.actuator_counts(0), ActuatorCounts { saturated: 100, refused: 0 });
+        assert_eq!(plant.actuator_counts(1), ActuatorCounts { saturated: 0, refused: 100 });
+        assert_eq!(plant.actuator_counts(2), ActuatorCounts::default());
+        assert_eq!(plant.actuator_counts(3), ActuatorCounts { saturated: 0, refused: 99 });
+        assert_eq!(plant.actuator_counts(99), ActuatorCounts::default());
+        assert_eq!(s[1].velocity, Velocity::ZERO, "braked to a stop");
     }
 
     #[test]

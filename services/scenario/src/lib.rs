@@ -3,7 +3,7 @@
 //! Every choice the paper leaves open is a field: step, integrator, gains and
 //! law form, reference velocity, noise levels and scaling, the leader's turn profile, where
 //! followers start, duration, runs, seed, aggregation, and the EKF's measurement model,
-//! rate, latency and noise. Unknown fields are rejected, and every error names the file,
+//! rate, latency and noise, and the robots' actuator limits (`[robot]`). Unknown fields are rejected, and every error names the file,
 //! line and field: `paper.toml:12:6: leader.speed: expected a finite number, got nan`.
 //!
 //! [`presets`] holds the shipped scenarios (`paper-printed`, `paper-fit`); [`paper`] the
@@ -20,7 +20,7 @@ pub use flotilla_core::sim::Method;
 pub use flotilla_core::stats::Aggregation;
 pub use schema::{
     ControllerSection, EkfSection, FollowerEntry, FormationSection, LeaderSection, MeasurementSection,
-    NoiseLevel, NoiseSection, OmegaSection, PoseEntry, Scenario, StartSection,
+    NoiseLevel, NoiseSection, OmegaSection, PoseEntry, RobotSection, Scenario, StartSection,
 };
 pub use units::{Finite, NonNegative, Positive};
 

@@ -3,6 +3,7 @@
 
 use std::num::NonZeroU32;
 
+use flotilla_core::actuator::ActuatorLimits;
 use flotilla_core::control::{Gains, StableTracking, TrackingLaw, VelocityLimits};
 use flotilla_core::ekf::{EkfConfig, LatencyHandling};
 use flotilla_core::formation::{FollowerSlot, Formation, FormationSpec, RobotId};
@@ -59,6 +60,9 @@ pub struct Scenario {
     /// The formation; the paper's square when absent.
     #[serde(default)]
     pub formation: Option<Spanned<FormationSection>>,
+    /// Every robot's actuator limits; [`ActuatorLimits::DEFAULT`] when absent.
+    #[serde(default)]
+    pub robot: Option<Spanned<RobotSection>>,
 }
 
 fn both_methods() -> Vec<Method> {
@@ -160,6 +164,35 @@ pub struct StartSection {
     /// Heading offset, radians.
     #[serde(default)]
     pub heading: Option<Finite>,
+}
+
+/// The robots' motors: the plant saturates every command it integrates to these limits
+/// (each axis on its own) and refuses a non-finite one (the robot brakes).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotSection {
+    /// Largest `|v|`, m/s.
+    pub v_max: Positive,
+    /// Largest `|ω|`, rad/s.
+    pub omega_max: Positive,
+    /// Largest `|dv/dt|`, m/s² (no limit when absent).
+    #[serde(default)]
+    pub accel_max: Option<Positive>,
+    /// Largest `|dω/dt|`, rad/s² (no limit when absent).
+    #[serde(default)]
+    pub alpha_max: Option<Positive>,
+}
+
+impl RobotSection {
+    /// The core's actuator limits.
+    pub fn limits(&self) -> Result<ActuatorLimits, flotilla_core::actuator::ActuatorLimitsError> {
+        ActuatorLimits::new(
+            self.v_max.get(),
+            self.omega_max.get(),
+            self.accel_max.map(Positive::get),
+            self.alpha_max.map(Positive::get),
+        )
+    }
 }
 
 /// The stable tracking controller.
@@ -381,6 +414,11 @@ impl Scenario {
                 format!("{} s is not a whole number of steps of dt = {dt} s", latency.get()),
             ));
         }
+        if let Some(robot) = &self.robot
+            && let Err(e) = robot.get_ref().limits()
+        {
+            return Err(Fault { offset: robot.span().start, field: "robot".into(), message: e.to_string() });
+        }
         if let Err(message) = self.formation() {
             let offset = self.formation.as_ref().map_or(0, |f| f.span().start);
             return Err(Fault { offset, field: "formation".into(), message });
@@ -394,6 +432,13 @@ impl Scenario {
             }
         }
         Ok(())
+    }
+
+    /// The actuator limits of every robot (the defaults when the file has no `[robot]`).
+    pub fn actuator_limits(&self) -> Result<ActuatorLimits, String> {
+        self.robot
+            .as_ref()
+            .map_or(Ok(ActuatorLimits::DEFAULT), |r| r.get_ref().limits().map_err(|e| e.to_string()))
     }
 
     /// The core simulation configuration for one method at noise level `level`.
@@ -422,6 +467,7 @@ impl Scenario {
             Method::Ekf => Localisation::Ekf(self.ekf_config(noise, level)),
         };
         let formation = self.formation().map_err(|_| SimConfigError::NonFinite("formation"))?;
+        let actuator = self.actuator_limits().map_err(|_| SimConfigError::NonFinite("robot"))?;
         let followers = vec![
             FollowerConfig { tracking, reference: c.reference, localisation };
             formation.followers().len()
@@ -438,6 +484,7 @@ impl Scenario {
             ticks: self.ticks(),
             integrator: self.integrator,
             noise,
+            actuator,
             leader_motion: LeaderMotion { speed: self.leader.speed.get(), omega },
             leader_start: Pose::new(or_zero(start.x), or_zero(start.y), or_zero(start.theta)),
             start_offset: StartOffset {

@@ -130,3 +130,104 @@ fn paper_table_lookup() {
     assert_eq!(paper::row(Method::Ekf, 0.1, 0.1).unwrap().theta_deg, 1.2222);
     assert!(paper::row(Method::Ekf, 0.1, 0.01).is_none());
 }
+
+#[test]
+fn robot_table_maps_to_actuator_limits() {
+    use flotilla_core::ActuatorLimits;
+    let s = presets::load("paper-fit").unwrap().unwrap();
+    assert!(s.robot.is_none());
+    assert_eq!(s.sim_config(Method::Ekf, 0).unwrap().actuator, ActuatorLimits::DEFAULT);
+    let text = with("[controller]", "[robot]\nv_max = 0.5\nomega_max = 1.5\naccel_max = 2.0\n\n[controller]");
+    let c = parse(&text, "t").unwrap().sim_config(Method::StableTracking, 0).unwrap();
+    assert_eq!(c.actuator, ActuatorLimits::new(0.5, 1.5, Some(2.0), None).unwrap());
+    let text = with("[controller]", "[robot]\nv_max = 0.5\nomega_max = 1.5\nalpha_max = 3.0\n\n[controller]");
+    let c = parse(&text, "t").unwrap().sim_config(Method::StableTracking, 0).unwrap();
+    assert_eq!(c.actuator.alpha_max(), Some(3.0));
+    assert_eq!(c.actuator.accel_max(), None);
+}
+
+#[test]
+fn robot_table_errors_name_the_field_and_line() {
+    let table = "[robot]\nv_max = 1.0\nomega_max = 6.0\naccel_max = 2.0\nalpha_max = 8.0\n\n[controller]";
+    assert!(parse(&with("[controller]", table), "t").is_ok());
+    for (field, bad) in [
+        ("v_max", "0.0"),
+        ("v_max", "-1.0"),
+        ("v_max", "nan"),
+        ("omega_max", "inf"),
+        ("omega_max", "-inf"),
+        ("accel_max", "0.0"),
+        ("accel_max", "-2.0"),
+        ("alpha_max", "nan"),
+        ("alpha_max", "1e999"),
+    ] {
+        let good = table.lines().find(|l| l.starts_with(&format!("{field} ="))).unwrap();
+        let text = with("[controller]", &table.replacen(good, &format!("{field} = {bad}"), 1));
+        let line = text.lines().position(|l| l == format!("{field} = {bad}")).unwrap() + 1;
+        let err = error_of(&text);
+        assert!(err.starts_with(&format!("test.toml:{line}:")), "{field} = {bad}: {err}");
+        // toml refuses 1e999 itself (it overflows); every other value reaches the check.
+        let why = if bad == "1e999" { "overflowed" } else { "expected a finite number greater than 0" };
+        assert!(err.contains(&format!("robot.{field}: ")) && err.contains(why), "{err}");
+    }
+    let err = error_of(&with(
+        "[controller]",
+        "[robot]\nv_max = 1.0\nomega_max = 6.0\njerk_max = 1.0\n\n[controller]",
+    ));
+    assert!(err.contains("unknown field `jerk_max`"), "{err}");
+    let err = error_of(&with("[controller]", "[robot]\nv_max = 1.0\n\n[controller]"));
+    assert!(err.contains("missing field `omega_max`"), "{err}");
+    let err = error_of(&with("[controller]", "[robot]\nv_max = \"fast\"\nomega_max = 6.0\n\n[controller]"));
+    assert!(err.contains("robot.v_max"), "{err}");
+}
+
+/// Runs `runs` runs of every case of every preset and returns, over every robot and step,
+/// the actuator counts and the largest |v| and |ω| applied.
+fn preset_actuator_use(runs: u64) -> (flotilla_core::ActuatorCounts, f64, f64) {
+    use flotilla_core::rng::SeedTree;
+    use flotilla_core::sim::{FleetSim, FollowerSample, RobotState};
+    let mut total = flotilla_core::ActuatorCounts::default();
+    let (mut v_max, mut w_max) = (0.0f64, 0.0f64);
+    for name in presets::names() {
+        let s = presets::load(name).unwrap().unwrap();
+        let seeds = SeedTree::new(s.seed);
+        for method in &s.methods {
+            for level in 0..s.noise.levels.get_ref().len() {
+                let c = s.sim_config(*method, level).unwrap();
+                for run in 0..runs {
+                    let mut sim = FleetSim::new(&c, &seeds, run).unwrap();
+                    sim.run(&mut |_, states: &[RobotState], _: &[FollowerSample]| {
+                        for st in states {
+                            v_max = v_max.max(st.velocity.v.abs());
+                            w_max = w_max.max(st.velocity.omega.abs());
+                        }
+                    });
+                    for r in 0..=c.formation.followers().len() {
+                        let n = sim.plant().actuator_counts(r);
+                        total.saturated += n.saturated;
+                        total.refused += n.refused;
+                    }
+                }
+            }
+        }
+    }
+    (total, v_max, w_max)
+}
+
+#[test]
+fn the_default_limits_never_bind_in_the_presets() {
+    let (counts, v, w) = preset_actuator_use(1);
+    assert_eq!(counts, flotilla_core::ActuatorCounts::default(), "largest |v| {v}, |ω| {w}");
+}
+
+/// Every run of every preset (slow in debug: `cargo test --release -- --ignored`).
+#[test]
+#[ignore = "every run of both presets; run in release"]
+fn the_default_limits_never_bind_in_any_preset_run() {
+    let (counts, v, w) = preset_actuator_use(100);
+    println!(
+        "saturated {}, refused {}, largest |v| {v} m/s, |ω| {w} rad/s",
+        counts.saturated, counts.refused
+    );
+    assert_eq!(counts, flotilla_core::ActuatorCounts::default());
+}
