@@ -27,8 +27,8 @@
 //! |---|---|
 //! | `d` / `distance` | finite, in `(min_distance, max_distance]` of [`FormationLimits`] (plant defaults `(0.05, 10]` m) |
 //! | `spacing` | finite, in the same `(min_distance, max_distance]`; every slot of the shape is then checked as a `d` |
-//! | `beta` / `bearing` | finite, `|β| ≤ 4π` ([`BEARING_MAX`]) rad, stored normalised into `(−π, π]` |
-//! | `beta_deg` / `bearing_deg` | finite, `|β| ≤ 720°`, stored as radians in `(−π, π]`; not together with `beta` |
+//! | `beta` / `bearing` | finite, in `[−4π, 4π]` rad ([`BEARING_MAX`]: two turns), stored normalised into `(−π, π]` |
+//! | `beta_deg` / `bearing_deg` | finite, in `[−720, 720]`°, stored as radians in `(−π, π]`; not together with `beta` |
 //! | `kx`, `ky`, `ktheta` | finite, in `(0, 100]` ([`GAIN_MAX`]) s⁻¹ |
 //! | `leader`, follower ids | a robot id (1–64 characters from `[A-Za-z0-9_-]`) naming a robot of the fleet |
 //!
