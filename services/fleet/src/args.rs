@@ -221,11 +221,22 @@ where
             _ = terminate.recv() => { tracing::info!("terminated"); Ok(()) }
         }
     });
+    exit_code(outcome)
+}
+
+/// The exit status of a service's outcome: 0; 2 for a refusal to start because its
+/// identity is already live in the fleet; 1 for any other failure.
+#[must_use]
+pub fn exit_code(outcome: Result<()>) -> std::process::ExitCode {
     match outcome {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            std::process::ExitCode::FAILURE
+            if e.downcast_ref::<crate::presence::DuplicatePeer>().is_some() {
+                std::process::ExitCode::from(2)
+            } else {
+                std::process::ExitCode::FAILURE
+            }
         }
     }
 }

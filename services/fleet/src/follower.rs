@@ -12,7 +12,7 @@
 //! returns. The plant decides this once per tick, so every follower brakes on the same tick.
 
 use std::collections::BTreeMap;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use flotilla_core::ekf::StampedMeasurement;
@@ -20,11 +20,12 @@ use flotilla_core::formation::RobotId;
 use flotilla_core::pose::Velocity;
 use flotilla_core::rng::SeedTree;
 use flotilla_core::sim::{FollowerController, Localisation, Method, RobotState, SimConfig};
-use flotilla_proto::{ClockMode, ClockTick, FormationSettings, Stamp, Stamped, TrackingError, decode, v1};
+use flotilla_proto::{ClockTick, FormationSettings, Stamp, Stamped, TrackingError, decode, v1};
 use tracing::{info, warn};
 use zenoh::Session;
 
 use crate::keys::{FleetKeys, Role};
+use crate::tick::{ClockRules, ClockVerdict, Throttle, TickAssembly};
 use crate::wire::{MessagePublisher, decode_sample};
 
 /// How the follower process runs.
@@ -59,12 +60,14 @@ async fn recv(sub: &Subscriber, what: &str) -> Result<zenoh::sample::Sample> {
     sub.recv_async().await.map_err(|e| anyhow::anyhow!("{what} subscriber closed: {e}"))
 }
 
-/// Fetches the formation of `epoch` from the plant (retrying while its queryable is not
-/// yet reachable).
+/// Fetches the formation of `epoch` from the plant, retrying while its queryable is not
+/// yet reachable, for at most [`FETCH_DEADLINE`].
 async fn fetch_formation(session: &Session, keys: &FleetKeys, epoch: u64) -> Result<FormationSettings> {
     let selector = format!("{}?format=protobuf;epoch={epoch}", keys.formation());
     let mut last_error = String::from("no reply");
-    for attempt in 0..50 {
+    let deadline = Instant::now() + FETCH_DEADLINE;
+    let mut attempt: u64 = 0;
+    while Instant::now() < deadline {
         let replies = session
             .get(&selector)
             .timeout(Duration::from_secs(2))
@@ -77,15 +80,39 @@ async fn fetch_formation(session: &Session, keys: &FleetKeys, epoch: u64) -> Res
                     return Ok(FormationSettings::try_from(formation)?);
                 }
                 Err(e) => {
-                    last_error = e.payload().try_to_string().map(|s| s.into_owned()).unwrap_or_default()
+                    last_error = e.payload().try_to_string().map(|s| s.into_owned()).unwrap_or_default();
                 }
             }
         }
         // Zero replies: the plant's queryable has not reached us yet (NOTES: the first
         // `get` after start can miss it); wait and ask again.
-        tokio::time::sleep(Duration::from_millis(20 * (attempt + 1).min(10))).await;
+        attempt += 1;
+        tokio::time::sleep(Duration::from_millis(20 * attempt.min(10))).await;
     }
     bail!("cannot fetch formation {selector}: {last_error}")
+}
+
+/// How long one formation fetch may take before the tick goes on with the formation held.
+const FETCH_DEADLINE: Duration = Duration::from_secs(5);
+
+/// One tick's inputs: every robot's state and the measurements, by robot id.
+#[derive(Default)]
+struct FollowerInputs {
+    states: BTreeMap<String, RobotState>,
+    measurements: BTreeMap<String, StampedMeasurement>,
+}
+
+/// A robot id from a `robot/<id>/…` key, if the message names the same robot and it is
+/// one of the fleet's.
+fn fleet_robot<'a>(key_robot: Option<&'a str>, named: &str, robots: &[String]) -> Result<&'a str, String> {
+    let Some(robot) = key_robot else { return Err("not a robot key".into()) };
+    if robot != named {
+        return Err(format!("names robot `{named}` but was put on `{robot}`'s key"));
+    }
+    if !robots.iter().any(|r| r == robot) {
+        return Err(format!("`{robot}` is not a robot of this fleet"));
+    }
+    Ok(robot)
 }
 
 /// Runs the hosted followers until the plant's clock says the run is finished.
@@ -140,6 +167,9 @@ pub async fn run(
     // The formation epoch this process holds: fetched on the first tick (a follower may
     // join a running fleet after changes) and whenever the clock names a new one.
     let mut epoch = None;
+    for h in &hosted {
+        crate::presence::refuse_duplicate(&session, &keys, Role::Follower, &h.id).await?;
+    }
     let mut tokens = Vec::new();
     for h in &hosted {
         tokens.push(
@@ -152,77 +182,119 @@ pub async fn run(
     }
     info!(followers = ?options.ids, "followers up");
 
+    let robots: Vec<String> = config.formation.robots().map(ToString::to_string).collect();
     let mut leader_was_absent = false;
-    let mut state_buf: BTreeMap<u64, BTreeMap<String, RobotState>> = BTreeMap::new();
-    let mut meas_buf: BTreeMap<u64, BTreeMap<String, StampedMeasurement>> = BTreeMap::new();
-    let mut clocks: BTreeMap<u64, ClockTick> = BTreeMap::new();
+    let mut ticks: TickAssembly<FollowerInputs> = TickAssembly::new(ClockRules::default(), Some(run_index));
+    let mut refused_log = Throttle::new(Duration::from_secs(1));
+    // A formation that could not be fetched is asked for again at most this often.
+    let mut fetch_failed: Option<(u64, Instant)> = None;
     loop {
         tokio::select! {
             sample = recv(&states, "state") => {
                 let sample = sample?;
-                match decode_sample::<v1::RobotState>(&sample).map_err(anyhow::Error::from)
-                    .and_then(|m| Ok(Stamped::<RobotState>::try_from(m)?)) {
-                    Ok(s) => { state_buf.entry(s.stamp.tick).or_default().insert(s.stamp.robot_id.to_string(), s.value); }
-                    Err(e) => warn!(error = %e, "malformed state ignored"),
+                let checked = decode_sample::<v1::RobotState>(&sample).map_err(|e| e.to_string())
+                    .and_then(|m| Stamped::<RobotState>::try_from(m).map_err(|e| e.to_string()))
+                    .and_then(|s| {
+                        fleet_robot(keys.robot_of(sample.key_expr()), s.stamp.robot_id.as_str(), &robots)?;
+                        Ok(s)
+                    });
+                match checked {
+                    Ok(s) => {
+                        if let Some(inputs) = ticks.input(s.stamp.tick, Instant::now()) {
+                            inputs.states.insert(s.stamp.robot_id.to_string(), s.value);
+                        }
+                    }
+                    Err(e) => if let Some(n) = refused_log.allow(Instant::now()) {
+                        warn!(key = %sample.key_expr(), error = %e, held_back = n, "state ignored");
+                    },
                 }
             }
             sample = recv(&measurements, "measurement") => {
                 let sample = sample?;
-                match decode_sample::<v1::Measurement>(&sample).map_err(anyhow::Error::from)
-                    .and_then(|m| Ok(Stamped::<flotilla_core::sensor::Measurement>::try_from(m)?)) {
-                    Ok(m) => { meas_buf.entry(m.stamp.tick).or_default().insert(m.stamp.robot_id.to_string(), StampedMeasurement::from(&m)); }
-                    Err(e) => warn!(error = %e, "malformed measurement ignored"),
+                let checked = decode_sample::<v1::Measurement>(&sample).map_err(|e| e.to_string())
+                    .and_then(|m| Stamped::<flotilla_core::sensor::Measurement>::try_from(m).map_err(|e| e.to_string()))
+                    .and_then(|m| {
+                        fleet_robot(keys.robot_of(sample.key_expr()), m.stamp.robot_id.as_str(), &robots)?;
+                        Ok(m)
+                    });
+                match checked {
+                    Ok(m) => {
+                        if let Some(inputs) = ticks.input(m.stamp.tick, Instant::now()) {
+                            inputs.measurements.insert(m.stamp.robot_id.to_string(), StampedMeasurement::from(&m));
+                        }
+                    }
+                    Err(e) => if let Some(n) = refused_log.allow(Instant::now()) {
+                        warn!(key = %sample.key_expr(), error = %e, held_back = n, "measurement ignored");
+                    },
                 }
             }
             sample = recv(&clock, "clock") => {
                 let sample = sample?;
                 match decode_sample::<v1::Clock>(&sample).map_err(anyhow::Error::from).and_then(|c| Ok(ClockTick::try_from(c)?)) {
-                    Ok(c) => { clocks.insert(c.tick, c); }
-                    Err(e) => warn!(error = %e, "malformed clock ignored"),
+                    Ok(c) => match ticks.on_clock(c, Instant::now()) {
+                        ClockVerdict::Rejected(why) => if let Some(n) = refused_log.allow(Instant::now()) {
+                            warn!(tick = c.tick, held_back = n, "clock not believed: {why}");
+                        },
+                        ClockVerdict::Resynchronised => warn!(tick = c.tick, "the plant's clock restarted: following it"),
+                        ClockVerdict::Accepted | ClockVerdict::Duplicate => {}
+                    },
+                    Err(e) => if let Some(n) = refused_log.allow(Instant::now()) {
+                        warn!(error = %e, held_back = n, "malformed clock ignored");
+                    },
                 }
             }
         }
         // Compute every tick whose inputs are complete, oldest first.
-        while let Some((&k, &tick)) = clocks.iter().next() {
-            if tick.mode == ClockMode::RealTime && clocks.len() > 1 {
-                // Real time: a newer tick has started; this one is history.
-                clocks.remove(&k);
-                continue;
-            }
+        while let Some(tick) = ticks.next() {
+            let k = tick.tick;
             if tick.finished {
                 info!(tick = k, "run finished");
                 return Ok(());
             }
-            let ready = state_buf
-                .get(&k)
-                .is_some_and(|s| hosted.iter().all(|h| s.contains_key(&h.id) && s.contains_key(&h.leader)))
-                && hosted.iter().all(|h| {
-                    h.ekf_period.is_none_or(|p| {
-                        !k.is_multiple_of(p) || meas_buf.get(&k).is_some_and(|m| m.contains_key(&h.id))
-                    })
-                });
-            if !ready {
-                break;
-            }
-            if epoch != Some(tick.formation_epoch) {
-                let formation = fetch_formation(&session, &keys, tick.formation_epoch).await?;
-                for h in &mut hosted {
-                    if let Some(f) = formation.follower(&RobotId::new(&h.id)) {
-                        h.leader = f.slot.leader.to_string();
-                        h.slot = f.slot.clone();
-                        if let Some(c) = &mut h.controller {
-                            c.set_geometry(f.slot.distance, f.slot.bearing);
-                            c.set_tracking(f.tracking);
+            let wanted_epoch = tick.formation_epoch;
+            let retry_due = fetch_failed
+                .is_none_or(|(e, at)| e != wanted_epoch || at.elapsed() >= Duration::from_secs(1));
+            if epoch != Some(wanted_epoch) && retry_due {
+                match fetch_formation(&session, &keys, wanted_epoch).await {
+                    Ok(formation) => {
+                        for h in &mut hosted {
+                            if let Some(f) = formation.follower(&RobotId::new(&h.id)) {
+                                h.leader = f.slot.leader.to_string();
+                                h.slot = f.slot.clone();
+                                if let Some(c) = &mut h.controller {
+                                    c.set_geometry(f.slot.distance, f.slot.bearing);
+                                    c.set_tracking(f.tracking);
+                                }
+                                h.config.tracking = f.tracking;
+                            }
                         }
-                        h.config.tracking = f.tracking;
+                        if epoch.is_some() {
+                            info!(epoch = wanted_epoch, tick = k, "formation changed");
+                        }
+                        epoch = Some(wanted_epoch);
+                        fetch_failed = None;
+                    }
+                    Err(e) => {
+                        // Go on with the formation held; ask again later.
+                        warn!(epoch = wanted_epoch, tick = k, error = %e, "formation not fetched: keeping the one held");
+                        fetch_failed = Some((wanted_epoch, Instant::now()));
+                        if epoch.is_none() {
+                            epoch = Some(u64::MAX);
+                        }
                     }
                 }
-                if epoch.is_some() {
-                    info!(epoch = tick.formation_epoch, tick = k, "formation changed");
-                }
-                epoch = Some(tick.formation_epoch);
-                // The leader of a follower may have changed: re-check readiness.
-                continue;
+            }
+            let ready = ticks.inputs(k).is_some_and(|inputs| {
+                hosted
+                    .iter()
+                    .all(|h| inputs.states.contains_key(&h.id) && inputs.states.contains_key(&h.leader))
+                    && hosted.iter().all(|h| {
+                        h.ekf_period
+                            .is_none_or(|p| !k.is_multiple_of(p) || inputs.measurements.contains_key(&h.id))
+                    })
+            });
+            if !ready {
+                break;
             }
             if tick.leader_absent != leader_was_absent {
                 if tick.leader_absent {
@@ -232,8 +304,7 @@ pub async fn run(
                 }
                 leader_was_absent = tick.leader_absent;
             }
-            let tick_states = state_buf.remove(&k).unwrap_or_default();
-            let mut tick_meas = meas_buf.remove(&k).unwrap_or_default();
+            let FollowerInputs { states: tick_states, measurements: mut tick_meas } = ticks.complete(k);
             for h in &mut hosted {
                 let (Some(own), Some(leader)) = (tick_states.get(&h.id), tick_states.get(&h.leader)) else {
                     continue;
@@ -256,7 +327,7 @@ pub async fn run(
                     sample.command
                 } else {
                     let n = h.braking.get_or_insert(0);
-                    *n += 1;
+                    *n = n.saturating_add(1);
                     let scale = 1.0 - (*n as f64 / options.brake_ticks.max(1) as f64).min(1.0);
                     Velocity::new(h.last_command.v * scale, h.last_command.omega * scale)
                 };
@@ -274,10 +345,6 @@ pub async fn run(
                     h.estimate.put(&v1::Estimate::from(Stamped::new(stamp(seq), estimate))).await?;
                 }
             }
-            clocks.remove(&k);
-            // Anything older than a computed tick can no longer be used.
-            state_buf = state_buf.split_off(&(k + 1));
-            meas_buf = meas_buf.split_off(&(k + 1));
         }
     }
 }

@@ -4,6 +4,8 @@
 //! teleop mode, the latest velocity an operator put on `robot/<leader>/teleop` (JSON
 //! `{"v": …, "omega": …}` or a `flotilla.v1.Velocity2D`).
 
+use std::time::{Duration, Instant};
+
 use anyhow::{Result, bail};
 use flotilla_core::formation::RobotId;
 use flotilla_core::path::PathFollower;
@@ -15,6 +17,7 @@ use tracing::{info, warn};
 use zenoh::Session;
 
 use crate::keys::{FleetKeys, Role};
+use crate::tick::{ClockRules, ClockVerdict, Throttle, TickAssembly};
 use crate::wire::{MessagePublisher, decode_sample};
 
 /// Where the leader's commands come from.
@@ -54,6 +57,7 @@ pub async fn run(
     keys: FleetKeys,
     leader_id: &str,
     dt: f64,
+    run_index: Option<u64>,
     mut source: LeaderSource,
 ) -> Result<()> {
     let clock = session
@@ -69,8 +73,10 @@ pub async fn run(
         .await
         .map_err(|e| anyhow::anyhow!("state subscriber: {e}"))?;
     let mut cmd = MessagePublisher::<v1::VelocityCommand>::declare(&session, keys.cmd(leader_id)).await?;
-    let mut clocks: std::collections::BTreeMap<u64, ClockTick> = std::collections::BTreeMap::new();
-    let mut states: std::collections::BTreeMap<u64, RobotState> = std::collections::BTreeMap::new();
+    // One tick's input: the leader's own state (path mode steers by it).
+    let mut ticks: TickAssembly<Option<RobotState>> = TickAssembly::new(ClockRules::default(), run_index);
+    let mut refused_log = Throttle::new(Duration::from_secs(1));
+    crate::presence::refuse_duplicate(&session, &keys, Role::Leader, leader_id).await?;
     let _token = session
         .liveliness()
         .declare_token(keys.alive(Role::Leader, leader_id))
@@ -83,15 +89,32 @@ pub async fn run(
             sample = clock.recv_async() => {
                 let sample = sample.map_err(|e| anyhow::anyhow!("clock closed: {e}"))?;
                 match decode_sample::<v1::Clock>(&sample).map_err(anyhow::Error::from).and_then(|c| Ok(ClockTick::try_from(c)?)) {
-                    Ok(t) => { clocks.insert(t.tick, t); }
-                    Err(e) => warn!(error = %e, "malformed clock ignored"),
+                    Ok(t) => match ticks.on_clock(t, Instant::now()) {
+                        ClockVerdict::Rejected(why) => if let Some(n) = refused_log.allow(Instant::now()) {
+                            warn!(tick = t.tick, held_back = n, "clock not believed: {why}");
+                        },
+                        ClockVerdict::Resynchronised => warn!(tick = t.tick, "the plant's clock restarted: following it"),
+                        ClockVerdict::Accepted | ClockVerdict::Duplicate => {}
+                    },
+                    Err(e) => if let Some(n) = refused_log.allow(Instant::now()) {
+                        warn!(error = %e, held_back = n, "malformed clock ignored");
+                    },
                 }
             }
             sample = own_state.recv_async() => {
                 let sample = sample.map_err(|e| anyhow::anyhow!("state closed: {e}"))?;
                 match decode_sample::<v1::RobotState>(&sample).map_err(anyhow::Error::from).and_then(|m| Ok(Stamped::<RobotState>::try_from(m)?)) {
-                    Ok(s) => { states.insert(s.stamp.tick, s.value); }
-                    Err(e) => warn!(error = %e, "malformed state ignored"),
+                    Ok(s) if s.stamp.robot_id.as_str() == leader_id => {
+                        if let Some(slot) = ticks.input(s.stamp.tick, Instant::now()) {
+                            *slot = Some(s.value);
+                        }
+                    }
+                    Ok(s) => if let Some(n) = refused_log.allow(Instant::now()) {
+                        warn!(named = s.stamp.robot_id.as_str(), held_back = n, "state naming another robot ignored");
+                    },
+                    Err(e) => if let Some(n) = refused_log.allow(Instant::now()) {
+                        warn!(error = %e, held_back = n, "malformed state ignored");
+                    },
                 }
             }
             sample = teleop.recv_async() => {
@@ -104,7 +127,8 @@ pub async fn run(
         }
         // Answer every tick whose inputs are here, oldest first (path mode needs the
         // leader's own state of the tick too).
-        while let Some((&k, &tick)) = clocks.iter().next() {
+        while let Some(tick) = ticks.next() {
+            let k = tick.tick;
             if tick.finished {
                 info!(tick = k, "run finished");
                 return Ok(());
@@ -112,19 +136,18 @@ pub async fn run(
             let velocity = match &mut source {
                 LeaderSource::Profile(motion) => motion.command_at(k as f64 * dt),
                 LeaderSource::Teleop => manual,
-                LeaderSource::Path(path) => match states.get(&k) {
+                LeaderSource::Path(path) => match ticks.inputs(k).copied().flatten() {
                     Some(state) => path.command(&state.pose),
                     None => break,
                 },
             };
+            ticks.complete(k);
             let seq = cmd.take_sequence();
             let msg = v1::VelocityCommand::from(Stamped::new(
                 Stamp::new(RobotId::new(leader_id), k, seq, tick.sim_time),
                 velocity,
             ));
             cmd.put(&msg).await?;
-            clocks.remove(&k);
-            states = states.split_off(&(k + 1));
         }
     }
 }

@@ -12,12 +12,15 @@
 //!   by the tests.
 
 pub mod args;
+pub mod conductor;
 pub mod follower;
 pub mod formation;
 pub mod keys;
 pub mod leader;
 pub mod plant;
+pub mod presence;
 pub mod recorder;
+pub mod tick;
 pub mod wire;
 
 pub use args::{CommonArgs, RunArgs};

@@ -1,17 +1,21 @@
 //! The plant: the simulator peer. It owns the true state of every robot, applies the
-//! commanded velocities with input noise, publishes every robot's state (and the EKF
-//! followers' measurements), and keeps the clock and the formation.
+//! commanded velocities with input noise within the actuator limits, publishes every
+//! robot's state (and the EKF followers' measurements), and keeps the clock and the
+//! formation.
 //!
-//! **Lockstep** (the default): the plant publishes tick `k` and advances only when every
-//! live controller has answered with its command for `k`, whatever order messages arrive
-//! in, so a run equals the in-process simulation bit for bit. **Real time**: the plant
-//! steps on a wall-clock period and applies the latest command of each robot (zero-order
-//! hold); a command older than the timeout brakes that robot to a stop.
+//! When to step, with which commands and which robots to hold still is decided by the
+//! [`Conductor`], a state machine without I/O; this loop only moves bytes between Zenoh
+//! and it, and checks every wire value before the conductor sees it.
 //!
-//! Presence: a controller whose liveliness token disappears is no longer waited for and
-//! its robot is stopped; one that appears later joins from the next tick.
+//! **Lockstep** (the default): the plant publishes tick `k` and advances once every live
+//! controller has answered with its command for `k` (and every live recorder has
+//! acknowledged it), whatever order messages arrive in, so a run equals the in-process
+//! simulation bit for bit; a peer silent for the lockstep timeout is passed over, with an
+//! event, until it answers again. **Real time**: the plant steps on a wall-clock period
+//! and applies the latest command of each robot (zero-order hold); a command older than
+//! the timeout brakes that robot to a stop.
 
-use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::collections::{BTreeMap, VecDeque};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -29,8 +33,10 @@ use zenoh::bytes::Encoding;
 use zenoh::query::Query;
 use zenoh::sample::SampleKind;
 
+use crate::conductor::{Action, CommandVerdict, Conductor, ConductorConfig};
 use crate::formation::{FormationBook, ReplyFormat, Request, parse_request, view_of};
 use crate::keys::{FleetKeys, Role};
+use crate::tick::Throttle;
 use crate::wire::{MessagePublisher, decode_sample};
 
 /// How the plant runs.
@@ -38,20 +44,23 @@ use crate::wire::{MessagePublisher, decode_sample};
 pub struct PlantOptions {
     /// Lockstep or real time.
     pub mode: ClockMode,
-    /// Ticks to run (`None`: the scenario's duration; in real time `Some(0)` runs until
-    /// stopped).
+    /// Ticks to run (`None`: the scenario's duration; `Some(0)` runs until stopped).
     pub ticks: Option<u64>,
     /// Start paused (`control/resume` starts it).
     pub start_paused: bool,
     /// Wait until the leader and every follower are alive before tick 0.
     pub wait_for_controllers: bool,
-    /// Wait until a recorder is alive before tick 0 (so the file starts at tick 0).
-    pub wait_for_recorder: bool,
+    /// Wait until this many recorders are alive before tick 0 (so the file starts at
+    /// tick 0).
+    pub expect_recorders: usize,
     /// Real time: a command older than this brakes its robot.
     pub command_timeout: Duration,
+    /// Lockstep: a live controller or recorder that has not answered a tick within this
+    /// is passed over (its robot held) until it answers again.
+    pub lockstep_timeout: Duration,
     /// Allowed desired distances in formation changes.
     pub limits: FormationLimits,
-    /// How long to wait for controllers before giving up.
+    /// How long to wait for the expected peers before giving up.
     pub start_timeout: Duration,
 }
 
@@ -62,12 +71,38 @@ impl Default for PlantOptions {
             ticks: None,
             start_paused: false,
             wait_for_controllers: true,
-            wait_for_recorder: false,
+            expect_recorders: 0,
             command_timeout: Duration::from_millis(500),
+            lockstep_timeout: Duration::from_millis(2000),
             limits: FormationLimits { min_distance: 0.05, max_distance: 10.0 },
             start_timeout: Duration::from_secs(60),
         }
     }
+}
+
+/// How many ticks back a real-time command may be and still count.
+const COMMAND_WINDOW: u64 = 1000;
+
+/// Per robot: commands the plant limited or refused.
+#[derive(Debug, Clone, Copy, Default, Serialize, PartialEq, Eq)]
+pub struct ActuatorStatus {
+    /// Commands saturated to the actuator limits.
+    pub saturated: u64,
+    /// Commands refused as not finite (or undecodable) and replaced by braking.
+    pub refused: u64,
+}
+
+/// Commands and acknowledgements the plant did not take, by why.
+#[derive(Debug, Clone, Copy, Default, Serialize, PartialEq, Eq)]
+pub struct Refusals {
+    /// For a tick not yet published.
+    pub future: u64,
+    /// For a tick already past, or older than the command held.
+    pub stale: u64,
+    /// A second answer for the same tick.
+    pub duplicate: u64,
+    /// Undecodable, for an unknown robot, or naming another robot than its key.
+    pub malformed: u64,
 }
 
 /// State shared between the stepping loop and the queryables.
@@ -77,16 +112,21 @@ struct Shared {
     history: VecDeque<(u64, v1::Formation)>,
     /// The next tick the loop will publish: a change made now applies from it.
     next_tick: u64,
+    /// Asked for by `control/stop` / `control/resume`; the loop tells the conductor.
     paused: bool,
     finished: bool,
-    live: BTreeSet<(Role, String)>,
+    live: Vec<String>,
     /// Real time: state-published → command-applied delays, microseconds, most recent.
     delays_us: VecDeque<u64>,
     /// Real time: state-published → command-received latencies, microseconds.
     latencies_us: VecDeque<u64>,
-    stopped_robots: BTreeSet<String>,
-    /// Events seen since the last tick was published; the loop publishes them before the
-    /// next tick's states.
+    stopped_robots: BTreeMap<String, String>,
+    actuators: BTreeMap<String, ActuatorStatus>,
+    /// Per robot: commands refused before they reached the plant (not decodable as a
+    /// finite velocity).
+    wire_refused: BTreeMap<String, u64>,
+    refusals: Refusals,
+    /// Events from the queryables (formation changes); the loop publishes them.
     events: Vec<v1::FleetEvent>,
 }
 
@@ -125,6 +165,12 @@ pub struct Status {
     pub alive: Vec<String>,
     /// Robots the plant holds still because their controller is gone or silent.
     pub stopped: Vec<String>,
+    /// Why each stopped robot is held.
+    pub stopped_reasons: BTreeMap<String, String>,
+    /// Per robot with any: commands saturated to the actuator limits or refused.
+    pub actuators: BTreeMap<String, ActuatorStatus>,
+    /// Commands and acknowledgements not taken, by why.
+    pub refused: Refusals,
     /// Real time: median state-to-command delay, microseconds.
     pub delay_p50_us: Option<u64>,
     /// Real time: 99th-percentile delay, microseconds.
@@ -144,6 +190,20 @@ fn percentile(sorted: &[u64], p: f64) -> Option<u64> {
     sorted.get(rank.min(sorted.len() - 1)).copied()
 }
 
+fn push_bounded(window: &mut VecDeque<u64>, d: Duration) {
+    window.push_back(u64::try_from(d.as_micros()).unwrap_or(u64::MAX));
+    if window.len() > DELAY_WINDOW {
+        window.pop_front();
+    }
+}
+
+/// Warnings about refused inputs, at most one a second per kind.
+struct Warnings {
+    command: Throttle,
+    ack: Throttle,
+    presence: Throttle,
+}
+
 /// Runs the plant until the run's last tick (or forever in unbounded real time).
 pub async fn run(
     session: Session,
@@ -154,7 +214,6 @@ pub async fn run(
     options: PlantOptions,
 ) -> Result<()> {
     let ids: Vec<String> = config.formation.robots().map(ToString::to_string).collect();
-    let index_of = |id: &str| ids.iter().position(|n| n == id);
     let total_ticks = options.ticks.unwrap_or(config.ticks);
     let mut plant = Plant::new(&config, &seeds, run_index).context("plant configuration")?;
     let book = FormationBook::new(&config, options.limits).map_err(anyhow::Error::msg)?;
@@ -164,14 +223,19 @@ pub async fn run(
         next_tick: 0,
         paused: options.start_paused,
         finished: false,
-        live: BTreeSet::new(),
+        live: Vec::new(),
         delays_us: VecDeque::new(),
         latencies_us: VecDeque::new(),
-        stopped_robots: BTreeSet::new(),
+        stopped_robots: BTreeMap::new(),
+        actuators: BTreeMap::new(),
+        wire_refused: BTreeMap::new(),
+        refusals: Refusals::default(),
         events: Vec::new(),
     }));
-    let (resume_tx, mut resume_rx) = watch::channel(0u64);
+    let (control_tx, mut control_rx) = watch::channel(0u64);
 
+    // One simulator per fleet.
+    crate::presence::refuse_duplicate(&session, &keys, Role::Plant, "*").await?;
     let mut state_pubs = Vec::new();
     let mut measurement_pubs = BTreeMap::new();
     for id in &ids {
@@ -209,11 +273,11 @@ pub async fn run(
     {
         let shared = Arc::clone(&shared);
         let keys = keys.clone();
-        let resume_tx = resume_tx.clone();
+        let control_tx = control_tx.clone();
         let mode = options.mode;
         tokio::spawn(async move {
             while let Ok(query) = queryable.recv_async().await {
-                answer(&query, &keys, &shared, &resume_tx, mode, total_ticks).await;
+                answer(&query, &keys, &shared, &control_tx, mode, total_ticks).await;
             }
         });
     }
@@ -224,371 +288,301 @@ pub async fn run(
         .map_err(|e| anyhow::anyhow!("liveliness token: {e}"))?;
     info!(fleet = keys.root(), robots = ids.len(), total_ticks, mode = ?options.mode, "plant up");
 
-    let controller_of = |role: Role, id: &str| -> Option<usize> {
-        match role {
-            Role::Leader if id == ids[0] => Some(0),
-            Role::Follower => index_of(id).filter(|i| *i > 0),
-            _ => None,
-        }
-    };
-    let live_controllers = |shared: &Shared| -> BTreeSet<usize> {
-        shared.live.iter().filter_map(|(role, id)| controller_of(*role, id)).collect()
-    };
-    let on_liveliness = |sample: zenoh::sample::Sample, shared: &Mutex<Shared>| {
-        if let Some((role, id)) = keys.alive_of(sample.key_expr()) {
-            let mut s = lock(shared);
-            match sample.kind() {
-                SampleKind::Put => {
-                    info!(role = role.as_str(), id, "peer alive");
-                    if s.live.insert((role, id.clone())) {
-                        s.event(v1::FleetEventKind::PeerJoined, &id, role.as_str(), "");
-                    }
-                }
-                SampleKind::Delete => {
-                    warn!(role = role.as_str(), id, "peer gone");
-                    if s.live.remove(&(role, id.clone())) {
-                        s.event(v1::FleetEventKind::PeerLeft, &id, role.as_str(), "liveliness token gone");
-                    }
-                }
-            }
-        }
-    };
-
-    if options.wait_for_controllers || options.wait_for_recorder {
-        let deadline = Instant::now() + options.start_timeout;
-        loop {
-            let (live, recorder) = {
-                let s = lock(&shared);
-                (live_controllers(&s), s.live.iter().any(|(r, _)| *r == Role::Recorder))
-            };
-            let mut missing: Vec<&str> = if options.wait_for_controllers {
-                (0..ids.len()).filter(|i| !live.contains(i)).map(|i| ids[i].as_str()).collect()
-            } else {
-                Vec::new()
-            };
-            if options.wait_for_recorder && !recorder {
-                missing.push("a recorder");
-            }
-            if missing.is_empty() {
-                break;
-            }
-            let left = deadline.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                bail!("{} never came alive", missing.join(", "));
-            }
-            match tokio::time::timeout(left.min(Duration::from_secs(5)), liveliness.recv_async()).await {
-                Ok(Ok(sample)) => on_liveliness(sample, &shared),
-                Ok(Err(e)) => bail!("liveliness subscriber closed: {e}"),
-                Err(_) => info!(missing = ?missing, "waiting for peers"),
-            }
-        }
-        info!("every peer waited for is alive");
-    }
-
+    let index_of = |id: &str| ids.iter().position(|n| n == id);
     let dt = config.dt;
-    let period = Duration::from_secs_f64(dt);
-    let mut published_epoch = u64::MAX;
-    let mut latest: Vec<Option<(u64, Velocity, Instant)>> = vec![None; ids.len()];
-    // Real time: a robot that never had a command is standing, not stopped.
-    let mut ever_commanded = vec![false; ids.len()];
-    let mut publish_times: VecDeque<(u64, Instant)> = VecDeque::new();
-    let mut next_deadline = Instant::now();
-    let mut k: u64 = 0;
-    loop {
-        // Paused: wait for resume, still tracking presence.
-        loop {
-            let paused = lock(&shared).paused;
-            if !paused {
-                break;
-            }
-            tokio::select! {
-                _ = resume_rx.changed() => {}
-                sample = liveliness.recv_async() => if let Ok(sample) = sample { on_liveliness(sample, &shared) },
-                // What happens while paused (the pause itself, peers coming and going) is
-                // told now, not when the clock moves again.
-                () = tokio::time::sleep(Duration::from_millis(200)) => {}
-            }
-            publish_events(&mut event_pub, &shared, k, dt).await?;
-            next_deadline = Instant::now();
-        }
-        let finished = total_ticks > 0 && k >= total_ticks;
-        let sim_time = Duration::from_secs_f64(k as f64 * dt);
-        publish_events(&mut event_pub, &shared, k, dt).await?;
-        // Publish tick k: states, due measurements, then the clock.
-        for (i, state) in plant.states().iter().enumerate() {
-            let seq = state_pubs[i].take_sequence();
-            let msg = v1::RobotState::from(Stamped::new(
-                Stamp::new(RobotId::new(&ids[i]), k, seq, sim_time),
-                *state,
-            ));
-            state_pubs[i].put(&msg).await?;
-        }
-        if !finished {
-            for (&i, publisher) in &mut measurement_pubs {
-                if let Some(m) = plant.measure(i, k) {
-                    let seq = publisher.take_sequence();
-                    let msg = v1::Measurement::from(Stamped::new(
-                        Stamp::new(RobotId::new(&ids[i]), k, seq, sim_time),
-                        m.measurement,
-                    ));
-                    publisher.put(&msg).await?;
-                }
-            }
-        }
-        let (epoch, expected, recorders) = {
-            let mut s = lock(&shared);
-            s.next_tick = k + 1;
-            s.finished = finished;
-            let recorders: BTreeSet<String> =
-                s.live.iter().filter(|(r, _)| *r == Role::Recorder).map(|(_, id)| id.clone()).collect();
-            (s.book.epoch(), live_controllers(&s), recorders)
-        };
-        if epoch != published_epoch {
-            if published_epoch != u64::MAX {
-                info!(epoch, tick = k, "formation change takes effect");
-            }
-            retarget_sensors(&mut plant, &shared, &ids);
-            published_epoch = epoch;
-        }
-        let clock = ClockTick {
-            tick: k,
-            sequence: clock_pub.take_sequence(),
-            sim_time,
-            formation_epoch: epoch,
+    let mut conductor = Conductor::new(
+        ConductorConfig {
+            robots: ids.clone(),
             mode: options.mode,
-            paused: false,
-            finished,
             total_ticks,
-            run: run_index,
-            leader_absent: !expected.contains(&0),
-            controllers: u32::try_from(expected.len()).unwrap_or(u32::MAX),
-        };
-        clock_pub.put(&v1::Clock::from(clock)).await?;
-        publish_times.push_back((k, Instant::now()));
-        while publish_times.len() > 1024 {
-            publish_times.pop_front();
-        }
-        if finished {
-            info!(ticks = k, "run finished");
-            // Give subscribers time to take the last samples before the session closes.
-            tokio::time::sleep(Duration::from_millis(300)).await;
-            return Ok(());
-        }
-
-        let mut commands = vec![Velocity::ZERO; ids.len()];
-        match options.mode {
-            ClockMode::Lockstep => {
-                let mut expected = expected;
-                let mut got: BTreeMap<usize, Velocity> = BTreeMap::new();
-                let mut last_report = Instant::now();
-                while !expected.iter().all(|i| got.contains_key(i)) {
-                    tokio::select! {
-                        sample = next_sample(&command_sub) => {
-                            let sample = sample?;
-                            if let Some((i, tick, v)) = decode_command(&sample, &keys, &index_of) && tick == k {
-                                got.insert(i, v);
-                            }
-                        }
-                        sample = liveliness.recv_async() => {
-                            if let Ok(sample) = sample {
-                                on_liveliness(sample, &shared);
-                                // A controller that left is no longer waited for; one
-                                // that joined is waited for from the next tick.
-                                let live = live_controllers(&lock(&shared));
-                                expected.retain(|i| live.contains(i));
-                            }
-                        }
-                        () = tokio::time::sleep(Duration::from_secs(2)) => {
-                            if last_report.elapsed() >= Duration::from_secs(2) {
-                                let missing: Vec<&str> = expected.iter().filter(|i| !got.contains_key(i)).map(|i| ids[*i].as_str()).collect();
-                                warn!(tick = k, ?missing, "waiting for commands");
-                                last_report = Instant::now();
-                            }
-                        }
-                    }
-                }
-                for (i, v) in got {
-                    commands[i] = v;
-                }
-                // Lossless recording: the plant does not run ahead of a live recorder.
-                let mut recorders = recorders;
-                let mut acked: BTreeSet<String> = BTreeSet::new();
-                while !recorders.iter().all(|r| acked.contains(r)) {
-                    tokio::select! {
-                        sample = next_sample(&acks) => {
-                            let sample = sample?;
-                            match decode_sample::<v1::RecorderAck>(&sample) {
-                                Ok(a) if a.tick == k => { acked.insert(a.recorder_id); }
-                                Ok(_) => {}
-                                Err(e) => warn!(error = %e, "malformed recorder ack ignored"),
-                            }
-                        }
-                        sample = liveliness.recv_async() => {
-                            if let Ok(sample) = sample {
-                                on_liveliness(sample, &shared);
-                                let s = lock(&shared);
-                                recorders.retain(|r| s.live.contains(&(Role::Recorder, r.clone())));
-                            }
-                        }
-                        () = tokio::time::sleep(Duration::from_secs(2)) => {
-                            let missing: Vec<&String> = recorders.iter().filter(|r| !acked.contains(*r)).collect();
-                            warn!(tick = k, ?missing, "waiting for recorder");
-                        }
-                    }
-                }
-                let stopped: BTreeMap<String, String> = (0..ids.len())
-                    .filter(|i| !expected.contains(i))
-                    .map(|i| (ids[i].clone(), "controller not alive".to_owned()))
-                    .collect();
-                set_stopped(&mut lock(&shared), stopped);
+            period: Duration::from_secs_f64(dt),
+            command_timeout: options.command_timeout,
+            command_window: COMMAND_WINDOW,
+            lockstep_timeout: options.lockstep_timeout,
+            expect_controllers: options.wait_for_controllers,
+            expect_recorders: options.expect_recorders,
+            start_timeout: options.start_timeout,
+            start_paused: options.start_paused,
+        },
+        Instant::now(),
+    );
+    let mut warnings = Warnings {
+        command: Throttle::new(Duration::from_secs(1)),
+        ack: Throttle::new(Duration::from_secs(1)),
+        presence: Throttle::new(Duration::from_secs(1)),
+    };
+    let mut published_epoch = None;
+    let mut limited_reported = vec![(0u64, 0u64); ids.len()];
+    let mut last_waiting_log = Instant::now();
+    loop {
+        let now = Instant::now();
+        let asked_paused = lock(&shared).paused;
+        conductor.set_paused(asked_paused, now);
+        let action = conductor.poll(now);
+        publish_events(&mut event_pub, &mut conductor, &shared, dt).await?;
+        match action {
+            Action::Finished => {
+                lock(&shared).finished = true;
+                info!(ticks = conductor.next_tick().saturating_sub(1), "run finished");
+                // Give subscribers time to take the last samples before the session closes.
+                tokio::time::sleep(Duration::from_millis(300)).await;
+                return Ok(());
             }
-            ClockMode::RealTime => {
-                next_deadline += period;
-                // Take commands until the step is due.
-                loop {
-                    let now = Instant::now();
-                    if now >= next_deadline {
-                        break;
+            Action::StartFailed(missing) => {
+                bail!(
+                    "{} never came alive within {} s (--start-timeout)",
+                    missing.join(", "),
+                    options.start_timeout.as_secs()
+                );
+            }
+            Action::Publish(plan) => {
+                let k = plan.tick;
+                let sim_time = Duration::from_secs_f64(k as f64 * dt);
+                for (i, state) in plant.states().iter().enumerate() {
+                    let seq = state_pubs[i].take_sequence();
+                    let msg = v1::RobotState::from(Stamped::new(
+                        Stamp::new(RobotId::new(&ids[i]), k, seq, sim_time),
+                        *state,
+                    ));
+                    state_pubs[i].put(&msg).await?;
+                }
+                if !plan.finished {
+                    for (&i, publisher) in &mut measurement_pubs {
+                        if let Some(m) = plant.measure(i, k) {
+                            let seq = publisher.take_sequence();
+                            let msg = v1::Measurement::from(Stamped::new(
+                                Stamp::new(RobotId::new(&ids[i]), k, seq, sim_time),
+                                m.measurement,
+                            ));
+                            publisher.put(&msg).await?;
+                        }
                     }
-                    tokio::select! {
-                        sample = next_sample(&command_sub) => {
-                            let sample = sample?;
-                            if let Some((i, tick, v)) = decode_command(&sample, &keys, &index_of)
-                                && latest[i].is_none_or(|(t, _, _)| tick >= t)
-                            {
-                                let now = Instant::now();
-                                latest[i] = Some((tick, v, now));
-                                if let Some((_, published)) = publish_times.iter().find(|(t, _)| *t == tick) {
-                                    let mut s = lock(&shared);
-                                    s.latencies_us.push_back(u64::try_from(now.duration_since(*published).as_micros()).unwrap_or(u64::MAX));
-                                    if s.latencies_us.len() > DELAY_WINDOW {
-                                        s.latencies_us.pop_front();
-                                    }
+                }
+                let epoch = {
+                    let mut s = lock(&shared);
+                    s.next_tick = conductor.next_tick();
+                    s.finished = plan.finished;
+                    s.book.epoch()
+                };
+                if published_epoch != Some(epoch) {
+                    if published_epoch.is_some() {
+                        info!(epoch, tick = k, "formation change takes effect");
+                    }
+                    retarget_sensors(&mut plant, &shared, &ids);
+                    published_epoch = Some(epoch);
+                }
+                let clock = ClockTick {
+                    tick: k,
+                    sequence: clock_pub.take_sequence(),
+                    sim_time,
+                    formation_epoch: epoch,
+                    mode: options.mode,
+                    paused: false,
+                    finished: plan.finished,
+                    total_ticks,
+                    run: run_index,
+                    leader_absent: plan.leader_absent,
+                    controllers: plan.controllers,
+                };
+                clock_pub.put(&v1::Clock::from(clock)).await?;
+            }
+            Action::Step(step) => {
+                debug!(tick = step.tick, "step");
+                plant.step_holding(&step.commands, &step.held);
+                let mut s = lock(&shared);
+                for d in &step.delays {
+                    push_bounded(&mut s.delays_us, *d);
+                }
+                s.stopped_robots =
+                    conductor.stopped().iter().map(|(i, why)| (ids[*i].clone(), why.clone())).collect();
+                for (i, id) in ids.iter().enumerate() {
+                    let counts = plant.actuator_counts(i);
+                    let saturated = counts.saturated;
+                    let refused = counts.refused.saturating_add(s.wire_refused.get(id).copied().unwrap_or(0));
+                    if saturated > 0 || refused > 0 {
+                        s.actuators.insert(id.clone(), ActuatorStatus { saturated, refused });
+                    }
+                    // Tell the fleet when a robot starts being limited, then at most every
+                    // thousand more limited commands.
+                    let (was_saturated, was_refused) = limited_reported[i];
+                    let first = (saturated > 0 && was_saturated == 0) || (refused > 0 && was_refused == 0);
+                    let many = saturated.saturating_sub(was_saturated) >= 1000
+                        || refused.saturating_sub(was_refused) >= 1000;
+                    if first || many {
+                        limited_reported[i] = (saturated, refused);
+                        s.event(
+                            v1::FleetEventKind::ActuatorLimited,
+                            id,
+                            "",
+                            format!("{saturated} commands saturated, {refused} refused so far"),
+                        );
+                    }
+                }
+            }
+            Action::Wait(until) => {
+                // Take one input (or wake at `until`), then decide again.
+                let wake = until.unwrap_or_else(|| now + Duration::from_millis(200));
+                let wake = wake.min(now + Duration::from_millis(200));
+                tokio::select! {
+                    sample = command_sub.recv_async() => {
+                        let sample = sample.map_err(|e| anyhow::anyhow!("cmd subscriber closed: {e}"))?;
+                        on_command(&sample, &keys, &index_of, &mut conductor, &shared, &mut warnings);
+                    }
+                    sample = acks.recv_async() => {
+                        let sample = sample.map_err(|e| anyhow::anyhow!("ack subscriber closed: {e}"))?;
+                        match decode_sample::<v1::RecorderAck>(&sample) {
+                            Ok(a) => conductor.on_ack(&a.recorder_id, a.tick),
+                            Err(e) => {
+                                lock(&shared).refusals.malformed += 1;
+                                if let Some(n) = warnings.ack.allow(Instant::now()) {
+                                    warn!(error = %e, held_back = n, "malformed recorder ack ignored");
                                 }
                             }
                         }
-                        sample = liveliness.recv_async() => if let Ok(sample) = sample { on_liveliness(sample, &shared) },
-                        () = tokio::time::sleep_until(next_deadline.into()) => {}
                     }
-                }
-                let now = Instant::now();
-                let live = live_controllers(&lock(&shared));
-                let mut stopped = BTreeMap::new();
-                for (i, slot) in latest.iter().enumerate() {
-                    match slot {
-                        Some((tick, v, at))
-                            if live.contains(&i) && now.duration_since(*at) <= options.command_timeout =>
+                    sample = liveliness.recv_async() => {
+                        let sample = sample.map_err(|e| anyhow::anyhow!("liveliness subscriber closed: {e}"))?;
+                        on_liveliness(&sample, &keys, &mut conductor, &shared, &mut warnings);
+                    }
+                    _ = control_rx.changed() => {}
+                    () = tokio::time::sleep_until(wake.into()) => {
+                        if until.is_some_and(|u| u > now + Duration::from_secs(2))
+                            && last_waiting_log.elapsed() >= Duration::from_secs(5)
                         {
-                            commands[i] = *v;
-                            ever_commanded[i] = true;
-                            if let Some((_, published)) = publish_times.iter().find(|(t, _)| t == tick) {
-                                let mut s = lock(&shared);
-                                s.delays_us.push_back(
-                                    u64::try_from(now.duration_since(*published).as_micros())
-                                        .unwrap_or(u64::MAX),
-                                );
-                                if s.delays_us.len() > DELAY_WINDOW {
-                                    s.delays_us.pop_front();
-                                }
-                            }
-                        }
-                        _ if !ever_commanded[i] => {}
-                        Some((_, _, at)) if live.contains(&i) => {
-                            let age = now.duration_since(*at).as_millis();
-                            stopped.insert(
-                                ids[i].clone(),
-                                format!("command timeout (last command {age} ms old)"),
-                            );
-                        }
-                        _ => {
-                            stopped.insert(ids[i].clone(), "controller not alive".to_owned());
+                            info!(live = ?lock(&shared).live, "waiting for the expected peers");
+                            last_waiting_log = Instant::now();
                         }
                     }
                 }
-                set_stopped(&mut lock(&shared), stopped);
             }
         }
-        debug!(tick = k, "step");
-        // Robots the plant stops are held still, not left to drift with input noise.
-        let held: Vec<bool> = {
-            let s = lock(&shared);
-            ids.iter().map(|id| s.stopped_robots.contains(id)).collect()
-        };
-        plant.step_holding(&commands, &held);
-        k += 1;
     }
 }
 
-/// Publishes the events seen since the last call, stamped with tick `k` (the next tick
-/// the plant publishes) and the formation epoch now in force.
+/// A command sample: checked (key, robot id, decoding), then given to the conductor.
+fn on_command(
+    sample: &zenoh::sample::Sample,
+    keys: &FleetKeys,
+    index_of: &impl Fn(&str) -> Option<usize>,
+    conductor: &mut Conductor,
+    shared: &Mutex<Shared>,
+    warnings: &mut Warnings,
+) {
+    let now = Instant::now();
+    let mut refuse = |why: String, shared: &Mutex<Shared>| {
+        lock(shared).refusals.malformed += 1;
+        if let Some(n) = warnings.command.allow(now) {
+            warn!(key = %sample.key_expr(), held_back = n, "command ignored: {why}");
+        }
+    };
+    let Some(robot) = keys.robot_of(sample.key_expr()) else { return };
+    let Some(i) = index_of(robot) else {
+        return refuse(format!("unknown robot `{robot}`"), shared);
+    };
+    let message = match decode_sample::<v1::VelocityCommand>(sample) {
+        Ok(m) => m,
+        Err(e) => return refuse(e.to_string(), shared),
+    };
+    if message.robot_id != robot {
+        return refuse(format!("names robot `{}` but was put on `{robot}`'s key", message.robot_id), shared);
+    }
+    let tick = message.tick;
+    let velocity = match Stamped::<Velocity>::try_from(message) {
+        Ok(s) => s.value,
+        Err(e) => {
+            // A command the plant cannot apply (not finite, say) counts against the
+            // robot; in lockstep the tick is then answered with a stop.
+            *lock(shared).wire_refused.entry(robot.to_owned()).or_default() += 1;
+            if let Some(n) = warnings.command.allow(now) {
+                warn!(robot, held_back = n, error = %e, "command refused: the robot brakes");
+            }
+            Velocity::ZERO
+        }
+    };
+    let verdict = conductor.on_command(i, tick, velocity, now);
+    let mut s = lock(shared);
+    match verdict {
+        CommandVerdict::Accepted(latency) => {
+            // Latencies are kept for real time only (in lockstep they time the controllers).
+            if let Some(l) = latency
+                && conductor.mode() == ClockMode::RealTime
+            {
+                push_bounded(&mut s.latencies_us, l);
+            }
+            return;
+        }
+        CommandVerdict::Future => s.refusals.future += 1,
+        CommandVerdict::Stale => s.refusals.stale += 1,
+        CommandVerdict::Duplicate => s.refusals.duplicate += 1,
+    }
+    drop(s);
+    if matches!(verdict, CommandVerdict::Future)
+        && let Some(n) = warnings.command.allow(now)
+    {
+        warn!(
+            robot,
+            tick,
+            next = conductor.next_tick(),
+            held_back = n,
+            "command for a tick not yet published ignored"
+        );
+    }
+}
+
+fn on_liveliness(
+    sample: &zenoh::sample::Sample,
+    keys: &FleetKeys,
+    conductor: &mut Conductor,
+    shared: &Mutex<Shared>,
+    warnings: &mut Warnings,
+) {
+    let Some((role, id)) = keys.alive_of(sample.key_expr()) else { return };
+    let joined = sample.kind() == SampleKind::Put;
+    if joined {
+        info!(role = role.as_str(), id, "peer alive");
+    } else {
+        warn!(role = role.as_str(), id, "peer gone");
+    }
+    if !conductor.on_presence(role, &id, joined)
+        && let Some(n) = warnings.presence.allow(Instant::now())
+    {
+        warn!(role = role.as_str(), id, held_back = n, "too many live peers: token ignored");
+    }
+    lock(shared).live = conductor.live().iter().map(|(r, id)| format!("{}/{id}", r.as_str())).collect();
+}
+
+/// Publishes the events seen since the last call (the conductor's, then the queryables'),
+/// stamped with the next tick the plant publishes and the formation epoch now in force.
 async fn publish_events(
     publisher: &mut MessagePublisher<v1::FleetEvent>,
+    conductor: &mut Conductor,
     shared: &Mutex<Shared>,
-    k: u64,
     dt: f64,
 ) -> Result<()> {
-    let (events, epoch) = {
+    let mut events = conductor.take_events();
+    let k = conductor.next_tick();
+    let epoch = {
         let mut s = lock(shared);
-        (std::mem::take(&mut s.events), s.book.epoch())
+        events.append(&mut s.events);
+        s.book.epoch()
     };
+    if events.is_empty() {
+        return Ok(());
+    }
     let sim_time = flotilla_proto::convert::duration_to_wire(Duration::from_secs_f64(k as f64 * dt));
     for mut event in events {
         event.tick = k;
         event.sequence = publisher.take_sequence();
         event.sim_time = Some(sim_time);
         event.formation_epoch = epoch;
-        info!(tick = k, event = event.describe(), "fleet event");
+        if event.is_warning() {
+            warn!(tick = k, event = event.describe(), "fleet event");
+        } else {
+            info!(tick = k, event = event.describe(), "fleet event");
+        }
         publisher.put(&event).await?;
     }
     Ok(())
-}
-
-/// Records which robots the plant now holds still (with why), as events when that changes.
-fn set_stopped(s: &mut Shared, stopped: BTreeMap<String, String>) {
-    let before = std::mem::take(&mut s.stopped_robots);
-    for (id, reason) in &stopped {
-        if !before.contains(id) {
-            warn!(robot = id.as_str(), reason = reason.as_str(), "robot stopped");
-            s.event(v1::FleetEventKind::RobotStopped, id, "", reason.clone());
-        }
-    }
-    for id in before.iter().filter(|id| !stopped.contains_key(*id)) {
-        info!(robot = id.as_str(), "robot moves again");
-        s.event(v1::FleetEventKind::RobotResumed, id, "", "");
-    }
-    s.stopped_robots = stopped.into_keys().collect();
-}
-
-async fn next_sample(
-    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-) -> Result<zenoh::sample::Sample> {
-    sub.recv_async().await.map_err(|e| anyhow::anyhow!("subscriber closed: {e}"))
-}
-
-fn decode_command(
-    sample: &zenoh::sample::Sample,
-    keys: &FleetKeys,
-    index_of: &impl Fn(&str) -> Option<usize>,
-) -> Option<(usize, u64, Velocity)> {
-    let robot = keys.robot_of(sample.key_expr())?;
-    let Some(i) = index_of(robot) else {
-        warn!(robot, "command for an unknown robot ignored");
-        return None;
-    };
-    match decode_sample::<v1::VelocityCommand>(sample).map_err(|e| e.to_string()).and_then(|m| {
-        let tick = m.tick;
-        Stamped::<Velocity>::try_from(m).map(|s| (tick, s.value)).map_err(|e| e.to_string())
-    }) {
-        Ok((tick, v)) if v.is_finite() => Some((i, tick, v)),
-        Ok(_) => {
-            warn!(robot, "non-finite command ignored");
-            None
-        }
-        Err(e) => {
-            warn!(robot, error = %e, "malformed command ignored");
-            None
-        }
-    }
 }
 
 /// EKF followers re-parented by a formation change measure their new leader.
@@ -638,7 +632,7 @@ async fn answer(
     query: &Query,
     keys: &FleetKeys,
     shared: &Mutex<Shared>,
-    resume: &watch::Sender<u64>,
+    control: &watch::Sender<u64>,
     mode: ClockMode,
     total_ticks: u64,
 ) {
@@ -672,8 +666,11 @@ async fn answer(
                     paused: s.paused,
                     finished: s.finished,
                     formation_epoch: s.book.epoch(),
-                    alive: s.live.iter().map(|(r, id)| format!("{}/{id}", r.as_str())).collect(),
-                    stopped: s.stopped_robots.iter().cloned().collect(),
+                    alive: s.live.clone(),
+                    stopped: s.stopped_robots.keys().cloned().collect(),
+                    stopped_reasons: s.stopped_robots.clone(),
+                    actuators: s.actuators.clone(),
+                    refused: s.refusals,
                     delay_p50_us: percentile(&delays, 50.0),
                     delay_p99_us: percentile(&delays, 99.0),
                     latency_p50_us: percentile(&latencies, 50.0),
@@ -684,22 +681,16 @@ async fn answer(
         }
         "/control/stop" | "/control/resume" => {
             let pause = rest == "/control/stop";
+            if let Some(refusal) = control_refusal(&params, query.payload().is_some_and(|p| !p.is_empty())) {
+                return reply_error(query, &refusal).await;
+            }
             let tick = {
                 let mut s = lock(shared);
-                if s.paused != pause {
-                    let kind = if pause {
-                        v1::FleetEventKind::ClockPaused
-                    } else {
-                        v1::FleetEventKind::ClockResumed
-                    };
-                    s.event(kind, "", "", "");
-                }
                 s.paused = pause;
                 s.next_tick
             };
-            if !pause {
-                resume.send_modify(|n| *n += 1);
-            }
+            // The loop tells the conductor, which says so in an event.
+            control.send_modify(|n| *n += 1);
             info!(paused = pause, tick, "control");
             reply_json(query, &serde_json::json!({ "paused": pause, "tick": tick })).await;
         }
@@ -713,6 +704,16 @@ async fn answer(
         }
         _ => {}
     }
+}
+
+/// Control keys take no parameters (but Zenoh's own, `_…`) and no payload.
+fn control_refusal(params: &[(String, String)], payload: bool) -> Option<String> {
+    if let Some((k, _)) = params.iter().find(|(k, _)| !k.starts_with('_')) {
+        let name =
+            if k.is_empty() { "an empty parameter name".to_owned() } else { format!("parameter `{k}`") };
+        return Some(format!("control/stop and control/resume take no parameters: {name} refused"));
+    }
+    payload.then(|| "control/stop and control/resume take no payload".to_owned())
 }
 
 /// How a formation change was asked for, for its event: `shape=line;spacing=0.3`, or

@@ -9,16 +9,17 @@
 //! mid-tick), the recorder acknowledges it anyway and logs what was missing; the file's
 //! gap counts (from sequence numbers) say what was lost.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeSet;
 use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{Result, anyhow};
-use flotilla_proto::{WireMessage, v1};
+use flotilla_proto::{ClockMode, ClockTick, WireMessage, v1};
 use flotilla_record::{RecordError, Recorder, Sample, Summary};
 use tracing::{error, info, warn};
 use zenoh::Session;
 
 use crate::keys::{FleetKeys, Role};
+use crate::tick::{ClockRules, ClockVerdict, Throttle, TickAssembly};
 use crate::wire::{MessagePublisher, decode_sample};
 
 /// How the recorder runs.
@@ -26,8 +27,11 @@ use crate::wire::{MessagePublisher, decode_sample};
 pub struct RecorderServiceOptions {
     /// The recorder's id in its liveliness token and acknowledgements.
     pub id: String,
-    /// Robots of the fleet (every state of a tick is expected).
-    pub robots: usize,
+    /// Robots of the fleet (every state of a tick is expected; samples of other robots are
+    /// recorded but do not count).
+    pub robot_ids: BTreeSet<String>,
+    /// The run index of the fleet recorded (clocks of another run are not believed).
+    pub run: Option<u64>,
     /// Whether followers publish estimates (EKF).
     pub estimates: bool,
     /// Acknowledge an incomplete tick after this long anyway.
@@ -42,13 +46,15 @@ pub type OpenRecording = Box<dyn FnOnce(u64) -> Result<Recorder, RecordError> + 
 pub struct Recording {
     recorder: Option<Recorder>,
     open: Option<OpenRecording>,
+    /// Why opening failed, when it did.
+    open_failure: Option<String>,
 }
 
 impl Recording {
     /// A recording already open (its run start was given).
     #[must_use]
     pub fn open(recorder: Recorder) -> Self {
-        Self { recorder: Some(recorder), open: None }
+        Self { recorder: Some(recorder), open: None, open_failure: None }
     }
 
     /// A recording opened at the first sample, with the run's start put where that
@@ -57,7 +63,7 @@ impl Recording {
     /// clock, as every other file of the run, not ahead of it by the time it missed.
     #[must_use]
     pub fn at_first_sample(open: OpenRecording) -> Self {
-        Self { recorder: None, open: Some(open) }
+        Self { recorder: None, open: Some(open), open_failure: None }
     }
 
     /// Records `sample`, opening the file first if it is the first.
@@ -74,11 +80,22 @@ impl Recording {
 
     fn open_at(&mut self, run_start_ns: u64) -> Result<&mut Recorder, RecordError> {
         if let Some(open) = self.open.take() {
-            self.recorder = Some(open(run_start_ns)?);
+            match open(run_start_ns) {
+                Ok(r) => self.recorder = Some(r),
+                Err(e) => {
+                    // Kept, so every later attempt says why, not just that it failed.
+                    self.open_failure = Some(e.to_string());
+                    return Err(e);
+                }
+            }
         }
+        let failure = self.open_failure.clone();
         self.recorder.as_mut().ok_or_else(|| RecordError::InvalidOptions {
             option: "recording",
-            reason: "a recording that failed to open cannot be written".into(),
+            reason: format!(
+                "the recording failed to open: {}",
+                failure.as_deref().unwrap_or("no file was opened")
+            ),
         })
     }
 
@@ -101,32 +118,18 @@ fn unix_now_ns() -> u64 {
         .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
 }
 
+/// What of one tick the recorder holds, by robot id.
+#[derive(Default)]
 struct TickCounts {
-    clock: Option<v1::Clock>,
     states: BTreeSet<String>,
     commands: BTreeSet<String>,
     errors: BTreeSet<String>,
     estimates: BTreeSet<String>,
-    /// When the first sample of the tick arrived.
-    first_seen: Instant,
-}
-
-/// The counts of `tick`, created on its first sample.
-fn tick_entry(ticks: &mut BTreeMap<u64, TickCounts>, tick: u64) -> &mut TickCounts {
-    ticks.entry(tick).or_insert_with(|| TickCounts {
-        clock: None,
-        states: BTreeSet::new(),
-        commands: BTreeSet::new(),
-        errors: BTreeSet::new(),
-        estimates: BTreeSet::new(),
-        first_seen: Instant::now(),
-    })
 }
 
 impl TickCounts {
-    fn complete(&self, robots: usize, estimates: bool) -> bool {
-        let Some(clock) = &self.clock else { return false };
-        let controllers = clock.controllers as usize;
+    fn complete(&self, clock: &ClockTick, robots: usize, estimates: bool) -> bool {
+        let controllers = usize::try_from(clock.controllers).unwrap_or(usize::MAX);
         let followers = controllers.saturating_sub(usize::from(!clock.leader_absent));
         self.states.len() >= robots
             && self.commands.len() >= controllers
@@ -135,18 +138,36 @@ impl TickCounts {
     }
 }
 
-fn decode<M: WireMessage>(sample: &zenoh::sample::Sample) -> Option<M> {
+fn decode<M: WireMessage>(sample: &zenoh::sample::Sample, log: &mut Throttle) -> Option<M> {
     match decode_sample::<M>(sample) {
         Ok(m) => Some(m),
         Err(e) => {
-            warn!(key = %sample.key_expr(), error = %e, "malformed sample not recorded");
+            if let Some(n) = log.allow(Instant::now()) {
+                warn!(key = %sample.key_expr(), error = %e, held_back = n, "malformed sample not recorded");
+            }
             None
         }
     }
 }
 
+/// Checks that the recorder can write into `dir` (a file is created, written, synced and
+/// removed there), so one that cannot says so before it joins the fleet, with the path
+/// and the operating system's error.
+pub fn probe_writable(dir: &std::path::Path, id: &str) -> Result<()> {
+    use std::io::Write;
+    let probe = dir.join(format!(".{id}.write-probe"));
+    let outcome = std::fs::File::create(&probe).and_then(|mut f| {
+        f.write_all(b"flotilla recorder write probe\n")?;
+        f.sync_all()
+    });
+    let _ = std::fs::remove_file(&probe);
+    outcome.map_err(|e| anyhow!("cannot write recordings into {}: {e}", dir.display()))
+}
+
 /// Records until the plant's last clock (or until `shutdown` resolves), then finishes the
-/// file properly and returns its summary.
+/// file properly and returns its summary. A recording that cannot be written (a full
+/// disk) is ended as far as it can be, a `recorder-failed` event says why, and the error
+/// is returned.
 pub async fn run(
     session: Session,
     keys: FleetKeys,
@@ -163,13 +184,17 @@ pub async fn run(
     let events =
         session.declare_subscriber(keys.events()).await.map_err(|e| anyhow!("events subscriber: {e}"))?;
     let mut ack = MessagePublisher::<v1::RecorderAck>::declare(&session, keys.recorder_ack()).await?;
+    let mut event_pub = MessagePublisher::<v1::FleetEvent>::declare(&session, keys.events()).await?;
+    crate::presence::refuse_duplicate(&session, &keys, Role::Recorder, &options.id).await?;
     let _token = session
         .liveliness()
         .declare_token(keys.alive(Role::Recorder, &options.id))
         .await
         .map_err(|e| anyhow!("liveliness token: {e}"))?;
     info!(id = options.id, "recorder up");
-    let mut ticks: BTreeMap<u64, TickCounts> = BTreeMap::new();
+    let robot_count = options.robot_ids.len();
+    let mut ticks: TickAssembly<TickCounts> = TickAssembly::new(ClockRules::default(), options.run);
+    let mut log = Throttle::new(Duration::from_secs(1));
     // Set by the plant's last clock: its tick, and when it came. The tick's states may
     // still be on their way (keys are not ordered with each other), so wait for them.
     let mut finishing: Option<(u64, Instant)> = None;
@@ -184,52 +209,84 @@ pub async fn run(
                 let Some(robot) = keys.robot_of(sample.key_expr()).map(str::to_owned) else { continue };
                 let leaf = key.rsplit('/').next().unwrap_or("");
                 let now = Instant::now();
+                let known = options.robot_ids.contains(&robot);
+                // Count a sample towards its tick (only a fleet robot's, named as on its key)
+                // and say whether it belongs to the run at all.
+                let mut count = |tick: u64, named: &str, set: fn(&mut TickCounts) -> &mut BTreeSet<String>| {
+                    if !ticks.plausible(tick) {
+                        return false;
+                    }
+                    if known && named == robot && let Some(counts) = ticks.input(tick, now) {
+                        set(counts).insert(robot.clone());
+                    }
+                    true
+                };
                 let written = match leaf {
-                    "state" => decode::<v1::RobotState>(&sample).map(|m| {
-                        tick_entry(&mut ticks, m.tick).states.insert(robot.clone());
-                        recorder.record(Sample::State(&m), now)
+                    "state" => decode::<v1::RobotState>(&sample, &mut log).map(|m| {
+                        count(m.tick, &m.robot_id, |c| &mut c.states).then(|| recorder.record(Sample::State(&m), now))
                     }),
-                    "cmd" => decode::<v1::VelocityCommand>(&sample).map(|m| {
-                        tick_entry(&mut ticks, m.tick).commands.insert(robot.clone());
-                        recorder.record(Sample::Command(&m), now)
+                    "cmd" => decode::<v1::VelocityCommand>(&sample, &mut log).map(|m| {
+                        count(m.tick, &m.robot_id, |c| &mut c.commands).then(|| recorder.record(Sample::Command(&m), now))
                     }),
-                    "error" => decode::<v1::TrackingErrorSample>(&sample).map(|m| {
-                        tick_entry(&mut ticks, m.tick).errors.insert(robot.clone());
-                        recorder.record(Sample::Error(&m), now)
+                    "error" => decode::<v1::TrackingErrorSample>(&sample, &mut log).map(|m| {
+                        count(m.tick, &m.robot_id, |c| &mut c.errors).then(|| recorder.record(Sample::Error(&m), now))
                     }),
-                    "estimate" => decode::<v1::Estimate>(&sample).map(|m| {
-                        tick_entry(&mut ticks, m.tick).estimates.insert(robot.clone());
-                        recorder.record(Sample::Estimate(&m), now)
+                    "estimate" => decode::<v1::Estimate>(&sample, &mut log).map(|m| {
+                        count(m.tick, &m.robot_id, |c| &mut c.estimates).then(|| recorder.record(Sample::Estimate(&m), now))
                     }),
-                    "measurement" => decode::<v1::Measurement>(&sample).map(|m| recorder.record(Sample::Measurement(&m), now)),
+                    "measurement" => decode::<v1::Measurement>(&sample, &mut log).map(|m| {
+                        ticks.plausible(m.tick).then(|| recorder.record(Sample::Measurement(&m), now))
+                    }),
                     // Queryables and teleop share the robot's key space; they are not samples.
                     _ => None,
                 };
                 match written {
+                    Some(None) => if let Some(n) = log.allow(now) {
+                        warn!(key, held_back = n, "sample of a tick far from the fleet's clock not recorded");
+                    },
                     // A sample the recording refuses (e.g. a bad robot id) is lost alone.
-                    Some(Err(e)) if e.is_sample_error() => error!(key, error = %e, "sample not recorded"),
-                    Some(Err(e)) => break Err(anyhow!("cannot write the recording: {e}")),
+                    Some(Some(Err(e))) if e.is_sample_error() => if let Some(n) = log.allow(now) {
+                        error!(key, error = %e, held_back = n, "sample not recorded");
+                    },
+                    Some(Some(Err(e))) => break Err(anyhow!("cannot write the recording: {e}")),
                     _ => {}
                 }
             }
             sample = clock.recv_async() => {
                 let Ok(sample) = sample else { break Err(anyhow!("clock subscriber closed")) };
-                if let Some(c) = decode::<v1::Clock>(&sample) {
-                    if let Err(e) = recorder.record(Sample::Clock(&c), Instant::now()) {
-                        break Err(anyhow!("cannot write the recording: {e}"));
+                let Some(c) = decode::<v1::Clock>(&sample, &mut log) else { continue };
+                let tick = match ClockTick::try_from(c.clone()) {
+                    Ok(t) => t,
+                    Err(e) => {
+                        if let Some(n) = log.allow(Instant::now()) {
+                            warn!(error = %e, held_back = n, "malformed clock not recorded");
+                        }
+                        continue;
                     }
-                    if c.finished {
-                        finishing = Some((c.tick, Instant::now()));
+                };
+                match ticks.on_clock(tick, Instant::now()) {
+                    ClockVerdict::Accepted | ClockVerdict::Resynchronised => {}
+                    ClockVerdict::Duplicate => continue,
+                    ClockVerdict::Rejected(why) => {
+                        if let Some(n) = log.allow(Instant::now()) {
+                            warn!(tick = tick.tick, held_back = n, "clock not believed, not recorded: {why}");
+                        }
+                        continue;
                     }
-                    // Joining a running fleet: the first tick seen began before this
-                    // recorder subscribed, so it cannot be whole; acknowledge it at once.
-                    first_tick.get_or_insert(c.tick);
-                    tick_entry(&mut ticks, c.tick).clock = Some(c);
                 }
+                if let Err(e) = recorder.record(Sample::Clock(&c), Instant::now()) {
+                    break Err(anyhow!("cannot write the recording: {e}"));
+                }
+                if tick.finished {
+                    finishing = Some((tick.tick, Instant::now()));
+                }
+                // Joining a running fleet: the first tick seen began before this
+                // recorder subscribed, so it cannot be whole; acknowledge it at once.
+                first_tick.get_or_insert(tick.tick);
             }
             sample = events.recv_async() => {
                 let Ok(sample) = sample else { break Err(anyhow!("events subscriber closed")) };
-                if let Some(event) = decode::<v1::FleetEvent>(&sample)
+                if let Some(event) = decode::<v1::FleetEvent>(&sample, &mut log)
                     && let Err(e) = recorder.record(Sample::Event(&event), Instant::now())
                 {
                     if e.is_sample_error() {
@@ -247,27 +304,22 @@ pub async fn run(
             () = &mut shutdown => { info!("stopping: finishing the file"); break Ok(()) }
         }
         if let Some((last, since)) = finishing {
-            let states = ticks.get(&last).map_or(0, |t| t.states.len());
-            if states >= options.robots || since.elapsed() > options.ack_timeout {
+            let states = ticks.inputs(last).map_or(0, |t| t.states.len());
+            if states >= robot_count || since.elapsed() > options.ack_timeout {
                 info!(tick = last, "run finished");
                 break Ok(());
             }
         }
         // Acknowledge every complete tick, oldest first.
-        while let Some((&k, counts)) = ticks.iter().next() {
-            let joined_here = first_tick == Some(k);
-            let complete = counts.complete(options.robots, options.estimates) || joined_here;
-            let overdue = counts.first_seen.elapsed() > options.ack_timeout;
+        while let Some(clock) = ticks.next() {
+            let k = clock.tick;
+            let complete = first_tick == Some(k)
+                || ticks.inputs(k).is_some_and(|c| c.complete(&clock, robot_count, options.estimates));
+            let overdue = ticks.first_seen(k).is_some_and(|t| t.elapsed() > options.ack_timeout);
             if !complete && !overdue {
                 break;
             }
-            let Some(clock) = counts.clock.as_ref() else {
-                // Samples of a tick whose clock never came (it was published before this
-                // recorder joined): nobody waits for an acknowledgement of it.
-                ticks.remove(&k);
-                continue;
-            };
-            let lockstep = clock.mode == v1::ClockMode::Lockstep as i32;
+            let lockstep = clock.mode == ClockMode::Lockstep;
             // In real time a silent controller is the plant's business (it stops the robot
             // and says so in an event); only in lockstep is an incomplete tick a loss.
             if !complete && lockstep {
@@ -276,16 +328,42 @@ pub async fn run(
                     "tick incomplete after the timeout: acknowledged anyway; see the file's gap counts"
                 );
             }
+            if clock.finished {
+                break;
+            }
+            ticks.complete(k);
             if lockstep {
                 let sequence = ack.take_sequence();
                 ack.put(&v1::RecorderAck { recorder_id: options.id.clone(), tick: k, sequence }).await?;
             }
-            ticks.remove(&k);
         }
     };
-    let summary = recorder.finish().map_err(|e| anyhow!("cannot finish the recording: {e}"))?;
+    let finished = recorder.finish();
+    let failure = match (&outcome, &finished) {
+        (Err(e), _) => Some(format!("{e:#}")),
+        (Ok(()), Err(e)) => Some(format!("cannot finish the recording: {e}")),
+        _ => None,
+    };
+    if let Some(cause) = &failure {
+        // Tell the fleet (and any other recorder) before leaving.
+        let mut event = v1::FleetEvent::about(
+            v1::FleetEventKind::RecorderFailed,
+            &options.id,
+            Role::Recorder.as_str(),
+            cause.clone(),
+        );
+        event.sequence = event_pub.take_sequence();
+        event.tick = ticks.next().map_or(0, |c| c.tick);
+        if let Err(e) = event_pub.put(&event).await {
+            warn!(error = %e, "cannot publish the recorder-failed event");
+        }
+        error!(cause, "recording failed");
+    }
+    let summary = finished.map_err(|e| anyhow!("cannot finish the recording: {e}"));
+    outcome?;
+    let summary = summary?;
     for (topic, gaps) in summary.gaps.iter().filter(|(_, g)| **g > 0) {
         error!(topic, gaps, "samples lost");
     }
-    outcome.map(|()| summary)
+    Ok(summary)
 }

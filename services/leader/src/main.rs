@@ -58,7 +58,7 @@ fn main() -> ExitCode {
         },
         |(zenoh_config, keys, leader_id, dt, source)| async move {
             let session = flotilla_fleet::args::open(zenoh_config).await?;
-            leader::run(session, keys, &leader_id, dt, source).await
+            leader::run(session, keys, &leader_id, dt, None, source).await
         },
     )
 }

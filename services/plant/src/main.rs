@@ -24,7 +24,7 @@ struct Args {
     /// Clock: lockstep (wait for every live controller each tick) or real-time.
     #[arg(long, env = "FLOTILLA_MODE", default_value = "lockstep", value_parser = ["lockstep", "real-time"])]
     mode: String,
-    /// Ticks to run (default: the scenario's duration; 0 in real time: until stopped).
+    /// Ticks to run (default: the scenario's duration; 0: until stopped).
     #[arg(long, env = "FLOTILLA_TICKS")]
     ticks: Option<u64>,
     /// Start paused; `get flotilla/<fleet>/control/resume` starts the clock.
@@ -33,9 +33,19 @@ struct Args {
     /// Do not wait for the leader and every follower before tick 0.
     #[arg(long)]
     no_wait: bool,
-    /// Also wait for a recorder before tick 0, so the recording starts at the first tick.
+    /// Also wait for a recorder before tick 0, so the recording starts at the first tick
+    /// (the same as `--expect-recorders 1`).
     #[arg(long)]
     wait_for_recorder: bool,
+    /// Wait for this many recorders before tick 0 (with the controllers, within
+    /// `--start-timeout`), so every recording starts at the first tick.
+    #[arg(long, env = "FLOTILLA_EXPECT_RECORDERS", default_value_t = 0)]
+    expect_recorders: usize,
+    /// Lockstep: a live controller or recorder that has not answered a tick within this
+    /// many milliseconds is passed over (a controller's robot is held still, with an
+    /// event) until it answers again.
+    #[arg(long, env = "FLOTILLA_LOCKSTEP_TIMEOUT_MS", default_value_t = 2000)]
+    lockstep_timeout_ms: u64,
     /// Real time: a command older than this many milliseconds brakes its robot.
     #[arg(long, env = "FLOTILLA_COMMAND_TIMEOUT_MS", default_value_t = 500)]
     command_timeout_ms: u64,
@@ -65,13 +75,24 @@ fn main() -> ExitCode {
             {
                 bail!("--min-distance and --max-distance must be finite with 0 <= min < max");
             }
+            if args.lockstep_timeout_ms == 0 || args.lockstep_timeout_ms > 3_600_000 {
+                bail!("--lockstep-timeout-ms must be within 1..=3600000, got {}", args.lockstep_timeout_ms);
+            }
+            if args.command_timeout_ms == 0 || args.command_timeout_ms > 3_600_000 {
+                bail!("--command-timeout-ms must be within 1..=3600000, got {}", args.command_timeout_ms);
+            }
+            if args.expect_recorders > 64 {
+                bail!("--expect-recorders must be at most 64, got {}", args.expect_recorders);
+            }
+
             let options = PlantOptions {
                 mode: if args.mode == "real-time" { ClockMode::RealTime } else { ClockMode::Lockstep },
                 ticks: args.ticks,
                 start_paused: args.paused,
                 wait_for_controllers: !args.no_wait,
-                wait_for_recorder: args.wait_for_recorder,
+                expect_recorders: args.expect_recorders.max(usize::from(args.wait_for_recorder)),
                 command_timeout: Duration::from_millis(args.command_timeout_ms),
+                lockstep_timeout: Duration::from_millis(args.lockstep_timeout_ms),
                 limits: FormationLimits { min_distance: args.min_distance, max_distance: args.max_distance },
                 start_timeout: Duration::from_secs(args.start_timeout),
             };

@@ -29,6 +29,10 @@ impl v1::FleetEvent {
             Ok(FleetEventKind::FormationChanged) => "formation-changed",
             Ok(FleetEventKind::ClockPaused) => "clock-paused",
             Ok(FleetEventKind::ClockResumed) => "clock-resumed",
+            Ok(FleetEventKind::PeerSilent) => "peer-silent",
+            Ok(FleetEventKind::PeerAnswering) => "peer-answering",
+            Ok(FleetEventKind::ActuatorLimited) => "actuator-limited",
+            Ok(FleetEventKind::RecorderFailed) => "recorder-failed",
             Ok(FleetEventKind::Unspecified) | Err(_) => "unknown",
         }
     }
@@ -38,7 +42,11 @@ impl v1::FleetEvent {
     pub fn is_warning(&self) -> bool {
         matches!(
             FleetEventKind::try_from(self.kind),
-            Ok(FleetEventKind::PeerLeft | FleetEventKind::RobotStopped)
+            Ok(FleetEventKind::PeerLeft
+                | FleetEventKind::RobotStopped
+                | FleetEventKind::PeerSilent
+                | FleetEventKind::ActuatorLimited
+                | FleetEventKind::RecorderFailed)
         )
     }
 

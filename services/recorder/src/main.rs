@@ -116,6 +116,8 @@ fn prepare(
         })
     };
     std::fs::create_dir_all(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
+    // A recorder that cannot write says so now, before it joins (and is waited for).
+    recorder::probe_writable(&args.out, &args.id).with_context(|| format!("--out {}", args.out.display()))?;
     if let Some(file) = &args.file
         && !args.overwrite
         && args.out.join(file).exists()
@@ -175,7 +177,8 @@ fn prepare(
     };
     let service = RecorderServiceOptions {
         id: args.id.clone(),
-        robots: config.formation.followers().len() + 1,
+        robot_ids: config.formation.robots().map(ToString::to_string).collect(),
+        run: Some(args.run.run),
         estimates: method == Method::Ekf
             && config.followers.iter().all(|f| matches!(f.localisation, Localisation::Ekf(_))),
         ack_timeout: Duration::from_millis(args.ack_timeout_ms),
@@ -231,11 +234,5 @@ fn main() -> ExitCode {
         println!("{total} messages, {gaps} lost");
         Ok::<(), anyhow::Error>(())
     });
-    match outcome {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    flotilla_fleet::args::exit_code(outcome)
 }

@@ -1,0 +1,817 @@
+//! The conductor: when the simulator steps, with which commands, and which robots it
+//! holds still. A state machine that does no I/O and is given the time, in the manner of
+//! `quinn-proto`: presence changes, commands and recorder acknowledgements go in;
+//! [`Conductor::poll`] says what to do now (publish a tick, step, wait until when, give
+//! up on the start), and [`Conductor::take_events`] what to tell the fleet. The plant's
+//! async loop only moves bytes between Zenoh and this.
+//!
+//! **Start.** Before tick 0 the conductor waits until every peer it is told to expect is
+//! live (every controller of the scenario, and a number of recorders), at most
+//! `start_timeout`; then the start fails, naming who is missing.
+//!
+//! **Lockstep.** After tick `k` is published, the step waits for a command for `k` from
+//! every controller live at publication, then for an acknowledgement of `k` from every
+//! recorder live then. A controller silent for `lockstep_timeout` has its robot held
+//! still, with an event naming it and the tick, and is not waited for again until it
+//! answers (any tick); it is then waited for from the next tick. A recorder that does not
+//! acknowledge within `lockstep_timeout` of the commands being settled is likewise passed
+//! over. So nothing on the network can stall the fleet for longer than twice the timeout.
+//!
+//! **Real time.** Ticks are published on a fixed period; each step applies every robot's
+//! latest command (zero-order hold). A command for a tick not yet published is refused
+//! (a far-future tick cannot shadow the genuine commands after it); a command older than
+//! the one held, or more than `command_window` ticks old, is stale; a held command older
+//! than `command_timeout` stops its robot.
+
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::time::{Duration, Instant};
+
+use flotilla_core::pose::Velocity;
+use flotilla_proto::{ClockMode, v1};
+
+use crate::keys::Role;
+
+/// How the conductor runs.
+#[derive(Debug, Clone)]
+pub struct ConductorConfig {
+    /// Robot ids in fleet order; the first is the fleet leader.
+    pub robots: Vec<String>,
+    /// Lockstep or real time.
+    pub mode: ClockMode,
+    /// Ticks in the run; 0: unbounded (real time only).
+    pub total_ticks: u64,
+    /// Real time: the step period.
+    pub period: Duration,
+    /// Real time: a held command older than this stops its robot.
+    pub command_timeout: Duration,
+    /// Real time: commands more than this many ticks older than the last published tick
+    /// are stale.
+    pub command_window: u64,
+    /// Lockstep: how long a live controller (or recorder) may take to answer a tick.
+    pub lockstep_timeout: Duration,
+    /// Wait for every controller of the scenario before tick 0.
+    pub expect_controllers: bool,
+    /// Wait for this many recorders before tick 0.
+    pub expect_recorders: usize,
+    /// Give up the start after this long.
+    pub start_timeout: Duration,
+    /// Start paused.
+    pub start_paused: bool,
+}
+
+/// The most live peers tracked; tokens beyond are ignored (and logged by the caller).
+pub const MAX_PEERS: usize = 100_000;
+
+/// What the plant's loop must do now.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Action {
+    /// Publish tick `tick`: every state, the due measurements, then this clock.
+    Publish(TickPlan),
+    /// Integrate one step: `commands[i]` for robot `i`, robots with `held[i]` still.
+    Step(StepPlan),
+    /// Nothing to do before `until` (`None`: until an input arrives).
+    Wait(Option<Instant>),
+    /// The start timed out: these peers never came alive.
+    StartFailed(Vec<String>),
+    /// The run's last tick is published.
+    Finished,
+}
+
+/// The clock of a tick about to be published.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TickPlan {
+    /// The tick.
+    pub tick: u64,
+    /// The fleet leader's controller is not waited for at this tick.
+    pub leader_absent: bool,
+    /// How many controllers are waited for.
+    pub controllers: u32,
+    /// The run's last tick.
+    pub finished: bool,
+}
+
+/// One step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepPlan {
+    /// The tick stepped from.
+    pub tick: u64,
+    /// Each robot's command.
+    pub commands: Vec<Velocity>,
+    /// Robots held still.
+    pub held: Vec<bool>,
+    /// Real time: publication → application delay of each command applied.
+    pub delays: Vec<Duration>,
+}
+
+/// What became of a command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CommandVerdict {
+    /// Taken; with the publication → arrival latency when the tick's publication is known.
+    Accepted(Option<Duration>),
+    /// A second command for a tick already answered: the first stands.
+    Duplicate,
+    /// For a tick already past (or older than the command held).
+    Stale,
+    /// For a tick not yet published.
+    Future,
+}
+
+#[derive(Debug, Clone)]
+enum Phase {
+    Starting { deadline: Instant },
+    Publish,
+    Collect(Collect),
+    Finished,
+}
+
+#[derive(Debug, Clone)]
+struct Collect {
+    tick: u64,
+    published: Instant,
+    expected: BTreeSet<usize>,
+    got: BTreeMap<usize, Velocity>,
+    /// When every expected controller had answered or timed out.
+    settled: Option<Instant>,
+    recorders: BTreeSet<String>,
+    acked: BTreeSet<String>,
+}
+
+/// The plant's stepping rules.
+#[derive(Debug)]
+pub struct Conductor {
+    config: ConductorConfig,
+    phase: Phase,
+    paused: bool,
+    /// The next tick to publish.
+    next_tick: u64,
+    live: BTreeSet<(Role, String)>,
+    /// Controllers (robot indices) and recorders that timed out and are not waited for.
+    silent_controllers: BTreeSet<usize>,
+    silent_recorders: BTreeSet<String>,
+    /// Real time: each robot's latest command, its tick and arrival.
+    latest: Vec<Option<(u64, Velocity, Instant)>>,
+    /// Real time: robots that have had a command (before that they stand, not stopped).
+    ever_commanded: Vec<bool>,
+    next_deadline: Option<Instant>,
+    published_at: VecDeque<(u64, Instant)>,
+    /// Robots held still, and why.
+    stopped: BTreeMap<usize, String>,
+    events: Vec<v1::FleetEvent>,
+}
+
+impl Conductor {
+    /// A conductor starting at `now`.
+    #[must_use]
+    pub fn new(config: ConductorConfig, now: Instant) -> Self {
+        let n = config.robots.len();
+        let deadline = now.checked_add(config.start_timeout).unwrap_or(now);
+        Self {
+            paused: config.start_paused,
+            phase: Phase::Starting { deadline },
+            next_tick: 0,
+            live: BTreeSet::new(),
+            silent_controllers: BTreeSet::new(),
+            silent_recorders: BTreeSet::new(),
+            latest: vec![None; n],
+            ever_commanded: vec![false; n],
+            next_deadline: None,
+            published_at: VecDeque::new(),
+            stopped: BTreeMap::new(),
+            events: Vec::new(),
+            config,
+        }
+    }
+
+    fn event(&mut self, kind: v1::FleetEventKind, subject: &str, role: &str, detail: impl Into<String>) {
+        self.events.push(v1::FleetEvent::about(kind, subject, role, detail));
+    }
+
+    /// Events since the last call, oldest first (the caller stamps and publishes them).
+    pub fn take_events(&mut self) -> Vec<v1::FleetEvent> {
+        std::mem::take(&mut self.events)
+    }
+
+    /// The robot index a controller's liveliness names, if it is one of this fleet's.
+    fn controller_of(&self, role: Role, id: &str) -> Option<usize> {
+        match role {
+            Role::Leader => (self.config.robots.first().map(String::as_str) == Some(id)).then_some(0),
+            Role::Follower => self.config.robots.iter().skip(1).position(|r| r == id).map(|i| i + 1),
+            _ => None,
+        }
+    }
+
+    fn live_controllers(&self) -> BTreeSet<usize> {
+        self.live.iter().filter_map(|(role, id)| self.controller_of(*role, id)).collect()
+    }
+
+    fn live_recorders(&self) -> BTreeSet<String> {
+        self.live.iter().filter(|(r, _)| *r == Role::Recorder).map(|(_, id)| id.clone()).collect()
+    }
+
+    /// A peer's liveliness token appeared (`joined`) or went. Returns false when the
+    /// token was ignored (too many peers).
+    pub fn on_presence(&mut self, role: Role, id: &str, joined: bool) -> bool {
+        let key = (role, id.to_owned());
+        if joined {
+            if self.live.len() >= MAX_PEERS && !self.live.contains(&key) {
+                return false;
+            }
+            if self.live.insert(key) {
+                self.event(v1::FleetEventKind::PeerJoined, id, role.as_str(), "");
+            }
+        } else if self.live.remove(&key) {
+            self.event(v1::FleetEventKind::PeerLeft, id, role.as_str(), "liveliness token gone");
+            if let Some(i) = self.controller_of(role, id) {
+                self.silent_controllers.remove(&i);
+                if let Phase::Collect(c) = &mut self.phase {
+                    c.expected.remove(&i);
+                }
+            }
+            if role == Role::Recorder {
+                self.silent_recorders.remove(id);
+                if let Phase::Collect(c) = &mut self.phase {
+                    c.recorders.remove(id);
+                }
+            }
+        }
+        true
+    }
+
+    /// Pauses or resumes the clock (from the next tick on).
+    pub fn set_paused(&mut self, paused: bool, now: Instant) {
+        if self.paused == paused {
+            return;
+        }
+        self.paused = paused;
+        let kind = if paused { v1::FleetEventKind::ClockPaused } else { v1::FleetEventKind::ClockResumed };
+        self.event(kind, "", "", "");
+        if !paused {
+            // Real time restarts its period from now, not from before the pause.
+            self.next_deadline = self.next_deadline.map(|_| now);
+        }
+    }
+
+    /// Lockstep or real time.
+    #[must_use]
+    pub fn mode(&self) -> ClockMode {
+        self.config.mode
+    }
+
+    /// Whether the clock is paused.
+    #[must_use]
+    pub fn paused(&self) -> bool {
+        self.paused
+    }
+
+    /// The next tick to be published.
+    #[must_use]
+    pub fn next_tick(&self) -> u64 {
+        self.next_tick
+    }
+
+    /// Peers whose liveliness tokens are present, sorted.
+    #[must_use]
+    pub fn live(&self) -> &BTreeSet<(Role, String)> {
+        &self.live
+    }
+
+    /// Robots held still, and why, by robot index.
+    #[must_use]
+    pub fn stopped(&self) -> &BTreeMap<usize, String> {
+        &self.stopped
+    }
+
+    /// Whether the run is over.
+    #[must_use]
+    pub fn finished(&self) -> bool {
+        matches!(self.phase, Phase::Finished)
+    }
+
+    /// A command for robot `robot` (an index into the fleet's robots) for `tick`.
+    pub fn on_command(&mut self, robot: usize, tick: u64, v: Velocity, now: Instant) -> CommandVerdict {
+        if robot >= self.config.robots.len() {
+            return CommandVerdict::Stale;
+        }
+        let published = self.next_tick.checked_sub(1);
+        let Some(last) = published else { return CommandVerdict::Future };
+        if tick > last {
+            return CommandVerdict::Future;
+        }
+        if self.silent_controllers.contains(&robot) && self.live_controllers().contains(&robot) {
+            // It answers again: waited for from the next tick.
+            self.silent_controllers.remove(&robot);
+            let id = self.config.robots[robot].clone();
+            let role = if robot == 0 { Role::Leader } else { Role::Follower };
+            self.event(
+                v1::FleetEventKind::PeerAnswering,
+                &id,
+                role.as_str(),
+                format!("answered tick {tick}"),
+            );
+        }
+        let latency = self
+            .published_at
+            .iter()
+            .find(|(t, _)| *t == tick)
+            .map(|(_, at)| now.saturating_duration_since(*at));
+        match self.config.mode {
+            ClockMode::Lockstep => {
+                let Phase::Collect(c) = &mut self.phase else { return CommandVerdict::Stale };
+                if tick != c.tick || !c.expected.contains(&robot) {
+                    return CommandVerdict::Stale;
+                }
+                if c.got.contains_key(&robot) {
+                    return CommandVerdict::Duplicate;
+                }
+                c.got.insert(robot, v);
+                CommandVerdict::Accepted(latency)
+            }
+            ClockMode::RealTime => {
+                if tick.saturating_add(self.config.command_window) < last {
+                    return CommandVerdict::Stale;
+                }
+                match self.latest[robot] {
+                    Some((t, _, _)) if t == tick => CommandVerdict::Duplicate,
+                    Some((t, _, _)) if t > tick => CommandVerdict::Stale,
+                    _ => {
+                        self.latest[robot] = Some((tick, v, now));
+                        CommandVerdict::Accepted(latency)
+                    }
+                }
+            }
+        }
+    }
+
+    /// Recorder `id` holds every sample of `tick` (lockstep).
+    pub fn on_ack(&mut self, id: &str, tick: u64) {
+        if self.silent_recorders.contains(id) && tick < self.next_tick {
+            self.silent_recorders.remove(id);
+            self.event(
+                v1::FleetEventKind::PeerAnswering,
+                id,
+                Role::Recorder.as_str(),
+                format!("acknowledged tick {tick}"),
+            );
+        }
+        if let Phase::Collect(c) = &mut self.phase
+            && c.tick == tick
+            && c.recorders.contains(id)
+        {
+            c.acked.insert(id.to_owned());
+        }
+    }
+
+    /// The loop published the tick of the last [`Action::Publish`] at `now`.
+    fn published(&mut self, plan: &TickPlan, now: Instant) {
+        self.published_at.push_back((plan.tick, now));
+        while self.published_at.len() > 1024 {
+            self.published_at.pop_front();
+        }
+        self.next_tick = plan.tick.saturating_add(1);
+        if plan.finished {
+            self.phase = Phase::Finished;
+            return;
+        }
+        let expected: BTreeSet<usize> =
+            self.live_controllers().difference(&self.silent_controllers).copied().collect();
+        let recorders: BTreeSet<String> =
+            self.live_recorders().difference(&self.silent_recorders).cloned().collect();
+        self.phase = Phase::Collect(Collect {
+            tick: plan.tick,
+            published: now,
+            expected,
+            got: BTreeMap::new(),
+            settled: None,
+            recorders,
+            acked: BTreeSet::new(),
+        });
+    }
+
+    /// What to do at `now`. An [`Action::Publish`] is taken as done when returned: the
+    /// loop publishes it before polling again.
+    pub fn poll(&mut self, now: Instant) -> Action {
+        loop {
+            match &self.phase {
+                Phase::Finished => return Action::Finished,
+                Phase::Starting { deadline } => {
+                    let missing = self.missing_at_start();
+                    if missing.is_empty() {
+                        self.phase = Phase::Publish;
+                        continue;
+                    }
+                    if now >= *deadline {
+                        return Action::StartFailed(missing);
+                    }
+                    return Action::Wait(Some(*deadline));
+                }
+                Phase::Publish => {
+                    if self.paused {
+                        return Action::Wait(None);
+                    }
+                    if self.config.mode == ClockMode::RealTime {
+                        let due = *self.next_deadline.get_or_insert(now);
+                        if now < due {
+                            return Action::Wait(Some(due));
+                        }
+                    }
+                    let plan = self.plan();
+                    self.published(&plan, now);
+                    return Action::Publish(plan);
+                }
+                Phase::Collect(_) => {
+                    return match self.config.mode {
+                        ClockMode::Lockstep => self.poll_lockstep(now),
+                        ClockMode::RealTime => self.poll_real_time(now),
+                    };
+                }
+            }
+        }
+    }
+
+    fn missing_at_start(&self) -> Vec<String> {
+        let mut missing = Vec::new();
+        if self.config.expect_controllers {
+            let live = self.live_controllers();
+            missing.extend((0..self.config.robots.len()).filter(|i| !live.contains(i)).map(|i| {
+                format!("{}/{}", if i == 0 { "leader" } else { "follower" }, self.config.robots[i])
+            }));
+        }
+        let recorders = self.live_recorders().len();
+        if recorders < self.config.expect_recorders {
+            let n = self.config.expect_recorders - recorders;
+            missing.push(format!("{n} recorder{}", if n == 1 { "" } else { "s" }));
+        }
+        missing
+    }
+
+    fn plan(&self) -> TickPlan {
+        let expected: BTreeSet<usize> =
+            self.live_controllers().difference(&self.silent_controllers).copied().collect();
+        let total = self.config.total_ticks;
+        TickPlan {
+            tick: self.next_tick,
+            leader_absent: !expected.contains(&0),
+            controllers: u32::try_from(expected.len()).unwrap_or(u32::MAX),
+            finished: total > 0 && self.next_tick >= total,
+        }
+    }
+
+    fn poll_lockstep(&mut self, now: Instant) -> Action {
+        let timeout = self.config.lockstep_timeout;
+        let Phase::Collect(c) = &mut self.phase else { return Action::Wait(None) };
+        if c.settled.is_none() {
+            let missing: Vec<usize> = c.expected.iter().filter(|i| !c.got.contains_key(i)).copied().collect();
+            if missing.is_empty() {
+                c.settled = Some(now);
+            } else {
+                let due = c.published.checked_add(timeout).unwrap_or(now);
+                if now < due {
+                    return Action::Wait(Some(due));
+                }
+                c.settled = Some(now);
+                let tick = c.tick;
+                for i in &missing {
+                    c.expected.remove(i);
+                }
+                for i in missing {
+                    self.silent_controllers.insert(i);
+                    let id = self.config.robots[i].clone();
+                    let role = if i == 0 { Role::Leader } else { Role::Follower };
+                    let ms = timeout.as_millis();
+                    self.event(
+                        v1::FleetEventKind::PeerSilent,
+                        &id,
+                        role.as_str(),
+                        format!("no command for tick {tick} within {ms} ms: not waited for until it answers"),
+                    );
+                }
+                return self.poll_lockstep(now);
+            }
+        }
+        let settled = c.settled.unwrap_or(now);
+        let unacked: Vec<String> = c.recorders.difference(&c.acked).cloned().collect();
+        if !unacked.is_empty() {
+            let due = settled.checked_add(timeout).unwrap_or(now);
+            if now < due {
+                return Action::Wait(Some(due));
+            }
+            let tick = c.tick;
+            for id in unacked {
+                self.silent_recorders.insert(id.clone());
+                let ms = timeout.as_millis();
+                self.event(
+                    v1::FleetEventKind::PeerSilent,
+                    &id,
+                    Role::Recorder.as_str(),
+                    format!("no acknowledgement of tick {tick} within {ms} ms: not waited for until it acknowledges"),
+                );
+            }
+        }
+        let Phase::Collect(c) = std::mem::replace(&mut self.phase, Phase::Publish) else {
+            return Action::Wait(None);
+        };
+        let n = self.config.robots.len();
+        let mut commands = vec![Velocity::ZERO; n];
+        let mut held = vec![false; n];
+        let mut stopped = BTreeMap::new();
+        for i in 0..n {
+            match c.got.get(&i) {
+                Some(v) if c.expected.contains(&i) => commands[i] = *v,
+                _ => {
+                    held[i] = true;
+                    let reason = if self.silent_controllers.contains(&i) {
+                        format!("controller silent (no command within {} ms)", timeout.as_millis())
+                    } else {
+                        "controller not alive".to_owned()
+                    };
+                    stopped.insert(i, reason);
+                }
+            }
+        }
+        self.set_stopped(stopped);
+        Action::Step(StepPlan { tick: c.tick, commands, held, delays: Vec::new() })
+    }
+
+    fn poll_real_time(&mut self, now: Instant) -> Action {
+        let period = self.config.period;
+        let due = self.next_deadline.map_or(now, |d| d.checked_add(period).unwrap_or(d));
+        if now < due {
+            return Action::Wait(Some(due));
+        }
+        // A loop that fell far behind (a stalled machine) restarts its period rather than
+        // bursting through the missed steps.
+        let behind = now.saturating_duration_since(due);
+        self.next_deadline = Some(if behind > period.saturating_mul(10) { now } else { due });
+        let Phase::Collect(c) = std::mem::replace(&mut self.phase, Phase::Publish) else {
+            return Action::Wait(None);
+        };
+        let live = self.live_controllers();
+        let n = self.config.robots.len();
+        let mut commands = vec![Velocity::ZERO; n];
+        let mut held = vec![false; n];
+        let mut delays = Vec::new();
+        let mut stopped = BTreeMap::new();
+        for i in 0..n {
+            match self.latest[i] {
+                Some((tick, v, at))
+                    if live.contains(&i)
+                        && now.saturating_duration_since(at) <= self.config.command_timeout =>
+                {
+                    commands[i] = v;
+                    self.ever_commanded[i] = true;
+                    if let Some((_, published)) = self.published_at.iter().find(|(t, _)| *t == tick) {
+                        delays.push(now.saturating_duration_since(*published));
+                    }
+                }
+                _ if !self.ever_commanded[i] => {}
+                Some((_, _, at)) if live.contains(&i) => {
+                    held[i] = true;
+                    let age = now.saturating_duration_since(at).as_millis();
+                    stopped.insert(i, format!("command timeout (last command {age} ms old)"));
+                }
+                _ => {
+                    held[i] = true;
+                    stopped.insert(i, "controller not alive".to_owned());
+                }
+            }
+        }
+        self.set_stopped(stopped);
+        Action::Step(StepPlan { tick: c.tick, commands, held, delays })
+    }
+
+    /// Records which robots are held still (with why), as events when that changes.
+    fn set_stopped(&mut self, stopped: BTreeMap<usize, String>) {
+        let before = std::mem::take(&mut self.stopped);
+        for (i, reason) in &stopped {
+            if !before.contains_key(i) {
+                let id = self.config.robots[*i].clone();
+                self.event(v1::FleetEventKind::RobotStopped, &id, "", reason.clone());
+            }
+        }
+        for i in before.keys().filter(|i| !stopped.contains_key(*i)) {
+            let id = self.config.robots[*i].clone();
+            self.event(v1::FleetEventKind::RobotResumed, &id, "", "");
+        }
+        self.stopped = stopped;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: Duration = Duration::from_millis(1);
+
+    fn config(mode: ClockMode) -> ConductorConfig {
+        ConductorConfig {
+            robots: vec!["leader".into(), "f1".into(), "f2".into()],
+            mode,
+            total_ticks: 100,
+            period: 10 * MS,
+            command_timeout: 50 * MS,
+            command_window: 100,
+            lockstep_timeout: 1000 * MS,
+            expect_controllers: true,
+            expect_recorders: 0,
+            start_timeout: 5000 * MS,
+            start_paused: false,
+        }
+    }
+
+    fn kinds(c: &mut Conductor) -> Vec<String> {
+        c.take_events().iter().map(v1::FleetEvent::describe).collect()
+    }
+
+    fn started(mode: ClockMode, t0: Instant) -> Conductor {
+        let mut c = Conductor::new(config(mode), t0);
+        c.on_presence(Role::Leader, "leader", true);
+        c.on_presence(Role::Follower, "f1", true);
+        c.on_presence(Role::Follower, "f2", true);
+        c.take_events();
+        c
+    }
+
+    fn publish(c: &mut Conductor, now: Instant) -> TickPlan {
+        match c.poll(now) {
+            Action::Publish(p) => p,
+            other => panic!("expected a publish, got {other:?}"),
+        }
+    }
+
+    fn answer_all(c: &mut Conductor, tick: u64, now: Instant) {
+        for i in 0..3 {
+            assert_eq!(
+                c.on_command(i, tick, Velocity::new(0.1, 0.0), now),
+                CommandVerdict::Accepted(Some(Duration::ZERO))
+            );
+        }
+    }
+
+    #[test]
+    fn the_start_waits_for_every_expected_peer_and_names_who_is_missing() {
+        let t0 = Instant::now();
+        let mut cfg = config(ClockMode::Lockstep);
+        cfg.expect_recorders = 1;
+        let mut c = Conductor::new(cfg, t0);
+        c.on_presence(Role::Leader, "leader", true);
+        c.on_presence(Role::Follower, "f1", true);
+        assert_eq!(c.poll(t0), Action::Wait(Some(t0 + 5000 * MS)));
+        assert_eq!(
+            c.poll(t0 + 5000 * MS),
+            Action::StartFailed(vec!["follower/f2".into(), "1 recorder".into()])
+        );
+        c.on_presence(Role::Follower, "f2", true);
+        c.on_presence(Role::Recorder, "r", true);
+        assert_eq!(publish(&mut c, t0 + 5001 * MS).tick, 0);
+    }
+
+    #[test]
+    fn lockstep_steps_once_every_controller_answered() {
+        let t0 = Instant::now();
+        let mut c = started(ClockMode::Lockstep, t0);
+        let p = publish(&mut c, t0);
+        assert_eq!((p.tick, p.controllers, p.leader_absent), (0, 3, false));
+        assert_eq!(c.poll(t0), Action::Wait(Some(t0 + 1000 * MS)));
+        assert_eq!(c.on_command(1, 1, Velocity::ZERO, t0), CommandVerdict::Future);
+        answer_all(&mut c, 0, t0);
+        assert_eq!(c.on_command(1, 0, Velocity::ZERO, t0), CommandVerdict::Duplicate);
+        let Action::Step(s) = c.poll(t0) else { panic!() };
+        assert_eq!(s.held, vec![false; 3]);
+        assert_eq!(s.commands[1], Velocity::new(0.1, 0.0));
+        assert_eq!(publish(&mut c, t0).tick, 1);
+        assert_eq!(c.on_command(1, 0, Velocity::ZERO, t0), CommandVerdict::Stale);
+    }
+
+    #[test]
+    fn a_silent_controller_is_held_after_the_timeout_and_rejoins_when_it_answers() {
+        let t0 = Instant::now();
+        let mut c = started(ClockMode::Lockstep, t0);
+        publish(&mut c, t0);
+        c.on_command(0, 0, Velocity::ZERO, t0);
+        c.on_command(1, 0, Velocity::ZERO, t0);
+        assert_eq!(c.poll(t0 + 999 * MS), Action::Wait(Some(t0 + 1000 * MS)));
+        let Action::Step(s) = c.poll(t0 + 1000 * MS) else { panic!() };
+        assert_eq!(s.held, vec![false, false, true]);
+        assert_eq!(
+            kinds(&mut c),
+            vec![
+                "peer-silent follower/f2: no command for tick 0 within 1000 ms: not waited for until it answers",
+                "robot-stopped f2: controller silent (no command within 1000 ms)",
+            ]
+        );
+        // Not waited for: the next tick goes at once.
+        let p = publish(&mut c, t0 + 1001 * MS);
+        assert_eq!(p.controllers, 2);
+        c.on_command(0, 1, Velocity::ZERO, t0 + 1001 * MS);
+        c.on_command(1, 1, Velocity::ZERO, t0 + 1001 * MS);
+        // Its late answer to tick 0 brings it back from the next tick.
+        assert_eq!(c.on_command(2, 0, Velocity::ZERO, t0 + 1002 * MS), CommandVerdict::Stale);
+        assert!(matches!(c.poll(t0 + 1002 * MS), Action::Step(_)));
+        assert_eq!(publish(&mut c, t0 + 1003 * MS).controllers, 3);
+        answer_all(&mut c, 2, t0 + 1003 * MS);
+        let Action::Step(s) = c.poll(t0 + 1003 * MS) else { panic!() };
+        assert_eq!(s.held, vec![false; 3]);
+        assert_eq!(kinds(&mut c), vec!["peer-answering follower/f2: answered tick 0", "robot-resumed f2"]);
+    }
+
+    #[test]
+    fn a_stray_recorder_token_cannot_stall_lockstep() {
+        let t0 = Instant::now();
+        let mut c = started(ClockMode::Lockstep, t0);
+        c.on_presence(Role::Recorder, "x", true);
+        publish(&mut c, t0);
+        answer_all(&mut c, 0, t0);
+        assert_eq!(c.poll(t0 + 10 * MS), Action::Wait(Some(t0 + 1010 * MS)));
+        assert!(matches!(c.poll(t0 + 1010 * MS), Action::Step(_)));
+        publish(&mut c, t0 + 1010 * MS);
+        answer_all(&mut c, 1, t0 + 1010 * MS);
+        assert!(matches!(c.poll(t0 + 1010 * MS), Action::Step(_)), "the silent recorder is not waited for");
+        // A recorder that acknowledges is waited for again.
+        c.on_ack("x", 0);
+        publish(&mut c, t0 + 1011 * MS);
+        answer_all(&mut c, 2, t0 + 1011 * MS);
+        assert!(matches!(c.poll(t0 + 1011 * MS), Action::Wait(_)));
+        c.on_ack("x", 2);
+        assert!(matches!(c.poll(t0 + 1011 * MS), Action::Step(_)));
+    }
+
+    #[test]
+    fn a_controller_that_leaves_is_not_waited_for_and_its_robot_held() {
+        let t0 = Instant::now();
+        let mut c = started(ClockMode::Lockstep, t0);
+        publish(&mut c, t0);
+        c.on_command(0, 0, Velocity::ZERO, t0);
+        c.on_command(1, 0, Velocity::ZERO, t0);
+        c.on_presence(Role::Follower, "f2", false);
+        let Action::Step(s) = c.poll(t0) else { panic!() };
+        assert_eq!(s.held, vec![false, false, true]);
+        let p = publish(&mut c, t0);
+        assert_eq!(p.controllers, 2);
+        c.on_presence(Role::Leader, "leader", false);
+        c.on_command(1, 1, Velocity::ZERO, t0);
+        assert!(matches!(c.poll(t0), Action::Step(_)));
+        assert!(publish(&mut c, t0).leader_absent);
+    }
+
+    #[test]
+    fn real_time_refuses_future_ticks_so_they_cannot_shadow_genuine_commands() {
+        let t0 = Instant::now();
+        let mut c = started(ClockMode::RealTime, t0);
+        publish(&mut c, t0);
+        assert_eq!(c.on_command(1, 1_000_000_000, Velocity::new(1e300, 0.0), t0), CommandVerdict::Future);
+        assert_eq!(c.on_command(1, u64::MAX, Velocity::ZERO, t0), CommandVerdict::Future);
+        assert!(matches!(c.on_command(1, 0, Velocity::new(0.2, 0.0), t0 + MS), CommandVerdict::Accepted(_)));
+        assert_eq!(c.poll(t0 + 5 * MS), Action::Wait(Some(t0 + 10 * MS)));
+        let Action::Step(s) = c.poll(t0 + 10 * MS) else { panic!() };
+        assert_eq!(s.commands[1], Velocity::new(0.2, 0.0));
+        assert_eq!(s.delays, vec![10 * MS]);
+    }
+
+    #[test]
+    fn real_time_stops_a_robot_whose_command_is_too_old() {
+        let t0 = Instant::now();
+        let mut c = started(ClockMode::RealTime, t0);
+        publish(&mut c, t0);
+        c.on_command(1, 0, Velocity::new(0.2, 0.0), t0);
+        let mut now = t0;
+        for _ in 0..10 {
+            now += 10 * MS;
+            assert!(matches!(c.poll(now), Action::Step(_)));
+            publish(&mut c, now);
+        }
+        assert!(c.stopped()[&1].starts_with("command timeout (last command"), "{:?}", c.stopped());
+        // A stale command (older than the one held) does not bring it back.
+        assert_eq!(c.on_command(1, 0, Velocity::ZERO, now), CommandVerdict::Duplicate);
+        assert!(matches!(c.on_command(1, 10, Velocity::ZERO, now), CommandVerdict::Accepted(_)));
+        now += 10 * MS;
+        assert!(matches!(c.poll(now), Action::Step(_)));
+        assert!(c.stopped().is_empty());
+    }
+
+    #[test]
+    fn pause_holds_the_clock_and_says_so() {
+        let t0 = Instant::now();
+        let mut c = started(ClockMode::Lockstep, t0);
+        c.set_paused(true, t0);
+        assert_eq!(c.poll(t0), Action::Wait(None));
+        c.set_paused(false, t0);
+        assert_eq!(publish(&mut c, t0).tick, 0);
+        assert_eq!(kinds(&mut c), vec!["clock-paused", "clock-resumed"]);
+    }
+
+    #[test]
+    fn the_last_tick_finishes_the_run() {
+        let t0 = Instant::now();
+        let mut cfg = config(ClockMode::Lockstep);
+        cfg.total_ticks = 1;
+        let mut c = Conductor::new(cfg, t0);
+        for (r, id) in [(Role::Leader, "leader"), (Role::Follower, "f1"), (Role::Follower, "f2")] {
+            c.on_presence(r, id, true);
+        }
+        assert!(!publish(&mut c, t0).finished);
+        answer_all(&mut c, 0, t0);
+        assert!(matches!(c.poll(t0), Action::Step(_)));
+        assert!(publish(&mut c, t0).finished);
+        assert_eq!(c.poll(t0), Action::Finished);
+    }
+}

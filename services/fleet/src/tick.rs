@@ -1,0 +1,614 @@
+//! Tick assembly: one rule, shared by the leader, the followers and the recorder, for
+//! which clocks to believe and which per-tick inputs to keep. No I/O: the time is passed
+//! in, so every rule is tested on virtual time.
+//!
+//! A peer sees the plant's clock and the per-tick samples (states, measurements, commands)
+//! on separate keys, in any order. [`TickAssembly`] keeps the clocks a [`ClockGuard`]
+//! believes and the inputs of ticks that can still be computed, within a bounded window,
+//! and hands out the oldest pending tick. Every value from the wire is checked before any
+//! arithmetic on it, and that arithmetic saturates: a tick of `u64::MAX` is refused, not
+//! an overflow.
+//!
+//! What a clock may say ([`ClockGuard::check`]):
+//!
+//! - its tick moves forward from the last believed one by at most [`TickWindow`] ticks
+//!   (the same tick again is a duplicate, dropped quietly);
+//! - its mode, run index and run length agree with the clocks believed so far;
+//! - its formation epoch never goes back;
+//! - `finished` only on the run's last tick (`tick == total_ticks`, a bounded run).
+//!
+//! The first clock sets the baseline (a peer may join a running fleet). A plant that
+//! restarts counts from tick 0 again: once the believed clock has been silent for
+//! [`ClockRules::resync_after`] and [`ClockRules::resync_confirmations`] consecutive
+//! clocks agree with each other, they become the new baseline. Who may publish a clock at
+//! all is the access control's business; this is the defence in depth.
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use flotilla_proto::{ClockMode, ClockTick};
+
+/// How far ahead of the last believed tick a clock or an input may be, in ticks.
+pub type TickWindow = u64;
+
+/// The guard's limits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ClockRules {
+    /// Largest forward jump of a believed clock, and how far ahead inputs are kept.
+    pub window: TickWindow,
+    /// How long the believed clock must be silent before a new baseline is taken.
+    pub resync_after: Duration,
+    /// Consecutive, mutually consistent clocks needed for a new baseline.
+    pub resync_confirmations: u32,
+}
+
+impl Default for ClockRules {
+    fn default() -> Self {
+        Self { window: 1000, resync_after: Duration::from_secs(2), resync_confirmations: 3 }
+    }
+}
+
+/// Why a clock was not believed.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ClockRejection {
+    /// The tick is older than the last believed one.
+    #[error("tick {got} runs backwards (last believed tick {last})")]
+    Backwards {
+        /// The last believed tick.
+        last: u64,
+        /// The clock's tick.
+        got: u64,
+    },
+    /// The tick jumps further ahead than the window allows.
+    #[error("tick {got} jumps more than {window} ticks ahead of {last}")]
+    TooFarAhead {
+        /// The last believed tick.
+        last: u64,
+        /// The clock's tick.
+        got: u64,
+        /// The window.
+        window: u64,
+    },
+    /// Mode, run or run length differ from the believed clocks'.
+    #[error("{field} is {got}, the fleet's clock says {expected}")]
+    Inconsistent {
+        /// Which field.
+        field: &'static str,
+        /// What the believed clocks say.
+        expected: String,
+        /// What this clock says.
+        got: String,
+    },
+    /// The formation epoch went back.
+    #[error("formation epoch {got} is older than {last}")]
+    EpochBackwards {
+        /// The last believed epoch.
+        last: u64,
+        /// The clock's epoch.
+        got: u64,
+    },
+    /// `finished` before the run's end (or in an unbounded run).
+    #[error("`finished` at tick {tick} of a run of {total} ticks")]
+    EarlyFinish {
+        /// The clock's tick.
+        tick: u64,
+        /// The run's length (0: unbounded).
+        total: u64,
+    },
+    /// A tick beyond the run's end.
+    #[error("tick {tick} is beyond the run's {total} ticks")]
+    BeyondEnd {
+        /// The clock's tick.
+        tick: u64,
+        /// The run's length.
+        total: u64,
+    },
+}
+
+/// What became of a clock.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ClockVerdict {
+    /// Believed.
+    Accepted,
+    /// Believed, as the first of a new baseline (the plant restarted).
+    Resynchronised,
+    /// The tick was already believed: dropped.
+    Duplicate,
+    /// Not believed, and why.
+    Rejected(ClockRejection),
+}
+
+/// What a clock must agree on with the clocks believed before it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Baseline {
+    tick: u64,
+    mode: ClockMode,
+    run: u64,
+    total_ticks: u64,
+    epoch: u64,
+    at: Instant,
+}
+
+impl Baseline {
+    fn of(c: &ClockTick, at: Instant) -> Self {
+        Self {
+            tick: c.tick,
+            mode: c.mode,
+            run: c.run,
+            total_ticks: c.total_ticks,
+            epoch: c.formation_epoch,
+            at,
+        }
+    }
+}
+
+/// Decides which clocks to believe.
+#[derive(Debug, Clone)]
+pub struct ClockGuard {
+    rules: ClockRules,
+    /// The run index this peer plays, when it knows it.
+    run: Option<u64>,
+    believed: Option<Baseline>,
+    /// Rejected clocks that agree with each other: a restarted plant, perhaps.
+    candidate: Option<(Baseline, u32)>,
+}
+
+/// A clock on its own: is it self-consistent?
+fn self_check(c: &ClockTick) -> Result<(), ClockRejection> {
+    if c.total_ticks > 0 && c.tick > c.total_ticks {
+        return Err(ClockRejection::BeyondEnd { tick: c.tick, total: c.total_ticks });
+    }
+    if c.finished && !(c.total_ticks > 0 && c.tick == c.total_ticks) {
+        return Err(ClockRejection::EarlyFinish { tick: c.tick, total: c.total_ticks });
+    }
+    Ok(())
+}
+
+fn agree(field: &'static str, expected: impl ToString, got: impl ToString) -> Result<(), ClockRejection> {
+    let (expected, got) = (expected.to_string(), got.to_string());
+    if expected == got { Ok(()) } else { Err(ClockRejection::Inconsistent { field, expected, got }) }
+}
+
+fn mode_name(m: ClockMode) -> &'static str {
+    match m {
+        ClockMode::Lockstep => "lockstep",
+        ClockMode::RealTime => "real-time",
+    }
+}
+
+impl ClockGuard {
+    /// A guard with `rules`; `run` is the run index this peer plays, if it knows it.
+    #[must_use]
+    pub fn new(rules: ClockRules, run: Option<u64>) -> Self {
+        Self { rules, run, believed: None, candidate: None }
+    }
+
+    /// The mode of the believed clocks, once one is.
+    #[must_use]
+    pub fn mode(&self) -> Option<ClockMode> {
+        self.believed.map(|b| b.mode)
+    }
+
+    /// The last believed tick.
+    #[must_use]
+    pub fn last_tick(&self) -> Option<u64> {
+        self.believed.map(|b| b.tick)
+    }
+
+    /// Checks `clock` against what was believed so far, and believes it if it passes.
+    pub fn check(&mut self, clock: &ClockTick, now: Instant) -> ClockVerdict {
+        if let Err(e) = self.first_checks(clock) {
+            return ClockVerdict::Rejected(e);
+        }
+        let Some(b) = self.believed else {
+            self.believed = Some(Baseline::of(clock, now));
+            return ClockVerdict::Accepted;
+        };
+        match self.against(&b, clock) {
+            Ok(true) => {
+                self.believed = Some(Baseline::of(clock, now));
+                self.candidate = None;
+                ClockVerdict::Accepted
+            }
+            Ok(false) => ClockVerdict::Duplicate,
+            Err(e) => {
+                if self.confirms_restart(clock, now, b.at) {
+                    self.believed = Some(Baseline::of(clock, now));
+                    self.candidate = None;
+                    return ClockVerdict::Resynchronised;
+                }
+                ClockVerdict::Rejected(e)
+            }
+        }
+    }
+
+    fn first_checks(&self, c: &ClockTick) -> Result<(), ClockRejection> {
+        self_check(c)?;
+        if let Some(run) = self.run {
+            agree("run", run, c.run)?;
+        }
+        Ok(())
+    }
+
+    /// `Ok(true)`: a new tick to believe; `Ok(false)`: a duplicate.
+    fn against(&self, b: &Baseline, c: &ClockTick) -> Result<bool, ClockRejection> {
+        agree("mode", mode_name(b.mode), mode_name(c.mode))?;
+        agree("run", b.run, c.run)?;
+        agree("total_ticks", b.total_ticks, c.total_ticks)?;
+        if c.tick == b.tick {
+            return Ok(false);
+        }
+        if c.tick < b.tick {
+            return Err(ClockRejection::Backwards { last: b.tick, got: c.tick });
+        }
+        if c.tick - b.tick > self.rules.window {
+            return Err(ClockRejection::TooFarAhead { last: b.tick, got: c.tick, window: self.rules.window });
+        }
+        if c.formation_epoch < b.epoch {
+            return Err(ClockRejection::EpochBackwards { last: b.epoch, got: c.formation_epoch });
+        }
+        Ok(true)
+    }
+
+    /// A rejected clock counts towards a new baseline if it continues the candidate
+    /// stream; enough of them after the believed clock fell silent make one.
+    fn confirms_restart(&mut self, c: &ClockTick, now: Instant, believed_at: Instant) -> bool {
+        let continues = self.candidate.is_some_and(|(cand, _)| {
+            cand.tick.checked_add(1) == Some(c.tick)
+                && cand.mode == c.mode
+                && cand.run == c.run
+                && cand.total_ticks == c.total_ticks
+        });
+        let count = if continues { self.candidate.map_or(1, |(_, n)| n.saturating_add(1)) } else { 1 };
+        self.candidate = Some((Baseline::of(c, now), count));
+        count >= self.rules.resync_confirmations
+            && now.saturating_duration_since(believed_at) >= self.rules.resync_after
+    }
+}
+
+/// One tick's inputs and when the first of them arrived.
+#[derive(Debug)]
+struct Slot<T> {
+    value: T,
+    first_seen: Instant,
+}
+
+/// Clocks and per-tick inputs, assembled into ticks ready to compute. Bounded: at most
+/// `window` ticks of inputs and of clocks are held.
+#[derive(Debug)]
+pub struct TickAssembly<T> {
+    guard: ClockGuard,
+    clocks: BTreeMap<u64, (ClockTick, Instant)>,
+    inputs: BTreeMap<u64, Slot<T>>,
+    /// The last tick computed (or given up); nothing at or before it is kept.
+    done: Option<u64>,
+    /// Inputs dropped as stale or out of the window.
+    dropped_inputs: u64,
+    /// Real-time ticks skipped because a newer one had started.
+    skipped_ticks: u64,
+}
+
+impl<T: Default> TickAssembly<T> {
+    /// An empty assembly under `rules`, for run `run` when the peer knows it.
+    #[must_use]
+    pub fn new(rules: ClockRules, run: Option<u64>) -> Self {
+        Self {
+            guard: ClockGuard::new(rules, run),
+            clocks: BTreeMap::new(),
+            inputs: BTreeMap::new(),
+            done: None,
+            dropped_inputs: 0,
+            skipped_ticks: 0,
+        }
+    }
+
+    fn window(&self) -> u64 {
+        self.guard.rules.window
+    }
+
+    /// Takes a clock; a believed one becomes a pending tick.
+    pub fn on_clock(&mut self, clock: ClockTick, now: Instant) -> ClockVerdict {
+        let verdict = self.guard.check(&clock, now);
+        match verdict {
+            ClockVerdict::Accepted if self.done.is_some_and(|d| clock.tick <= d) => ClockVerdict::Duplicate,
+            ClockVerdict::Accepted => {
+                self.clocks.insert(clock.tick, (clock, now));
+                self.trim();
+                verdict
+            }
+            ClockVerdict::Resynchronised => {
+                // A new baseline: everything held belongs to the old run.
+                self.clocks.clear();
+                self.inputs.clear();
+                self.done = clock.tick.checked_sub(1);
+                self.clocks.insert(clock.tick, (clock, now));
+                verdict
+            }
+            ClockVerdict::Duplicate | ClockVerdict::Rejected(_) => verdict,
+        }
+    }
+
+    /// Whether `tick` is within a window of the believed clock (either side), or no clock
+    /// is believed yet: a sample of such a tick belongs to the run, even if late.
+    #[must_use]
+    pub fn plausible(&self, tick: u64) -> bool {
+        let window = self.window();
+        self.guard
+            .last_tick()
+            .or(self.done)
+            .is_none_or(|r| tick <= r.saturating_add(window) && tick.saturating_add(window) >= r)
+    }
+
+    /// The inputs of `tick`, created empty on first use; `None` (and counted) when the
+    /// tick is already computed or too far from the clock to be kept.
+    pub fn input(&mut self, tick: u64, now: Instant) -> Option<&mut T> {
+        let stale = self.done.is_some_and(|d| tick <= d);
+        if stale || !self.plausible(tick) {
+            self.dropped_inputs = self.dropped_inputs.saturating_add(1);
+            return None;
+        }
+        if !self.inputs.contains_key(&tick) {
+            self.inputs.insert(tick, Slot { value: T::default(), first_seen: now });
+            self.trim();
+        }
+        self.inputs.get_mut(&tick).map(|s| &mut s.value)
+    }
+
+    /// Keeps at most `window` ticks of each kind (the oldest go first: before any clock
+    /// is believed, inputs cannot be placed).
+    fn trim(&mut self) {
+        let cap = usize::try_from(self.window()).unwrap_or(usize::MAX).max(1);
+        while self.inputs.len() > cap {
+            self.inputs.pop_first();
+            self.dropped_inputs = self.dropped_inputs.saturating_add(1);
+        }
+        while self.clocks.len() > cap {
+            self.clocks.pop_first();
+        }
+    }
+
+    /// The oldest pending tick. In real time a tick whose successor's clock has arrived
+    /// is history: it is skipped (and counted), as its deadline has passed.
+    pub fn next(&mut self) -> Option<ClockTick> {
+        while self.clocks.len() > 1 {
+            let (&k, (c, _)) = self.clocks.iter().next()?;
+            if c.mode != ClockMode::RealTime {
+                break;
+            }
+            self.clocks.remove(&k);
+            self.inputs.retain(|&t, _| t > k);
+            self.done = Some(k);
+            self.skipped_ticks = self.skipped_ticks.saturating_add(1);
+        }
+        self.clocks.values().next().map(|(c, _)| *c)
+    }
+
+    /// The inputs gathered for `tick` so far.
+    #[must_use]
+    pub fn inputs(&self, tick: u64) -> Option<&T> {
+        self.inputs.get(&tick).map(|s| &s.value)
+    }
+
+    /// When the tick's clock or first input arrived, whichever came first.
+    #[must_use]
+    pub fn first_seen(&self, tick: u64) -> Option<Instant> {
+        let clock = self.clocks.get(&tick).map(|(_, at)| *at);
+        let input = self.inputs.get(&tick).map(|s| s.first_seen);
+        match (clock, input) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
+    }
+
+    /// Marks `tick` computed and returns its inputs; everything at or before it goes.
+    pub fn complete(&mut self, tick: u64) -> T {
+        let value = self.inputs.remove(&tick).map(|s| s.value).unwrap_or_default();
+        self.clocks.retain(|&t, _| t > tick);
+        self.inputs.retain(|&t, _| t > tick);
+        self.done = Some(self.done.map_or(tick, |d| d.max(tick)));
+        value
+    }
+
+    /// Inputs dropped as stale or out of the window, and real-time ticks skipped.
+    #[must_use]
+    pub fn counts(&self) -> (u64, u64) {
+        (self.dropped_inputs, self.skipped_ticks)
+    }
+
+    /// Ticks of inputs held (bounded by the window).
+    #[must_use]
+    pub fn held(&self) -> usize {
+        self.inputs.len() + self.clocks.len()
+    }
+}
+
+/// Rate limits a log line: at most one per `every`, saying how many were held back.
+#[derive(Debug, Clone)]
+pub struct Throttle {
+    every: Duration,
+    last: Option<Instant>,
+    suppressed: u64,
+}
+
+impl Throttle {
+    /// At most one line per `every`.
+    #[must_use]
+    pub fn new(every: Duration) -> Self {
+        Self { every, last: None, suppressed: 0 }
+    }
+
+    /// `Some(n)` when a line may be logged now (`n` were held back since the last one).
+    pub fn allow(&mut self, now: Instant) -> Option<u64> {
+        if self.last.is_some_and(|t| now.saturating_duration_since(t) < self.every) {
+            self.suppressed = self.suppressed.saturating_add(1);
+            return None;
+        }
+        self.last = Some(now);
+        Some(std::mem::take(&mut self.suppressed))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn clock(tick: u64) -> ClockTick {
+        ClockTick {
+            tick,
+            sequence: tick,
+            sim_time: Duration::from_millis(tick.saturating_mul(10)),
+            formation_epoch: 0,
+            mode: ClockMode::Lockstep,
+            paused: false,
+            finished: false,
+            total_ticks: 100,
+            run: 0,
+            leader_absent: false,
+            controllers: 4,
+        }
+    }
+
+    fn assembly() -> TickAssembly<Vec<&'static str>> {
+        TickAssembly::new(
+            ClockRules { window: 10, resync_after: Duration::from_secs(1), resync_confirmations: 3 },
+            Some(0),
+        )
+    }
+
+    #[test]
+    fn an_early_finish_is_not_believed() {
+        let mut a = assembly();
+        let t0 = Instant::now();
+        assert_eq!(a.on_clock(clock(5), t0), ClockVerdict::Accepted);
+        let mut stray = clock(0);
+        stray.finished = true;
+        assert_eq!(
+            a.on_clock(stray, t0),
+            ClockVerdict::Rejected(ClockRejection::EarlyFinish { tick: 0, total: 100 })
+        );
+        let mut unbounded = clock(6);
+        unbounded.total_ticks = 0;
+        unbounded.finished = true;
+        assert!(matches!(a.on_clock(unbounded, t0), ClockVerdict::Rejected(_)));
+        let mut last = clock(100);
+        last.finished = true;
+        // The real end is more than a window ahead: not believed until the clock gets there.
+        assert!(matches!(a.on_clock(last, t0), ClockVerdict::Rejected(ClockRejection::TooFarAhead { .. })));
+    }
+
+    #[test]
+    fn a_clock_running_backwards_or_jumping_is_not_believed() {
+        let mut a = assembly();
+        let t0 = Instant::now();
+        a.on_clock(clock(50), t0);
+        assert_eq!(
+            a.on_clock(clock(3), t0),
+            ClockVerdict::Rejected(ClockRejection::Backwards { last: 50, got: 3 })
+        );
+        assert!(matches!(
+            a.on_clock(clock(u64::MAX), t0),
+            ClockVerdict::Rejected(ClockRejection::BeyondEnd { .. })
+        ));
+        let mut huge = clock(u64::MAX);
+        huge.total_ticks = 0;
+        let mut a2: TickAssembly<()> = TickAssembly::new(ClockRules::default(), None);
+        let mut start = clock(7);
+        start.total_ticks = 0;
+        a2.on_clock(start, t0);
+        assert!(matches!(a2.on_clock(huge, t0), ClockVerdict::Rejected(ClockRejection::TooFarAhead { .. })));
+        assert_eq!(a.on_clock(clock(50), t0), ClockVerdict::Duplicate);
+        assert_eq!(a.on_clock(clock(51), t0), ClockVerdict::Accepted);
+    }
+
+    #[test]
+    fn a_stray_mode_run_or_epoch_is_not_believed() {
+        let mut a = assembly();
+        let t0 = Instant::now();
+        let mut c = clock(1);
+        c.formation_epoch = 3;
+        a.on_clock(c, t0);
+        let mut rt = clock(2);
+        rt.mode = ClockMode::RealTime;
+        assert!(matches!(
+            a.on_clock(rt, t0),
+            ClockVerdict::Rejected(ClockRejection::Inconsistent { field: "mode", .. })
+        ));
+        let mut run = clock(2);
+        run.run = 9;
+        assert!(matches!(
+            a.on_clock(run, t0),
+            ClockVerdict::Rejected(ClockRejection::Inconsistent { field: "run", .. })
+        ));
+        assert!(matches!(
+            a.on_clock(clock(2), t0),
+            ClockVerdict::Rejected(ClockRejection::EpochBackwards { .. })
+        ));
+    }
+
+    #[test]
+    fn a_restarted_plant_is_followed_after_silence() {
+        let mut a = assembly();
+        let t0 = Instant::now();
+        a.on_clock(clock(40), t0);
+        a.complete(40);
+        // Quickly after: three restarted clocks are still refused (the old one may live).
+        for k in 0..3 {
+            assert!(matches!(a.on_clock(clock(k), t0), ClockVerdict::Rejected(_)));
+        }
+        // Once the old clock is silent, the next consistent one makes the new baseline.
+        let later = t0 + Duration::from_secs(2);
+        assert_eq!(a.on_clock(clock(3), later), ClockVerdict::Resynchronised);
+        assert_eq!(a.next().map(|c| c.tick), Some(3));
+        // A lone stray after silence is not enough.
+        let mut b = assembly();
+        b.on_clock(clock(40), t0);
+        assert!(matches!(b.on_clock(clock(7), later), ClockVerdict::Rejected(_)));
+        assert!(matches!(b.on_clock(clock(2), later), ClockVerdict::Rejected(_)));
+    }
+
+    #[test]
+    fn inputs_are_bounded_and_stale_ones_dropped() {
+        let mut a = assembly();
+        let t0 = Instant::now();
+        // Before any clock: at most a window of ticks.
+        for k in 0..100 {
+            a.input(k, t0).unwrap().push("s");
+        }
+        assert!(a.held() <= 10);
+        a.on_clock(clock(95), t0);
+        assert!(a.input(95 + 11, t0).is_none());
+        assert!(a.input(u64::MAX, t0).is_none());
+        assert_eq!(a.next().map(|c| c.tick), Some(95));
+        assert_eq!(a.complete(95), vec!["s"]);
+        assert!(a.input(94, t0).is_none(), "stale");
+        assert!(a.input(96, t0).is_some());
+        assert_eq!(a.held(), 4, "ticks 96..=99 of the inputs held");
+    }
+
+    #[test]
+    fn lockstep_keeps_every_tick_real_time_skips_history() {
+        let mut a = assembly();
+        let t0 = Instant::now();
+        a.on_clock(clock(1), t0);
+        a.on_clock(clock(2), t0);
+        assert_eq!(a.next().map(|c| c.tick), Some(1));
+        let mut b = assembly();
+        for k in 1..=3 {
+            let mut c = clock(k);
+            c.mode = ClockMode::RealTime;
+            b.on_clock(c, t0);
+        }
+        assert_eq!(b.next().map(|c| c.tick), Some(3));
+        assert_eq!(b.counts().1, 2);
+    }
+
+    #[test]
+    fn throttle_counts_what_it_holds_back() {
+        let mut t = Throttle::new(Duration::from_secs(1));
+        let t0 = Instant::now();
+        assert_eq!(t.allow(t0), Some(0));
+        assert_eq!(t.allow(t0 + Duration::from_millis(10)), None);
+        assert_eq!(t.allow(t0 + Duration::from_millis(20)), None);
+        assert_eq!(t.allow(t0 + Duration::from_secs(2)), Some(2));
+    }
+}
