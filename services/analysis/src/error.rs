@@ -52,6 +52,14 @@ pub enum AnalysisError {
         #[source]
         source: Box<flotilla_proto::WireError>,
     },
+    /// `plot` found no sample to draw within the limits of [`flotilla_record::limits`].
+    #[error("{}: nothing to plot: no state or error sample within the limits{}", path.display(), if warnings.is_empty() { String::new() } else { format!(" ({warnings})") })]
+    NothingToPlot {
+        /// The first file (the one whose trajectories are drawn).
+        path: PathBuf,
+        /// The read's warnings, joined.
+        warnings: String,
+    },
     /// Two files given to `export` would write the same output folder.
     #[error("{} and {} would both export to `{stem}`; rename one", first.display(), second.display())]
     DuplicateStem {

@@ -12,6 +12,7 @@
 //!   there).
 //! - [`export`]: trajectories (CSV, TUM) and waypoints per robot.
 //! - [`plot`]: Figures 2–5 through `flotilla-figures`.
+//! - [`series`]: per-tick sums in memory proportional to the samples, whatever their ticks.
 //! - [`bench`]: the report's throughput beside the `mcap` crate's raw read.
 //!
 //! No networking and no async: the live analysis service will feed the same reductions.
@@ -24,6 +25,7 @@ pub mod live;
 pub mod plot;
 pub mod reader;
 pub mod report;
+pub mod series;
 
 pub use error::AnalysisError;
 pub use export::export;

@@ -122,9 +122,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         Command::Export { files, out } => {
             for done in export(&files, &out)? {
-                if let Some(w) = done.read.warning(&done.input) {
-                    eprintln!("{w}");
-                }
+                warn(&done.read.warnings(&done.input));
                 for path in done.files {
                     println!("{}", path.display());
                 }

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use flotilla_core::sim::{Method, RobotState};
 use flotilla_figures::{ErrorPoint, ErrorSeries, FigureSet, Format, Trajectory, draw_figures};
 use flotilla_proto::{Stamped, TrackingError};
+use flotilla_record::limits::MAX_ROBOTS;
 
 use crate::error::AnalysisError;
 use crate::reader::{Visitor, read_recording};
@@ -30,6 +31,7 @@ impl Visitor for Paths {
     fn state(&mut self, s: &Stamped<RobotState>) {
         let id = s.stamp.robot_id.as_str();
         let p = (s.value.pose.x, s.value.pose.y);
+        // The reader passes at most `MAX_ROBOTS` robots, so this search stays short.
         let Some(i) = self.tracks.iter().position(|t| t.label == id) else {
             self.tracks.push(Trajectory { label: id.to_owned(), points: vec![p] });
             self.strides.push((1, 1));
@@ -52,7 +54,7 @@ impl Visitor for Paths {
 
     fn error(&mut self, s: &Stamped<TrackingError>) {
         let leader = s.value.leader.as_str();
-        if !self.leaders.iter().any(|l| l == leader) {
+        if !self.leaders.iter().any(|l| l == leader) && self.leaders.len() < MAX_ROBOTS {
             self.leaders.push(leader.to_owned());
         }
     }
@@ -110,6 +112,9 @@ pub fn plot(files: &[PathBuf], dir: &Path) -> Result<(Vec<PathBuf>, Vec<String>)
         .first()
         .and_then(|r| r.scenario.clone())
         .map_or_else(|| "Recordings".to_owned(), |s| format!("Recordings of `{s}`"));
+    if paths.tracks.is_empty() && groups.is_empty() {
+        return Err(AnalysisError::NothingToPlot { path: first.clone(), warnings: warnings.join("; ") });
+    }
     let set = FigureSet { title, trajectories: paths.tracks, errors };
     Ok((draw_figures(&set, dir, &[Format::Png, Format::Svg])?, warnings))
 }

@@ -7,27 +7,37 @@
 //! (`flotilla.v1.RobotState`) and `/events` (`flotilla.v1.FleetEvent`), converted to core types with `flotilla-proto`'s `TryFrom`;
 //! metadata records are passed on whole.
 //!
+//! Nothing the file declares sizes an allocation beyond [`flotilla_record::limits`]: a
+//! record is at most [`MAX_RECORD_BYTES`] (and the `mcap` reader decompresses a chunk one
+//! record at a time); samples with a tick above [`MAX_TICK`], or of robots beyond the first
+//! [`MAX_ROBOTS`], are skipped and counted ([`ReadSummary::warnings`]); names kept for
+//! messages are cut to [`MAX_NAME_BYTES`].
+//!
 //! A file cut short (a crash: no footer, a chunk still open, a record half-written) is read
 //! up to its last complete record; [`ReadSummary::truncated`] says where it stopped and
 //! why. This is the same framing [`flotilla_record::recover`] walks, without writing a
 //! repaired copy.
 
-use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
 use std::fs::File;
 use std::io::Read;
 use std::path::Path;
 
+use flotilla_core::formation::is_valid_robot_id;
 use flotilla_core::sim::RobotState;
 use flotilla_proto::{Stamped, TrackingError, decode, v1};
+use flotilla_record::limits::{MAX_NAME_BYTES, MAX_RECORD_BYTES, MAX_ROBOTS, MAX_TICK, clip};
 use mcap::McapError;
 use mcap::records::Record;
 use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
 use crate::error::AnalysisError;
 
-/// Largest record accepted: far above any chunk the recorder writes, and a bound on memory
-/// for a corrupt length.
-const RECORD_LIMIT: usize = 256 * 1024 * 1024;
+/// Largest record accepted: [`MAX_RECORD_BYTES`], a bound on memory for a corrupt length.
+const RECORD_LIMIT: usize = MAX_RECORD_BYTES as usize;
+
+/// Topics named in [`AnalysisError::NoFlotillaChannels`]; more are counted.
+const TOPICS_LISTED: usize = 32;
 
 /// What a reader of a recording is told, in file order.
 pub trait Visitor {
@@ -67,9 +77,43 @@ pub struct ReadSummary {
     pub last_sim_time_s: Option<f64>,
     /// `Some` when the file ended before its footer.
     pub truncated: Option<Truncation>,
+    /// Samples skipped because their tick is above [`MAX_TICK`].
+    #[serde(skip_serializing_if = "is_zero")]
+    pub skipped_tick_samples: u64,
+    /// Samples skipped because their robot is beyond the first [`MAX_ROBOTS`] of the file.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub skipped_robot_samples: u64,
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)] // serde's `skip_serializing_if` passes a reference
+fn is_zero(n: &u64) -> bool {
+    *n == 0
 }
 
 impl ReadSummary {
+    /// Every warning to print for this file, naming it: truncation, then samples skipped
+    /// at a limit.
+    #[must_use]
+    pub fn warnings(&self, path: &Path) -> Vec<String> {
+        let mut out: Vec<String> = self.warning(path).into_iter().collect();
+        if self.skipped_tick_samples > 0 {
+            out.push(format!(
+                "warning: {}: {} samples with a tick above {MAX_TICK} (the most ticks a run may have) skipped",
+                path.display(),
+                self.skipped_tick_samples
+            ));
+        }
+        if self.skipped_robot_samples > 0 {
+            out.push(format!(
+                "warning: {}: {} samples of robots beyond the first {MAX_ROBOTS} (the most robots a file may \
+                 have) skipped",
+                path.display(),
+                self.skipped_robot_samples
+            ));
+        }
+        out
+    }
+
     /// The warning to print for a truncated file, naming it.
     #[must_use]
     pub fn warning(&self, path: &Path) -> Option<String> {
@@ -95,13 +139,34 @@ enum Topic {
     State,
     Event,
     Other,
+    /// A robot's channel beyond [`MAX_ROBOTS`]: its messages are counted, not decoded.
+    Skipped,
+}
+
+/// Robot ids seen in a file, at most [`MAX_ROBOTS`].
+#[derive(Default)]
+struct Robots(HashSet<String>);
+
+impl Robots {
+    /// Whether `id` is one of the file's first [`MAX_ROBOTS`] robots (adding it if there is
+    /// room).
+    fn admit(&mut self, id: &str) -> bool {
+        if self.0.contains(id) {
+            return true;
+        }
+        if self.0.len() >= MAX_ROBOTS {
+            return false;
+        }
+        self.0.insert(id.to_owned());
+        true
+    }
 }
 
 /// Which `/robot/<id>/<leaf>` a topic is, if any.
 fn robot_topic(topic: &str) -> Option<(&str, &str)> {
     let rest = topic.strip_prefix("/robot/")?;
     let (id, leaf) = rest.split_once('/')?;
-    (!id.is_empty() && !leaf.contains('/')).then_some((id, leaf))
+    (is_valid_robot_id(id) && !leaf.contains('/')).then_some((id, leaf))
 }
 
 /// Reads `path` from start to end (or to where it was cut), telling `visitor` every
@@ -116,7 +181,11 @@ pub fn read_recording(path: &Path, visitor: &mut impl Visitor) -> Result<ReadSum
     let mut reader =
         LinearReader::new_with_options(LinearReaderOptions::default().with_record_length_limit(RECORD_LIMIT));
     let mut channels: HashMap<u16, (Topic, String)> = HashMap::new();
+    // At most `TOPICS_LISTED` names, for the error message; the rest counted.
     let mut all_topics: BTreeSet<String> = BTreeSet::new();
+    let mut more_topics = 0u64;
+    let mut channel_robots = Robots::default();
+    let mut sample_robots = Robots::default();
     let mut followers = BTreeSet::new();
     let mut robots = BTreeSet::new();
     let mut summary = ReadSummary::default();
@@ -146,13 +215,22 @@ pub fn read_recording(path: &Path, visitor: &mut impl Visitor) -> Result<ReadSum
                 };
                 match record {
                     Record::Channel(header) => {
-                        all_topics.insert(header.topic.clone());
+                        let name = clip(&header.topic, MAX_NAME_BYTES);
+                        if all_topics.len() < TOPICS_LISTED || all_topics.contains(&name) {
+                            all_topics.insert(name.clone());
+                        } else {
+                            more_topics += 1;
+                        }
+                        let protobuf = header.message_encoding == "protobuf";
                         let topic = match robot_topic(&header.topic) {
-                            Some((id, "error")) if header.message_encoding == "protobuf" => {
+                            Some((id, "error" | "state")) if protobuf && !channel_robots.admit(id) => {
+                                Topic::Skipped
+                            }
+                            Some((id, "error")) if protobuf => {
                                 followers.insert(id.to_owned());
                                 Topic::Error
                             }
-                            Some((id, "state")) if header.message_encoding == "protobuf" => {
+                            Some((id, "state")) if protobuf => {
                                 robots.insert(id.to_owned());
                                 Topic::State
                             }
@@ -161,7 +239,7 @@ pub fn read_recording(path: &Path, visitor: &mut impl Visitor) -> Result<ReadSum
                             }
                             _ => Topic::Other,
                         };
-                        channels.insert(header.id, (topic, header.topic));
+                        channels.insert(header.id, (topic, name));
                     }
                     Record::Message { header, data } => {
                         summary.messages += 1;
@@ -177,6 +255,14 @@ pub fn read_recording(path: &Path, visitor: &mut impl Visitor) -> Result<ReadSum
                                 let sample: Stamped<TrackingError> = decode::<v1::TrackingErrorSample>(&data)
                                     .and_then(TryInto::try_into)
                                     .map_err(bad)?;
+                                if sample.stamp.tick > MAX_TICK {
+                                    summary.skipped_tick_samples += 1;
+                                    continue;
+                                }
+                                if !sample_robots.admit(sample.stamp.robot_id.as_str()) {
+                                    summary.skipped_robot_samples += 1;
+                                    continue;
+                                }
                                 summary.error_samples += 1;
                                 summary.last_sim_time_s = Some(sample.stamp.sim_time.as_secs_f64());
                                 visitor.error(&sample);
@@ -185,10 +271,19 @@ pub fn read_recording(path: &Path, visitor: &mut impl Visitor) -> Result<ReadSum
                                 let sample: Stamped<RobotState> = decode::<v1::RobotState>(&data)
                                     .and_then(TryInto::try_into)
                                     .map_err(bad)?;
+                                if sample.stamp.tick > MAX_TICK {
+                                    summary.skipped_tick_samples += 1;
+                                    continue;
+                                }
+                                if !sample_robots.admit(sample.stamp.robot_id.as_str()) {
+                                    summary.skipped_robot_samples += 1;
+                                    continue;
+                                }
                                 summary.state_samples += 1;
                                 visitor.state(&sample);
                             }
                             Topic::Event => visitor.event(&decode::<v1::FleetEvent>(&data).map_err(bad)?),
+                            Topic::Skipped => summary.skipped_robot_samples += 1,
                             Topic::Other => {}
                         }
                     }
@@ -206,11 +301,14 @@ pub fn read_recording(path: &Path, visitor: &mut impl Visitor) -> Result<ReadSum
         summary.truncated = Some(Truncation { file_bytes, reason: describe(&e) });
     }
     if followers.is_empty() {
-        let topics = if all_topics.is_empty() {
+        let mut topics = if all_topics.is_empty() {
             "none".to_owned()
         } else {
             all_topics.into_iter().collect::<Vec<_>>().join(", ")
         };
+        if more_topics > 0 {
+            topics.push_str(&format!(" and {more_topics} more channel records"));
+        }
         return Err(AnalysisError::NoFlotillaChannels { path: path.to_path_buf(), topics });
     }
     // Schema names are not checked per channel: a `/robot/<id>/error` message that is not a

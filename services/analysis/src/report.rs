@@ -8,7 +8,7 @@
 //! - **per-run** RMS: every error sample of every file pooled (Welford, [`ErrorStats`]),
 //!   merged file by file and follower by follower as `flotilla-repro` merges runs;
 //! - **ensemble** RMS: the mean over files and followers at each tick, then RMS over time
-//!   ([`EnsembleSeries`] keyed by the samples' `tick`);
+//!   ([`TickSeries`] keyed by the samples' `tick`);
 //! - max |error| per axis; the **final** error (the error at each file's last tick,
 //!   averaged over files, signed); the **convergence time** (the first time after which
 //!   `|x_e|` and `|y_e|` stay below the threshold; the worst over files, `None` when a file
@@ -16,29 +16,32 @@
 //!   states).
 //!
 //! θ is wrapped into `(−π, π]` before it is accumulated and reported in degrees. Memory is
-//! the per-tick sums of the ensemble (one series per group and per follower) and a few
-//! ticks of states, whatever the files' length.
+//! the per-tick sums of the ensemble (one series per group and per follower, proportional
+//! to the samples whatever their tick numbers) and a few ticks of states (at most
+//! [`MAX_ROBOTS`] positions each), whatever the files' length; event text is cut to
+//! [`MAX_TEXT_BYTES`].
 
 use std::collections::{BTreeMap, VecDeque};
 use std::path::PathBuf;
 
 use flotilla_core::angle::wrap_angle;
 use flotilla_core::sim::{Method, RobotState};
-use flotilla_core::stats::{EnsembleSeries, ErrorStats, RmsTriple};
+use flotilla_core::stats::{ErrorStats, RmsTriple};
 use flotilla_proto::{Stamped, TrackingError, v1};
 use flotilla_record::RUN_METADATA;
+use flotilla_record::limits::{MAX_ROBOTS, MAX_TEXT_BYTES, clip};
 use flotilla_scenario::paper;
 use serde::{Deserialize, Serialize};
 
 use crate::error::AnalysisError;
 use crate::reader::{ReadSummary, Truncation, Visitor, read_recording};
+use crate::series::TickSeries;
 
 /// Version of the JSON layout.
 pub const FORMAT_VERSION: u32 = 1;
 
-/// Ticks beyond this are ignored (and counted in a warning): the ensemble keeps one sum per
-/// tick, so a corrupt tick must not allocate without bound.
-pub const MAX_TICK: u64 = 100_000_000;
+/// Samples with a tick above this are skipped by the reader (and counted in a warning).
+pub use flotilla_record::limits::MAX_TICK;
 
 /// States of this many ticks are kept for the distance check before the oldest is closed:
 /// a tick's states arrive together, so one would do.
@@ -175,10 +178,10 @@ impl From<&v1::FleetEvent> for EventReport {
             tick: e.tick,
             time_s,
             kind: e.kind_name().to_owned(),
-            subject: e.subject.clone(),
-            role: e.role.clone(),
+            subject: clip(&e.subject, MAX_TEXT_BYTES),
+            role: clip(&e.role, MAX_TEXT_BYTES),
             formation_epoch: e.formation_epoch,
-            detail: e.detail.clone(),
+            detail: clip(&e.detail, MAX_TEXT_BYTES),
         }
     }
 }
@@ -202,7 +205,7 @@ pub struct Report {
 #[derive(Default)]
 pub(crate) struct FollowerAcc {
     stats: ErrorStats,
-    pub(crate) series: EnsembleSeries,
+    pub(crate) series: TickSeries,
     max: [f64; 3],
     final_sum: [f64; 3],
     final_count: u64,
@@ -218,7 +221,7 @@ pub(crate) struct GroupAcc {
     files: Vec<String>,
     pub(crate) dt: Option<f64>,
     followers: BTreeMap<String, FollowerAcc>,
-    pub(crate) series: EnsembleSeries,
+    pub(crate) series: TickSeries,
     per_run: ErrorStats,
     min_distance: Option<f64>,
     /// Files of the group whose run departed from a fixed-formation experiment.
@@ -256,7 +259,6 @@ struct FileVisitor<'a> {
     /// Pending ticks' robot positions, oldest first.
     states: VecDeque<(u64, Vec<(f64, f64)>)>,
     min_distance: Option<f64>,
-    ignored: u64,
     events: Vec<EventReport>,
     events_not_listed: u64,
     /// Events that make the run other than the paper's experiment (formation changes,
@@ -299,7 +301,7 @@ impl FileVisitor<'_> {
                     files: Vec::new(),
                     dt: parse_f64(run, "dt").filter(|dt| *dt > 0.0),
                     followers: BTreeMap::new(),
-                    series: EnsembleSeries::default(),
+                    series: TickSeries::default(),
                     per_run: ErrorStats::default(),
                     min_distance: None,
                     departed: Vec::new(),
@@ -323,11 +325,11 @@ impl FileVisitor<'_> {
     }
 
     /// Merges the file's per-follower figures into its group.
-    fn finish(mut self, path: &str) -> (Option<usize>, Option<f64>, u64) {
+    fn finish(mut self, path: &str) -> (Option<usize>, Option<f64>) {
         while let Some((_, positions)) = self.states.pop_front() {
             self.close_tick(&positions);
         }
-        let Some(g) = self.group else { return (None, self.min_distance, self.ignored) };
+        let Some(g) = self.group else { return (None, self.min_distance) };
         let group = &mut self.groups[g];
         group.files.push(path.to_owned());
         if self.departures > 0 {
@@ -353,7 +355,7 @@ impl FileVisitor<'_> {
         if let Some(d) = self.min_distance {
             group.min_distance = Some(group.min_distance.map_or(d, |m| m.min(d)));
         }
-        (Some(g), self.min_distance, self.ignored)
+        (Some(g), self.min_distance)
     }
 }
 
@@ -379,24 +381,20 @@ impl Visitor for FileVisitor<'_> {
     }
 
     fn error(&mut self, sample: &Stamped<TrackingError>) {
+        // The reader skips ticks above `MAX_TICK`.
         let tick = sample.stamp.tick;
-        if tick > MAX_TICK {
-            self.ignored += 1;
-            return;
-        }
         let g = self.group_of(sample);
         let threshold = self.options.convergence_threshold;
         let e = &sample.value.error;
         let t = sample.stamp.sim_time.as_secs_f64();
         let id = sample.stamp.robot_id.as_str();
-        let index = usize::try_from(tick).unwrap_or(usize::MAX);
         let group = &mut self.groups[g];
         if group.dt.is_none() && tick > 0 {
             group.dt = Some(t / tick as f64);
         }
-        group.series.add(index, e);
+        group.series.add(tick, e);
         let acc = group.followers.entry(id.to_owned()).or_default();
-        acc.series.add(index, e);
+        acc.series.add(tick, e);
         let theta = wrap_angle(e.theta);
         for (m, v) in acc.max.iter_mut().zip([e.x, e.y, theta]) {
             *m = m.max(v.abs());
@@ -421,7 +419,10 @@ impl Visitor for FileVisitor<'_> {
         let tick = sample.stamp.tick;
         let pose = sample.value.pose;
         match self.states.iter_mut().find(|(k, _)| *k == tick) {
-            Some((_, positions)) => positions.push((pose.x, pose.y)),
+            // One state per robot and tick; more at one tick is a corrupt file, and the
+            // distance check is quadratic in them.
+            Some((_, positions)) if positions.len() < MAX_ROBOTS => positions.push((pose.x, pose.y)),
+            Some(_) => {}
             None => {
                 self.states.push_back((tick, vec![(pose.x, pose.y)]));
                 while self.states.front().is_some_and(|(k, _)| k.saturating_add(STATE_WINDOW) < tick)
@@ -456,7 +457,6 @@ pub(crate) fn accumulate(files: &[PathBuf], options: &ReportOptions) -> Result<A
             followers: BTreeMap::new(),
             states: VecDeque::new(),
             min_distance: None,
-            ignored: 0,
             events: Vec::new(),
             events_not_listed: 0,
             departures: 0,
@@ -466,15 +466,8 @@ pub(crate) fn accumulate(files: &[PathBuf], options: &ReportOptions) -> Result<A
         let events = std::mem::take(&mut visitor.events);
         let events_not_listed = visitor.events_not_listed;
         let shown = path.display().to_string();
-        let (group, min_distance, ignored) = visitor.finish(&shown);
-        if let Some(w) = read.warning(path) {
-            warnings.push(w);
-        }
-        if ignored > 0 {
-            warnings.push(format!(
-                "warning: {shown}: {ignored} error samples with a tick above {MAX_TICK} ignored"
-            ));
-        }
+        let (group, min_distance) = visitor.finish(&shown);
+        warnings.extend(read.warnings(path));
         let g = group.map(|g| &groups[g]);
         let field = |key: &str| run.as_ref().and_then(|r| r.get(key).cloned());
         reports.push(FileReport {
