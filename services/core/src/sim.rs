@@ -167,6 +167,9 @@ pub enum SimConfigError {
     /// `dt` is not a positive finite number.
     #[error("dt must be positive and finite, got {0}")]
     BadStep(f64),
+    /// `dt` is so long that a turn at `omega_max` overflows in one step.
+    #[error("dt = {0} s is too long: omega_max · dt overflows")]
+    StepTooLong(f64),
     /// A number in the configuration is not finite.
     #[error("{0} must be finite")]
     NonFinite(&'static str),
@@ -189,13 +192,65 @@ pub enum SimConfigError {
         /// What is wrong.
         reason: &'static str,
     },
+    /// A robot's start pose overflows (a huge start offset, compounded down a chain).
+    #[error("robot `{robot}` would start at a non-finite pose ({x}, {y}, {theta}): start offsets too large")]
+    BadStart {
+        /// The robot.
+        robot: String,
+        /// Its start x, metres.
+        x: f64,
+        /// Its start y, metres.
+        y: f64,
+        /// Its start heading, radians.
+        theta: f64,
+    },
+    /// Driving at the actuators' top speed for the whole run could take a robot beyond
+    /// the largest finite coordinate.
+    #[error(
+        "a robot starting {start} m from the origin could drive {reach} m in {seconds} s at \
+         v_max = {v_max} m/s: beyond the range of f64"
+    )]
+    Unbounded {
+        /// The start farthest out, metres (largest |x| or |y|).
+        start: f64,
+        /// `v_max · dt · ticks`, metres.
+        reach: f64,
+        /// `dt · ticks`, seconds.
+        seconds: f64,
+        /// The actuators' top speed, m/s.
+        v_max: f64,
+    },
 }
 
 impl SimConfig {
+    /// Every robot's state at `t = 0` (leader first, then followers in formation order):
+    /// the leader at its start pose, each follower at its waypoint plus the start offset,
+    /// all moving at the leader's nominal velocity within the actuator limits.
+    #[must_use]
+    pub fn initial_states(&self) -> Vec<RobotState> {
+        let formation = &self.formation;
+        let names: Vec<&str> = formation.robots().map(|r| r.as_str()).collect();
+        let index_of = |id: &str| names.iter().position(|n| *n == id).unwrap_or(0);
+        // Nothing can have moved faster than its motors allow, even before the first step.
+        let initial_velocity = self.actuator.clamp(self.leader_motion.command_at(0.0));
+        let mut states =
+            vec![RobotState { pose: self.leader_start, velocity: initial_velocity }; names.len()];
+        for &i in formation.topological_order() {
+            let slot = &formation.followers()[i];
+            let w = waypoint(&states[index_of(slot.leader.as_str())].pose, slot.distance, slot.bearing);
+            let o = self.start_offset;
+            states[i + 1].pose = w.offset_local(o.along, o.left, o.heading);
+        }
+        states
+    }
+
     /// Checks the configuration as a whole (the formation is already valid by type).
     pub fn validate(&self) -> Result<(), SimConfigError> {
         if !(self.dt.is_finite() && self.dt > 0.0) {
             return Err(SimConfigError::BadStep(self.dt));
+        }
+        if !(self.actuator.omega_max() * self.dt).is_finite() {
+            return Err(SimConfigError::StepTooLong(self.dt));
         }
         let finite = [
             ("noise.sigma_v", self.noise.sigma_v),
@@ -231,6 +286,7 @@ impl SimConfig {
                 followers: self.formation.followers().len(),
             });
         }
+        self.check_start_and_reach()?;
         for (slot, config) in self.formation.followers().iter().zip(&self.followers) {
             if let Localisation::Ekf(ekf) = config.localisation {
                 let bad = |reason| SimConfigError::BadEkf { robot: slot.id.to_string(), reason };
@@ -255,6 +311,33 @@ impl SimConfig {
                     return Err(bad("measurement latency longer than 65536 ticks"));
                 }
             }
+        }
+        Ok(())
+    }
+
+    /// Every start pose is finite, and no robot can leave the finite plane: the actuator
+    /// limits bound every step, so the farthest start plus `v_max · dt · ticks` bounds
+    /// every pose of the run.
+    fn check_start_and_reach(&self) -> Result<(), SimConfigError> {
+        let states = self.initial_states();
+        let mut start: f64 = 0.0;
+        for (id, state) in self.formation.robots().zip(&states) {
+            let p = state.pose;
+            if !p.is_finite() {
+                return Err(SimConfigError::BadStart {
+                    robot: id.to_string(),
+                    x: p.x,
+                    y: p.y,
+                    theta: p.theta,
+                });
+            }
+            start = start.max(p.x.abs()).max(p.y.abs());
+        }
+        let seconds = self.dt * self.ticks as f64;
+        let v_max = self.actuator.v_max();
+        let reach = v_max * seconds;
+        if !(start + reach).is_finite() {
+            return Err(SimConfigError::Unbounded { start, reach, seconds, v_max });
         }
         Ok(())
     }
@@ -448,16 +531,7 @@ impl Plant {
         let formation = &config.formation;
         let names: Vec<&str> = formation.robots().map(|r| r.as_str()).collect();
         let index_of = |id: &str| names.iter().position(|n| *n == id).unwrap_or(0);
-        // Nothing can have moved faster than its motors allow, even before the first step.
-        let initial_velocity = config.actuator.clamp(config.leader_motion.command_at(0.0));
-        let mut states =
-            vec![RobotState { pose: config.leader_start, velocity: initial_velocity }; names.len()];
-        for &i in formation.topological_order() {
-            let slot = &formation.followers()[i];
-            let w = waypoint(&states[index_of(slot.leader.as_str())].pose, slot.distance, slot.bearing);
-            let o = config.start_offset;
-            states[i + 1].pose = w.offset_local(o.along, o.left, o.heading);
-        }
+        let states = config.initial_states();
         let mut sensors: Vec<Option<Sensor>> = vec![None];
         for (slot, fc) in formation.followers().iter().zip(&config.followers) {
             sensors.push(match fc.localisation {
@@ -846,6 +920,36 @@ mod tests {
         assert_eq!(plant.actuator_counts(3), ActuatorCounts { saturated: 0, refused: 99 });
         assert_eq!(plant.actuator_counts(99), ActuatorCounts::default());
         assert_eq!(s[1].velocity, Velocity::ZERO, "braked to a stop");
+    }
+
+    #[test]
+    fn starts_and_runs_that_overflow_are_refused() {
+        // Found by the scenario fuzz: a start offset of -1e308 is finite, but a follower of
+        // a follower is offset twice and would start at -inf.
+        let mut c = config(Localisation::TruePose, 0.0);
+        c.start_offset.along = -1e308;
+        assert!(c.validate().is_ok(), "one offset from the leader is still finite");
+        c.formation = FormationSpec {
+            leader: crate::formation::RobotId::new("leader"),
+            followers: vec![
+                FollowerSlot { id: "f1".into(), leader: "leader".into(), distance: 0.2, bearing: 0.5 },
+                FollowerSlot { id: "f2".into(), leader: "f1".into(), distance: 0.2, bearing: 0.5 },
+            ],
+        }
+        .validate()
+        .unwrap();
+        c.followers.truncate(2);
+        let e = c.validate().unwrap_err();
+        assert!(matches!(&e, SimConfigError::BadStart { robot, .. } if robot == "f2"), "{e}");
+        assert!(Plant::new(&c, &SeedTree::new(1), 0).is_err());
+        // Top speed for the whole run from far out: beyond f64.
+        let mut c = config(Localisation::TruePose, 0.0);
+        c.leader_start.x = 1.5e308;
+        c.actuator = ActuatorLimits::new(1e307, 1.0, None, None).unwrap();
+        assert!(matches!(c.validate(), Err(SimConfigError::Unbounded { .. })));
+        let mut c = config(Localisation::TruePose, 0.0);
+        c.dt = 1e308;
+        assert!(matches!(c.validate(), Err(SimConfigError::StepTooLong(_))));
     }
 
     #[test]

@@ -181,9 +181,9 @@ fn robot_table_errors_name_the_field_and_line() {
     assert!(err.contains("robot.v_max"), "{err}");
 }
 
-/// Runs `runs` runs of every case of every preset and returns, over every robot and step,
-/// the actuator counts and the largest |v| and |ω| applied.
-fn preset_actuator_use(runs: u64) -> (flotilla_core::ActuatorCounts, f64, f64) {
+/// Runs `runs` runs (of at most `ticks` ticks) of every case of every preset and returns,
+/// over every robot and step, the actuator counts and the largest |v| and |ω| applied.
+fn preset_actuator_use(runs: u64, ticks: u64) -> (flotilla_core::ActuatorCounts, f64, f64) {
     use flotilla_core::rng::SeedTree;
     use flotilla_core::sim::{FleetSim, FollowerSample, RobotState};
     let mut total = flotilla_core::ActuatorCounts::default();
@@ -193,7 +193,8 @@ fn preset_actuator_use(runs: u64) -> (flotilla_core::ActuatorCounts, f64, f64) {
         let seeds = SeedTree::new(s.seed);
         for method in &s.methods {
             for level in 0..s.noise.levels.get_ref().len() {
-                let c = s.sim_config(*method, level).unwrap();
+                let mut c = s.sim_config(*method, level).unwrap();
+                c.ticks = c.ticks.min(ticks);
                 for run in 0..runs {
                     let mut sim = FleetSim::new(&c, &seeds, run).unwrap();
                     sim.run(&mut |_, states: &[RobotState], _: &[FollowerSample]| {
@@ -216,7 +217,7 @@ fn preset_actuator_use(runs: u64) -> (flotilla_core::ActuatorCounts, f64, f64) {
 
 #[test]
 fn the_default_limits_never_bind_in_the_presets() {
-    let (counts, v, w) = preset_actuator_use(1);
+    let (counts, v, w) = preset_actuator_use(1, 6000);
     assert_eq!(counts, flotilla_core::ActuatorCounts::default(), "largest |v| {v}, |ω| {w}");
 }
 
@@ -224,7 +225,7 @@ fn the_default_limits_never_bind_in_the_presets() {
 #[test]
 #[ignore = "every run of both presets; run in release"]
 fn the_default_limits_never_bind_in_any_preset_run() {
-    let (counts, v, w) = preset_actuator_use(100);
+    let (counts, v, w) = preset_actuator_use(100, u64::MAX);
     println!(
         "saturated {}, refused {}, largest |v| {v} m/s, |ω| {w} rad/s",
         counts.saturated, counts.refused
