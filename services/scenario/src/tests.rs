@@ -232,3 +232,13 @@ fn the_default_limits_never_bind_in_any_preset_run() {
     );
     assert_eq!(counts, flotilla_core::ActuatorCounts::default());
 }
+
+#[test]
+fn the_robot_table_shown_in_paper_fit_is_the_default() {
+    let text = presets::text("paper-fit").unwrap();
+    let shown =
+        text.replace("# [robot]", "[robot]").replace("# v_max", "v_max").replace("# omega_max", "omega_max");
+    let s = parse(&shown, "x").unwrap();
+    assert!(s.robot.is_some());
+    assert_eq!(s.actuator_limits().unwrap(), flotilla_core::ActuatorLimits::DEFAULT);
+}
