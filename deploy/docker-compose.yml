@@ -39,8 +39,10 @@ services:
   plant:
     <<: *peer
     hostname: plant
-    command: [flotilla-plant, --mode, real-time, --ticks, "0", --no-wait]
-    # The plant is the hub everyone connects to; it connects to no one.
+    # The plant is the hub everyone connects to; it connects to no one. Its liveliness (the
+    # healthcheck) comes first; its clock starts only once the leader, every follower of
+    # the scenario and the recorder are live, so the recording starts at tick 0.
+    command: [flotilla-plant, --mode, real-time, --ticks, "0", --expect-recorders, "1"]
     environment:
       FLOTILLA_FLEET: ${FLOTILLA_FLEET:-demo}
       FLOTILLA_SCENARIO: ${FLOTILLA_SCENARIO:-preset:paper-fit}

@@ -8,7 +8,6 @@
 
 #![allow(clippy::unwrap_used)] // test: a panic is the failure report
 
-use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, SystemTime};
 
@@ -16,35 +15,11 @@ use flotilla_core::rng::SeedTree;
 use flotilla_core::sim::{FleetSim, FollowerSample, Method, RobotState};
 use flotilla_core::stats::ErrorStats;
 use flotilla_e2e::fleet::{Fleet, client, get_text};
-use flotilla_e2e::{binary, run_with_timeout, workspace_root};
+use flotilla_e2e::recording::{mcap_files, read_mcap};
+use flotilla_e2e::{binary, run_with_timeout};
 use flotilla_fleet::FleetKeys;
 
 const TICKS: u64 = 300;
-
-fn read_mcap(path: &Path) -> Result<serde_json::Value, String> {
-    let out = run_with_timeout(
-        Command::new("python3").arg(workspace_root().join("tests/python/read_mcap.py")).arg(path),
-        Duration::from_secs(120),
-    );
-    if !out.status.success() {
-        return Err(format!(
-            "{}{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        ));
-    }
-    Ok(serde_json::from_slice(&out.stdout).unwrap())
-}
-
-fn mcap_files(dir: &Path) -> Vec<PathBuf> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .unwrap()
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
-        .collect();
-    files.sort();
-    files
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn lockstep_recording_holds_every_sample() {

@@ -50,7 +50,8 @@ impl Fleet {
         format!("tcp/127.0.0.1:{}", self.port)
     }
 
-    fn spawn(&mut self, label: &str, program: &str, args: &[String]) {
+    /// Starts `program` with `args` under `label` (its log is `<label>.log`).
+    pub fn spawn(&mut self, label: &str, program: &str, args: &[String]) {
         let log = self.dir.path().join(format!("{label}.log"));
         let out = File::create(&log).unwrap_or_else(|e| panic!("{}: {e}", log.display()));
         let err = out.try_clone().unwrap_or_else(|e| panic!("{e}"));
@@ -65,7 +66,10 @@ impl Fleet {
         self.children.insert(label.to_owned(), child);
     }
 
-    fn common(&self, listen: bool) -> Vec<String> {
+    /// The arguments every peer of this fleet gets: fleet, scenario, the plant's endpoint
+    /// (to listen on for the plant, to connect to for the others), the run arguments.
+    #[must_use]
+    pub fn common(&self, listen: bool) -> Vec<String> {
         let mut a =
             vec!["--fleet".to_owned(), self.name.clone(), "--scenario".to_owned(), self.scenario.clone()];
         a.push(if listen { "--listen".to_owned() } else { "--connect".to_owned() });
@@ -164,6 +168,33 @@ impl Fleet {
                 Err(e) => panic!("{label}: {e}"),
             }
         }
+    }
+
+    /// Waits for a process to exit by itself; returns its exit code (`None`: a signal).
+    ///
+    /// # Panics
+    /// When it is still running after `timeout`, with every log.
+    pub fn exit_code(&mut self, label: &str, timeout: Duration) -> Option<i32> {
+        let Some(mut child) = self.children.remove(label) else { panic!("{label} is not running") };
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            match child.try_wait() {
+                Ok(Some(status)) => return status.code(),
+                Ok(None) if std::time::Instant::now() > deadline => {
+                    let _ = child.kill();
+                    let _ = child.wait();
+                    panic!("{label} still running after {timeout:?}\n{}", self.logs());
+                }
+                Ok(None) => std::thread::sleep(Duration::from_millis(20)),
+                Err(e) => panic!("{label}: {e}"),
+            }
+        }
+    }
+
+    /// The whole log of `label`.
+    #[must_use]
+    pub fn log(&self, label: &str) -> String {
+        std::fs::read_to_string(self.dir.path().join(format!("{label}.log"))).unwrap_or_default()
     }
 
     /// True while the process runs.

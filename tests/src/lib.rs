@@ -12,6 +12,7 @@ use std::time::{Duration, Instant};
 
 pub mod compose;
 pub mod fleet;
+pub mod recording;
 
 /// The workspace root.
 #[must_use]

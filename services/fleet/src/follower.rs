@@ -245,7 +245,7 @@ pub async fn run(
             }
         }
         // Compute every tick whose inputs are complete, oldest first.
-        while let Some(tick) = ticks.next() {
+        while let Some(tick) = ticks.pending() {
             let k = tick.tick;
             if tick.finished {
                 info!(tick = k, "run finished");

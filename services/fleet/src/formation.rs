@@ -529,6 +529,21 @@ struct FollowersJson {
     followers: Vec<FollowerPatch>,
 }
 
+/// The selector's parameters as written, `name=value` pairs split on `;`, in order. Unlike
+/// Zenoh's own parameter iterator, nothing is dropped: `?=;=;=` gives three empty names
+/// (which [`parse_query`] refuses) rather than none (a plain read). An empty segment (a
+/// trailing `;`) is nothing; a name without `=` has an empty value.
+#[must_use]
+pub fn selector_parameters(raw: &str) -> Vec<(String, String)> {
+    raw.split(';')
+        .filter(|segment| !segment.is_empty())
+        .map(|segment| match segment.split_once('=') {
+            Some((name, value)) => (name.to_owned(), value.to_owned()),
+            None => (segment.to_owned(), String::new()),
+        })
+        .collect()
+}
+
 /// Parses a request on the fleet key (`robot = None`) or on a follower's key: its
 /// selector parameters as `(key, value)` pairs, and its payload with its encoding's string
 /// form, if any (an empty payload is none).
@@ -1091,6 +1106,19 @@ mod tests {
 
     fn spec(b: &FormationBook, id: &str) -> v1::FollowerSpec {
         b.to_proto().followers.into_iter().find(|f| f.robot_id == id).unwrap()
+    }
+
+    #[test]
+    fn selector_parameters_keep_empty_names() {
+        assert_eq!(selector_parameters(""), vec![]);
+        assert_eq!(selector_parameters("=;=;="), vec![(String::new(), String::new()); 3]);
+        assert_eq!(
+            selector_parameters("d=0.3;beta;_time=x;"),
+            vec![("d".into(), "0.3".into()), ("beta".into(), String::new()), ("_time".into(), "x".into())]
+        );
+        let (all, _) = (selector_parameters("=;=;="), ());
+        let err = parse_query(None, all.iter().map(|(k, v)| (k.as_str(), v.as_str())), None).unwrap_err();
+        assert!(err.to_string().contains("empty"), "{err}");
     }
 
     #[test]

@@ -127,7 +127,7 @@ pub async fn run(
         }
         // Answer every tick whose inputs are here, oldest first (path mode needs the
         // leader's own state of the tick too).
-        while let Some(tick) = ticks.next() {
+        while let Some(tick) = ticks.pending() {
             let k = tick.tick;
             if tick.finished {
                 info!(tick = k, "run finished");

@@ -34,7 +34,9 @@ use zenoh::query::Query;
 use zenoh::sample::SampleKind;
 
 use crate::conductor::{Action, CommandVerdict, Conductor, ConductorConfig};
-use crate::formation::{FormationBook, ReplyFormat, Request, parse_request, view_of};
+use crate::formation::{
+    FormationBook, ParsedRequest, ReplyFormat, Request, parse_query, selector_parameters, view_of,
+};
 use crate::keys::{FleetKeys, Role};
 use crate::tick::Throttle;
 use crate::wire::{MessagePublisher, decode_sample};
@@ -638,8 +640,8 @@ async fn answer(
 ) {
     let key = query.key_expr().as_str();
     let rest = key.strip_prefix(keys.root()).unwrap_or(key);
-    let params: Vec<(String, String)> =
-        query.parameters().iter().map(|(k, v)| (k.to_owned(), v.to_owned())).collect();
+    // As written: Zenoh's own iterator drops empty names, and `?=;=;=` must be refused.
+    let params = selector_parameters(query.parameters().as_str());
     let payload = query.payload().map(|p| p.to_bytes().into_owned());
     let encoding = query.encoding().map(ToString::to_string);
     match rest {
@@ -736,12 +738,12 @@ async fn formation_query(
     shared: &Mutex<Shared>,
 ) {
     // `epoch=N` reads a past formation exactly (followers use it); it is not a change.
-    let epoch: Option<u64> = params.iter().find(|(k, _)| k == "epoch").and_then(|(_, v)| v.parse().ok());
-    let rest = params.iter().filter(|(k, _)| k != "epoch").map(|(k, v)| (k.as_str(), v.as_str()));
-    let (request, format) = match parse_request(robot, rest, payload.map(|p| (p, encoding))) {
-        Ok(r) => r,
-        Err(e) => return reply_error(query, &e.to_string()).await,
-    };
+    let all = params.iter().map(|(k, v)| (k.as_str(), v.as_str()));
+    let ParsedRequest { request, format, epoch } =
+        match parse_query(robot, all, payload.map(|p| (p, encoding))) {
+            Ok(r) => r,
+            Err(e) => return reply_error(query, &e.to_string()).await,
+        };
     let outcome = {
         let mut s = lock(shared);
         if let Some(id) = robot
@@ -752,23 +754,19 @@ async fn formation_query(
             match request {
                 Request::Read => Ok(()),
                 Request::Change(change) => {
-                    if epoch.is_some() {
-                        Err("`epoch` reads a past formation; it cannot be combined with a change".to_owned())
-                    } else {
-                        let tick = s.next_tick;
-                        let result = s.book.apply(&change, tick).map_err(|e| e.to_string());
-                        if result.is_ok() {
-                            let detail = change_detail(robot, params);
-                            s.event(v1::FleetEventKind::FormationChanged, "", "", detail);
-                            let entry = (s.book.epoch(), s.book.to_proto());
-                            s.history.push_back(entry);
-                            while s.history.len() > HISTORY {
-                                s.history.pop_front();
-                            }
-                            info!(epoch = s.book.epoch(), tick, "formation changed");
+                    let tick = s.next_tick;
+                    let result = s.book.apply(&change, tick).map_err(|e| e.to_string());
+                    if result.is_ok() {
+                        let detail = change_detail(robot, params);
+                        s.event(v1::FleetEventKind::FormationChanged, "", "", detail);
+                        let entry = (s.book.epoch(), s.book.to_proto());
+                        s.history.push_back(entry);
+                        while s.history.len() > HISTORY {
+                            s.history.pop_front();
                         }
-                        result
+                        info!(epoch = s.book.epoch(), tick, "formation changed");
                     }
+                    result
                 }
             }
             .and_then(|()| {

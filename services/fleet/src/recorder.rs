@@ -150,6 +150,21 @@ fn decode<M: WireMessage>(sample: &zenoh::sample::Sample, log: &mut Throttle) ->
     }
 }
 
+/// An error with every cause down its chain that its own text does not already say, so
+/// "I/O error from writing" ends with the operating system's "No space left on device".
+fn with_causes(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        let said = c.to_string();
+        if !text.contains(&said) {
+            text = format!("{text}: {said}");
+        }
+        cause = c.source();
+    }
+    text
+}
+
 /// Checks that the recorder can write into `dir` (a file is created, written, synced and
 /// removed there), so one that cannot says so before it joins the fleet, with the path
 /// and the operating system's error.
@@ -248,14 +263,14 @@ pub async fn run(
                     Some(Some(Err(e))) if e.is_sample_error() => if let Some(n) = log.allow(now) {
                         error!(key, error = %e, held_back = n, "sample not recorded");
                     },
-                    Some(Some(Err(e))) => break Err(anyhow!("cannot write the recording: {e}")),
+                    Some(Some(Err(e))) => break Err(anyhow!("cannot write the recording: {}", with_causes(&e))),
                     _ => {}
                 }
             }
             sample = clock.recv_async() => {
                 let Ok(sample) = sample else { break Err(anyhow!("clock subscriber closed")) };
                 let Some(c) = decode::<v1::Clock>(&sample, &mut log) else { continue };
-                let tick = match ClockTick::try_from(c.clone()) {
+                let tick = match ClockTick::try_from(c) {
                     Ok(t) => t,
                     Err(e) => {
                         if let Some(n) = log.allow(Instant::now()) {
@@ -275,7 +290,7 @@ pub async fn run(
                     }
                 }
                 if let Err(e) = recorder.record(Sample::Clock(&c), Instant::now()) {
-                    break Err(anyhow!("cannot write the recording: {e}"));
+                    break Err(anyhow!("cannot write the recording: {}", with_causes(&e)));
                 }
                 if tick.finished {
                     finishing = Some((tick.tick, Instant::now()));
@@ -292,13 +307,13 @@ pub async fn run(
                     if e.is_sample_error() {
                         error!(error = %e, "event not recorded");
                     } else {
-                        break Err(anyhow!("cannot write the recording: {e}"));
+                        break Err(anyhow!("cannot write the recording: {}", with_causes(&e)));
                     }
                 }
             }
             _ = flush.tick() => {
                 if let Err(e) = recorder.idle(Instant::now()) {
-                    break Err(anyhow!("cannot write the recording: {e}"));
+                    break Err(anyhow!("cannot write the recording: {}", with_causes(&e)));
                 }
             }
             () = &mut shutdown => { info!("stopping: finishing the file"); break Ok(()) }
@@ -311,7 +326,7 @@ pub async fn run(
             }
         }
         // Acknowledge every complete tick, oldest first.
-        while let Some(clock) = ticks.next() {
+        while let Some(clock) = ticks.pending() {
             let k = clock.tick;
             let complete = first_tick == Some(k)
                 || ticks.inputs(k).is_some_and(|c| c.complete(&clock, robot_count, options.estimates));
@@ -341,7 +356,7 @@ pub async fn run(
     let finished = recorder.finish();
     let failure = match (&outcome, &finished) {
         (Err(e), _) => Some(format!("{e:#}")),
-        (Ok(()), Err(e)) => Some(format!("cannot finish the recording: {e}")),
+        (Ok(()), Err(e)) => Some(format!("cannot finish the recording: {}", with_causes(e))),
         _ => None,
     };
     if let Some(cause) = &failure {
@@ -353,13 +368,13 @@ pub async fn run(
             cause.clone(),
         );
         event.sequence = event_pub.take_sequence();
-        event.tick = ticks.next().map_or(0, |c| c.tick);
+        event.tick = ticks.pending().map_or(0, |c| c.tick);
         if let Err(e) = event_pub.put(&event).await {
             warn!(error = %e, "cannot publish the recorder-failed event");
         }
         error!(cause, "recording failed");
     }
-    let summary = finished.map_err(|e| anyhow!("cannot finish the recording: {e}"));
+    let summary = finished.map_err(|e| anyhow!("cannot finish the recording: {}", with_causes(&e)));
     outcome?;
     let summary = summary?;
     for (topic, gaps) in summary.gaps.iter().filter(|(_, g)| **g > 0) {

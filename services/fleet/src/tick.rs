@@ -347,8 +347,8 @@ impl<T: Default> TickAssembly<T> {
             self.dropped_inputs = self.dropped_inputs.saturating_add(1);
             return None;
         }
-        if !self.inputs.contains_key(&tick) {
-            self.inputs.insert(tick, Slot { value: T::default(), first_seen: now });
+        if let std::collections::btree_map::Entry::Vacant(slot) = self.inputs.entry(tick) {
+            slot.insert(Slot { value: T::default(), first_seen: now });
             self.trim();
         }
         self.inputs.get_mut(&tick).map(|s| &mut s.value)
@@ -369,7 +369,7 @@ impl<T: Default> TickAssembly<T> {
 
     /// The oldest pending tick. In real time a tick whose successor's clock has arrived
     /// is history: it is skipped (and counted), as its deadline has passed.
-    pub fn next(&mut self) -> Option<ClockTick> {
+    pub fn pending(&mut self) -> Option<ClockTick> {
         while self.clocks.len() > 1 {
             let (&k, (c, _)) = self.clocks.iter().next()?;
             if c.mode != ClockMode::RealTime {
@@ -558,7 +558,7 @@ mod tests {
         // Once the old clock is silent, the next consistent one makes the new baseline.
         let later = t0 + Duration::from_secs(2);
         assert_eq!(a.on_clock(clock(3), later), ClockVerdict::Resynchronised);
-        assert_eq!(a.next().map(|c| c.tick), Some(3));
+        assert_eq!(a.pending().map(|c| c.tick), Some(3));
         // A lone stray after silence is not enough.
         let mut b = assembly();
         b.on_clock(clock(40), t0);
@@ -578,7 +578,7 @@ mod tests {
         a.on_clock(clock(95), t0);
         assert!(a.input(95 + 11, t0).is_none());
         assert!(a.input(u64::MAX, t0).is_none());
-        assert_eq!(a.next().map(|c| c.tick), Some(95));
+        assert_eq!(a.pending().map(|c| c.tick), Some(95));
         assert_eq!(a.complete(95), vec!["s"]);
         assert!(a.input(94, t0).is_none(), "stale");
         assert!(a.input(96, t0).is_some());
@@ -591,14 +591,14 @@ mod tests {
         let t0 = Instant::now();
         a.on_clock(clock(1), t0);
         a.on_clock(clock(2), t0);
-        assert_eq!(a.next().map(|c| c.tick), Some(1));
+        assert_eq!(a.pending().map(|c| c.tick), Some(1));
         let mut b = assembly();
         for k in 1..=3 {
             let mut c = clock(k);
             c.mode = ClockMode::RealTime;
             b.on_clock(c, t0);
         }
-        assert_eq!(b.next().map(|c| c.tick), Some(3));
+        assert_eq!(b.pending().map(|c| c.tick), Some(3));
         assert_eq!(b.counts().1, 2);
     }
 
