@@ -287,6 +287,11 @@ async fn compose_fleet_end_to_end() {
     for topic in ["/robot/f3/state", "/robot/f1/error", "/events", "/log", "/tf", "/scene"] {
         assert!(read["messages"][topic].as_u64().unwrap_or(0) > 0, "{topic} missing: {read}");
     }
+    // Every sample from the first tick: the plant's clock starts only once the recorder
+    // (and every controller) is live.
+    for topic in ["/clock", "/robot/leader/state", "/robot/f1/state"] {
+        assert_eq!(read["first_tick"][topic].as_u64(), Some(0), "{topic} does not start at tick 0: {read}");
+    }
     let report = run_with_timeout(
         Command::new(binary("flotilla-analysis")).args(["report", "--format", "json"]).arg(&file),
         Duration::from_secs(120),

@@ -271,3 +271,63 @@ async fn a_recorder_whose_disk_fills_tells_the_fleet_and_exits_with_the_cause() 
     tokio::time::sleep(Duration::from_millis(300)).await;
     assert!(status(&session, &keys).await["tick"].as_u64() > a);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn commands_beyond_the_actuators_are_saturated_refused_and_counted() {
+    use flotilla_fleet::wire::{MessagePublisher, decode_sample};
+    use flotilla_proto::v1;
+    // The test plays f2's controller: alive, answering every tick, with v = 1e300 and
+    // ω = −1e300 (every tenth command NaN), as a broken or hostile controller would.
+    let mut fleet = Fleet::new("actuators", "preset:paper-fit", &[]);
+    fleet.plant(&["--ticks", "0"]);
+    fleet.leader(&[]);
+    fleet.follower("f1", &[]);
+    fleet.follower("f3", &[]);
+    let session = client(&fleet).await;
+    let keys = FleetKeys::new(&fleet.name).unwrap();
+    let clock = session.declare_subscriber(keys.clock()).await.unwrap();
+    let states = session.declare_subscriber(keys.state("f2")).await.unwrap();
+    let mut cmd = MessagePublisher::<v1::VelocityCommand>::declare(&session, keys.cmd("f2")).await.unwrap();
+    let _token = session
+        .liveliness()
+        .declare_token(keys.alive(flotilla_fleet::keys::Role::Follower, "f2"))
+        .await
+        .unwrap();
+    let mut answered = 0u64;
+    while answered < 200 {
+        let sample = tokio::time::timeout(Duration::from_secs(30), clock.recv_async())
+            .await
+            .unwrap_or_else(|_| panic!("no clock\n{}", fleet.logs()))
+            .unwrap();
+        let c = decode_sample::<v1::Clock>(&sample).unwrap();
+        let (v, omega) = if c.tick % 10 == 9 { (f64::NAN, 0.0) } else { (1e300, -1e300) };
+        let sequence = cmd.take_sequence();
+        cmd.put(&v1::VelocityCommand {
+            robot_id: "f2".into(),
+            tick: c.tick,
+            sequence,
+            sim_time: c.sim_time,
+            command: Some(v1::Velocity2D { v, omega }),
+        })
+        .await
+        .unwrap();
+        answered += 1;
+    }
+    let s = status(&session, &keys).await;
+    let f2 = &s["actuators"]["f2"];
+    assert!(f2["saturated"].as_u64().unwrap() >= 150, "{s}");
+    assert!(f2["refused"].as_u64().unwrap() >= 15, "{s}");
+    assert!(s["actuators"].get("f1").is_none(), "a genuine follower was limited: {s}");
+    // The applied velocity is the limit, never the command.
+    let mut seen = 0;
+    while seen < 20 {
+        let sample = states.recv_async().await.unwrap();
+        let m = decode_sample::<v1::RobotState>(&sample).unwrap();
+        let v = m.applied.unwrap();
+        assert!(v.v.abs() <= 2.0 && v.omega.abs() <= std::f64::consts::TAU, "{v:?}");
+        let pose = m.pose.unwrap();
+        assert!(pose.x.is_finite() && pose.y.is_finite() && pose.theta.is_finite(), "{pose:?}");
+        seen += 1;
+    }
+    assert!(fleet.log("plant").contains("actuator-limited f2"), "{}", fleet.log("plant"));
+}

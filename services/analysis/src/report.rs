@@ -363,7 +363,10 @@ impl Visitor for FileVisitor<'_> {
     fn event(&mut self, event: &v1::FleetEvent) {
         if matches!(
             v1::FleetEventKind::try_from(event.kind),
-            Ok(v1::FleetEventKind::FormationChanged | v1::FleetEventKind::RobotStopped)
+            Ok(v1::FleetEventKind::FormationChanged
+                | v1::FleetEventKind::RobotStopped
+                // Commands cut to the motors' limits: not the paper's experiment either.
+                | v1::FleetEventKind::ActuatorLimited)
         ) {
             self.departures += 1;
         }
@@ -555,7 +558,7 @@ fn group_report(g: &GroupAcc) -> GroupReport {
     };
     let paper_left_out = (table_row.is_some() && !g.departed.is_empty()).then(|| {
         format!(
-            "{} of {} file(s) changed formation or had robots stopped (see their events), so \
+            "{} of {} file(s) changed formation, had robots stopped or commands limited (see their events), so \
              they are not the paper's experiment: {}",
             g.departed.len(),
             g.files.len(),

@@ -212,7 +212,10 @@ fn runs_that_changed_formation_or_stopped_robots_are_not_set_beside_table_1() {
         assert_eq!(g.paper_left_out.is_none(), compared, "{name}: {g:?}");
         if !compared {
             let why = g.paper_left_out.as_deref().unwrap();
-            assert!(why.starts_with("1 of 2 file(s) changed formation or had robots stopped"), "{why}");
+            assert!(
+                why.starts_with("1 of 2 file(s) changed formation, had robots stopped or commands limited"),
+                "{why}"
+            );
             assert!(why.ends_with(&path.display().to_string()), "{why}");
             let text = text_table(&report);
             assert!(text.contains("Table 1 beside the paper's: left out for stable tracking"), "{text}");

@@ -156,6 +156,9 @@ pub async fn run(
     if hosted.is_empty() {
         bail!("no follower to host: give --id");
     }
+    if let Some(twice) = options.ids.iter().enumerate().find(|(i, id)| options.ids[..*i].contains(id)) {
+        bail!("`{}` is given twice in --id: one process hosts each follower once", twice.1);
+    }
     let states =
         session.declare_subscriber(keys.every_robot("state")).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     let measurements = session
@@ -167,9 +170,14 @@ pub async fn run(
     // The formation epoch this process holds: fetched on the first tick (a follower may
     // join a running fleet after changes) and whenever the clock names a new one.
     let mut epoch = None;
-    for h in &hosted {
-        crate::presence::refuse_duplicate(&session, &keys, Role::Follower, &h.id).await?;
-    }
+    let ids: Vec<&str> = hosted.iter().map(|h| h.id.as_str()).collect();
+    crate::presence::refuse_duplicate(
+        &session,
+        &keys,
+        Role::Follower,
+        crate::presence::Identities::These(&ids),
+    )
+    .await?;
     let mut tokens = Vec::new();
     for h in &hosted {
         tokens.push(

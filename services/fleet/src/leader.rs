@@ -76,7 +76,13 @@ pub async fn run(
     // One tick's input: the leader's own state (path mode steers by it).
     let mut ticks: TickAssembly<Option<RobotState>> = TickAssembly::new(ClockRules::default(), run_index);
     let mut refused_log = Throttle::new(Duration::from_secs(1));
-    crate::presence::refuse_duplicate(&session, &keys, Role::Leader, leader_id).await?;
+    crate::presence::refuse_duplicate(
+        &session,
+        &keys,
+        Role::Leader,
+        crate::presence::Identities::These(&[leader_id]),
+    )
+    .await?;
     let _token = session
         .liveliness()
         .declare_token(keys.alive(Role::Leader, leader_id))

@@ -237,7 +237,7 @@ pub async fn run(
     let (control_tx, mut control_rx) = watch::channel(0u64);
 
     // One simulator per fleet.
-    crate::presence::refuse_duplicate(&session, &keys, Role::Plant, "*").await?;
+    crate::presence::refuse_duplicate(&session, &keys, Role::Plant, crate::presence::Identities::Any).await?;
     let mut state_pubs = Vec::new();
     let mut measurement_pubs = BTreeMap::new();
     for id in &ids {

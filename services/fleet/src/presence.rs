@@ -26,21 +26,32 @@ pub struct DuplicatePeer {
     pub key: String,
 }
 
-/// How long each look for an existing token waits, and how many looks: declarations of
-/// the peers already there reach a new session shortly after it connects.
+/// How long each look for an existing token may wait, how many looks, and the pause
+/// between them: declarations of the peers already there reach a new session shortly
+/// after it connects (a liveliness query is answered from what the session knows, at once).
 const LOOK_TIMEOUT: Duration = Duration::from_millis(600);
 const LOOKS: u32 = 2;
+const BETWEEN_LOOKS: Duration = Duration::from_millis(200);
 
-/// Fails with [`DuplicatePeer`] when `alive/<role>/<id>` is already declared by another
-/// peer of the fleet. Call before declaring one's own token. A plant checks for any plant
-/// (`id = "*"`): one fleet has one simulator.
+/// Which identities of a role to look for.
+#[derive(Debug, Clone, Copy)]
+pub enum Identities<'a> {
+    /// Any peer of the role (one fleet has one plant).
+    Any,
+    /// These ids.
+    These(&'a [&'a str]),
+}
+
+/// Fails with [`DuplicatePeer`] when one of `ids` of `role` is already declared live by
+/// another peer of the fleet. Call before declaring one's own tokens. One query covers
+/// every id, so a process hosting a thousand followers looks once.
 pub async fn refuse_duplicate(
     session: &Session,
     keys: &FleetKeys,
     role: Role,
-    id: &str,
+    ids: Identities<'_>,
 ) -> anyhow::Result<()> {
-    let key = keys.alive(role, id);
+    let key = keys.alive(role, "*");
     for look in 0..LOOKS {
         let replies = session
             .liveliness()
@@ -49,21 +60,25 @@ pub async fn refuse_duplicate(
             .await
             .map_err(|e| anyhow::anyhow!("liveliness query {key}: {e}"))?;
         while let Ok(reply) = replies.recv_async().await {
-            if let Ok(sample) = reply.result() {
-                let found = sample.key_expr().to_string();
-                let found_id = keys.alive_of(sample.key_expr()).map_or_else(|| id.to_owned(), |(_, id)| id);
+            let Ok(sample) = reply.result() else { continue };
+            let Some((found_role, id)) = keys.alive_of(sample.key_expr()) else { continue };
+            let ours = match ids {
+                Identities::Any => true,
+                Identities::These(wanted) => wanted.contains(&id.as_str()),
+            };
+            if found_role == role && ours {
                 return Err(DuplicatePeer {
                     role: role.as_str(),
-                    id: found_id,
+                    id,
                     fleet: keys.root().trim_start_matches("flotilla/").to_owned(),
-                    key: found,
+                    key: sample.key_expr().to_string(),
                 }
                 .into());
             }
         }
-        debug!(key, look, "no peer of this identity yet");
+        debug!(key, look, "no peer of these identities yet");
         if look + 1 < LOOKS {
-            tokio::time::sleep(Duration::from_millis(200)).await;
+            tokio::time::sleep(BETWEEN_LOOKS).await;
         }
     }
     Ok(())

@@ -200,7 +200,13 @@ pub async fn run(
         session.declare_subscriber(keys.events()).await.map_err(|e| anyhow!("events subscriber: {e}"))?;
     let mut ack = MessagePublisher::<v1::RecorderAck>::declare(&session, keys.recorder_ack()).await?;
     let mut event_pub = MessagePublisher::<v1::FleetEvent>::declare(&session, keys.events()).await?;
-    crate::presence::refuse_duplicate(&session, &keys, Role::Recorder, &options.id).await?;
+    crate::presence::refuse_duplicate(
+        &session,
+        &keys,
+        Role::Recorder,
+        crate::presence::Identities::These(&[options.id.as_str()]),
+    )
+    .await?;
     let _token = session
         .liveliness()
         .declare_token(keys.alive(Role::Recorder, &options.id))
