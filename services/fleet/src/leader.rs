@@ -157,3 +157,46 @@ pub async fn run(
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn teleop_takes_json_or_protobuf_and_refuses_the_rest() {
+        assert_eq!(parse_teleop(br#"{"v": 0.2, "omega": -0.1}"#).unwrap(), Velocity::new(0.2, -0.1));
+        let proto = flotilla_proto::encode(&v1::Velocity2D { v: 0.1, omega: 0.0 });
+        assert_eq!(parse_teleop(&proto).unwrap(), Velocity::new(0.1, 0.0));
+        for bad in
+            [&br#"{"v": 1e999, "omega": 0}"#[..], br#"{"v": 0.1}"#, br#"{"v": 0, "omega": 0, "x": 1}"#, b"{"]
+        {
+            assert!(parse_teleop(bad).is_err(), "{}", String::from_utf8_lossy(bad));
+        }
+        let nan = flotilla_proto::encode(&v1::Velocity2D { v: f64::NAN, omega: 0.0 });
+        assert!(parse_teleop(&nan).is_err());
+    }
+
+    #[test]
+    fn teleop_survives_arbitrary_bytes() {
+        // Seeded SplitMix64 bytes, a few thousand cases: no panic, and whatever parses is
+        // finite.
+        let mut state = 2010u64;
+        let mut next = || {
+            state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = state;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^ (z >> 31)
+        };
+        for _ in 0..5000 {
+            let n = usize::try_from(next() % 48).unwrap_or(0);
+            let mut bytes: Vec<u8> = (0..n).map(|_| next() as u8).collect();
+            if next() % 3 == 0 {
+                bytes.insert(0, b'{');
+            }
+            if let Ok(v) = parse_teleop(&bytes) {
+                assert!(v.is_finite());
+            }
+        }
+    }
+}
