@@ -120,6 +120,16 @@ async fn lockstep_goes_on_past_a_silent_controller_and_a_stray_recorder_token() 
     fleet.leader(&[]);
     fleet.follower("f1", &[]);
     fleet.follower("f3", &[]);
+    // The genuine recorder first: a stray recorder token would count as the one expected
+    // (who may declare one at all is the access control's business).
+    let session = client(&fleet).await;
+    let keys = FleetKeys::new(&fleet.name).unwrap();
+    for _ in 0..600 {
+        if alive(&status(&session, &keys).await).contains(&"recorder/recorder".to_owned()) {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
     // f2 is "alive" (the hostile peer holds its token) but never answers, and a recorder
     // `x` that never acknowledges is live for as long as the attack lasts.
     let attack = hostile(&fleet, &["--seconds", "6", "--silent-follower", "f2"]);

@@ -59,8 +59,9 @@ pub struct ConductorConfig {
     pub start_paused: bool,
 }
 
-/// The most live peers tracked; tokens beyond are ignored (and logged by the caller).
-pub const MAX_PEERS: usize = 100_000;
+/// The most live peers tracked besides the fleet's own controllers (recorders, analysis,
+/// operators, strays); tokens beyond are ignored (and logged by the caller).
+pub const MAX_OTHER_PEERS: usize = 256;
 
 /// What the plant's loop must do now.
 #[derive(Debug, Clone, PartialEq)]
@@ -118,8 +119,12 @@ pub enum CommandVerdict {
 
 #[derive(Debug, Clone)]
 enum Phase {
-    Starting { deadline: Instant },
+    Starting {
+        deadline: Instant,
+    },
     Publish,
+    /// The loop is putting this tick on the wire; [`Conductor::published`] ends it.
+    Publishing(TickPlan),
     Collect(Collect),
     Finished,
 }
@@ -134,6 +139,12 @@ struct Collect {
     settled: Option<Instant>,
     recorders: BTreeSet<String>,
     acked: BTreeSet<String>,
+}
+
+/// `at + d`, or a year after `at` when that overflows: a huge timeout means "very late",
+/// never "already".
+fn later(at: Instant, d: Duration) -> Instant {
+    at.checked_add(d).or_else(|| at.checked_add(Duration::from_secs(365 * 86_400))).unwrap_or(at)
 }
 
 /// The plant's stepping rules.
@@ -164,7 +175,7 @@ impl Conductor {
     #[must_use]
     pub fn new(config: ConductorConfig, now: Instant) -> Self {
         let n = config.robots.len();
-        let deadline = now.checked_add(config.start_timeout).unwrap_or(now);
+        let deadline = later(now, config.start_timeout);
         Self {
             paused: config.start_paused,
             phase: Phase::Starting { deadline },
@@ -213,7 +224,11 @@ impl Conductor {
     pub fn on_presence(&mut self, role: Role, id: &str, joined: bool) -> bool {
         let key = (role, id.to_owned());
         if joined {
-            if self.live.len() >= MAX_PEERS && !self.live.contains(&key) {
+            let others = self.live.iter().filter(|(r, i)| self.controller_of(*r, i).is_none()).count();
+            if self.controller_of(role, id).is_none()
+                && others >= MAX_OTHER_PEERS
+                && !self.live.contains(&key)
+            {
                 return false;
             }
             if self.live.insert(key) {
@@ -297,18 +312,6 @@ impl Conductor {
         if tick > last {
             return CommandVerdict::Future;
         }
-        if self.silent_controllers.contains(&robot) && self.live_controllers().contains(&robot) {
-            // It answers again: waited for from the next tick.
-            self.silent_controllers.remove(&robot);
-            let id = self.config.robots[robot].clone();
-            let role = if robot == 0 { Role::Leader } else { Role::Follower };
-            self.event(
-                v1::FleetEventKind::PeerAnswering,
-                &id,
-                role.as_str(),
-                format!("answered tick {tick}"),
-            );
-        }
         let latency = self
             .published_at
             .iter()
@@ -317,6 +320,16 @@ impl Conductor {
         match self.config.mode {
             ClockMode::Lockstep => {
                 let Phase::Collect(c) = &mut self.phase else { return CommandVerdict::Stale };
+                if tick == c.tick && self.silent_controllers.remove(&robot) {
+                    // It answers the tick being collected: it keeps up again, and is waited
+                    // for from the next tick. (A late answer to an older tick does not count,
+                    // or a slow or forging peer would cost a timeout every other tick.)
+                    let id = self.config.robots[robot].clone();
+                    let role = if robot == 0 { Role::Leader } else { Role::Follower };
+                    let detail = format!("answered tick {tick}");
+                    self.event(v1::FleetEventKind::PeerAnswering, &id, role.as_str(), detail);
+                    return CommandVerdict::Stale;
+                }
                 if tick != c.tick || !c.expected.contains(&robot) {
                     return CommandVerdict::Stale;
                 }
@@ -344,30 +357,29 @@ impl Conductor {
 
     /// Recorder `id` holds every sample of `tick` (lockstep).
     pub fn on_ack(&mut self, id: &str, tick: u64) {
-        if self.silent_recorders.contains(id) && tick < self.next_tick {
-            self.silent_recorders.remove(id);
-            self.event(
-                v1::FleetEventKind::PeerAnswering,
-                id,
-                Role::Recorder.as_str(),
-                format!("acknowledged tick {tick}"),
-            );
+        let Phase::Collect(c) = &mut self.phase else { return };
+        if c.tick != tick {
+            return;
         }
-        if let Phase::Collect(c) = &mut self.phase
-            && c.tick == tick
-            && c.recorders.contains(id)
-        {
+        if c.recorders.contains(id) {
             c.acked.insert(id.to_owned());
+        } else if self.silent_recorders.remove(id) {
+            // It keeps up again (it acknowledged the tick being collected): waited for
+            // from the next tick.
+            let detail = format!("acknowledged tick {tick}");
+            self.event(v1::FleetEventKind::PeerAnswering, id, Role::Recorder.as_str(), detail);
         }
     }
 
-    /// The loop published the tick of the last [`Action::Publish`] at `now`.
-    fn published(&mut self, plan: &TickPlan, now: Instant) {
+    /// The loop has put the tick of the last [`Action::Publish`] on the wire (its clock
+    /// last) at `now`: the lockstep timeout and the real-time delays count from here, not
+    /// from before a put that blocked.
+    pub fn published(&mut self, now: Instant) {
+        let Phase::Publishing(plan) = self.phase else { return };
         self.published_at.push_back((plan.tick, now));
         while self.published_at.len() > 1024 {
             self.published_at.pop_front();
         }
-        self.next_tick = plan.tick.saturating_add(1);
         if plan.finished {
             self.phase = Phase::Finished;
             return;
@@ -387,8 +399,8 @@ impl Conductor {
         });
     }
 
-    /// What to do at `now`. An [`Action::Publish`] is taken as done when returned: the
-    /// loop publishes it before polling again.
+    /// What to do at `now`. After an [`Action::Publish`] the loop puts the tick on the wire
+    /// and calls [`Conductor::published`]; until then `poll` waits.
     pub fn poll(&mut self, now: Instant) -> Action {
         loop {
             match &self.phase {
@@ -415,9 +427,12 @@ impl Conductor {
                         }
                     }
                     let plan = self.plan();
-                    self.published(&plan, now);
+                    // Commands for this tick are answers from now on.
+                    self.next_tick = plan.tick.saturating_add(1);
+                    self.phase = Phase::Publishing(plan);
                     return Action::Publish(plan);
                 }
+                Phase::Publishing(_) => return Action::Wait(None),
                 Phase::Collect(_) => {
                     return match self.config.mode {
                         ClockMode::Lockstep => self.poll_lockstep(now),
@@ -464,7 +479,7 @@ impl Conductor {
             if missing.is_empty() {
                 c.settled = Some(now);
             } else {
-                let due = c.published.checked_add(timeout).unwrap_or(now);
+                let due = later(c.published, timeout);
                 if now < due {
                     return Action::Wait(Some(due));
                 }
@@ -491,7 +506,10 @@ impl Conductor {
         let settled = c.settled.unwrap_or(now);
         let unacked: Vec<String> = c.recorders.difference(&c.acked).cloned().collect();
         if !unacked.is_empty() {
-            let due = settled.checked_add(timeout).unwrap_or(now);
+            // A recorder waits up to its own timeout for a controller that died mid-tick,
+            // from the tick's first sample: give it a whole timeout after the controllers'
+            // own, counted from publication at the earliest.
+            let due = later(settled.max(later(c.published, timeout)), timeout);
             if now < due {
                 return Action::Wait(Some(due));
             }
@@ -633,7 +651,11 @@ mod tests {
 
     fn publish(c: &mut Conductor, now: Instant) -> TickPlan {
         match c.poll(now) {
-            Action::Publish(p) => p,
+            Action::Publish(p) => {
+                assert_eq!(c.poll(now), Action::Wait(None), "nothing until it is on the wire");
+                c.published(now);
+                p
+            }
             other => panic!("expected a publish, got {other:?}"),
         }
     }
@@ -704,14 +726,17 @@ mod tests {
         assert_eq!(p.controllers, 2);
         c.on_command(0, 1, Velocity::ZERO, t0 + 1001 * MS);
         c.on_command(1, 1, Velocity::ZERO, t0 + 1001 * MS);
-        // Its late answer to tick 0 brings it back from the next tick.
+        // A late answer to tick 0 does not bring it back (a slow or forging peer would
+        // cost a timeout every other tick); an answer to the tick being collected does,
+        // from the next tick.
         assert_eq!(c.on_command(2, 0, Velocity::ZERO, t0 + 1002 * MS), CommandVerdict::Stale);
+        assert_eq!(c.on_command(2, 1, Velocity::ZERO, t0 + 1002 * MS), CommandVerdict::Stale);
         assert!(matches!(c.poll(t0 + 1002 * MS), Action::Step(_)));
         assert_eq!(publish(&mut c, t0 + 1003 * MS).controllers, 3);
         answer_all(&mut c, 2, t0 + 1003 * MS);
         let Action::Step(s) = c.poll(t0 + 1003 * MS) else { panic!() };
         assert_eq!(s.held, vec![false; 3]);
-        assert_eq!(kinds(&mut c), vec!["peer-answering follower/f2: answered tick 0", "robot-resumed f2"]);
+        assert_eq!(kinds(&mut c), vec!["peer-answering follower/f2: answered tick 1", "robot-resumed f2"]);
     }
 
     #[test]
@@ -721,18 +746,26 @@ mod tests {
         c.on_presence(Role::Recorder, "x", true);
         publish(&mut c, t0);
         answer_all(&mut c, 0, t0);
-        assert_eq!(c.poll(t0 + 10 * MS), Action::Wait(Some(t0 + 1010 * MS)));
-        assert!(matches!(c.poll(t0 + 1010 * MS), Action::Step(_)));
-        publish(&mut c, t0 + 1010 * MS);
-        answer_all(&mut c, 1, t0 + 1010 * MS);
-        assert!(matches!(c.poll(t0 + 1010 * MS), Action::Step(_)), "the silent recorder is not waited for");
-        // A recorder that acknowledges is waited for again.
+        // A recorder gets a whole timeout after the controllers' (from publication at the
+        // earliest): it may itself be waiting for a controller that died mid-tick.
+        assert_eq!(c.poll(t0 + 10 * MS), Action::Wait(Some(t0 + 2000 * MS)));
+        assert!(matches!(c.poll(t0 + 2000 * MS), Action::Step(_)));
+        let t1 = t0 + 2000 * MS;
+        publish(&mut c, t1);
+        answer_all(&mut c, 1, t1);
+        assert!(matches!(c.poll(t1), Action::Step(_)), "the silent recorder is not waited for");
+        // An acknowledgement of an old tick does not re-arm it; one of the tick being
+        // collected does, from the next tick.
+        publish(&mut c, t1);
         c.on_ack("x", 0);
-        publish(&mut c, t0 + 1011 * MS);
-        answer_all(&mut c, 2, t0 + 1011 * MS);
-        assert!(matches!(c.poll(t0 + 1011 * MS), Action::Wait(_)));
+        answer_all(&mut c, 2, t1);
         c.on_ack("x", 2);
-        assert!(matches!(c.poll(t0 + 1011 * MS), Action::Step(_)));
+        assert!(matches!(c.poll(t1), Action::Step(_)));
+        publish(&mut c, t1);
+        answer_all(&mut c, 3, t1);
+        assert!(matches!(c.poll(t1), Action::Wait(_)), "waited for again");
+        c.on_ack("x", 3);
+        assert!(matches!(c.poll(t1), Action::Step(_)));
     }
 
     #[test]

@@ -159,6 +159,14 @@ pub async fn run(
     if let Some(twice) = options.ids.iter().enumerate().find(|(i, id)| options.ids[..*i].contains(id)) {
         bail!("`{}` is given twice in --id: one process hosts each follower once", twice.1);
     }
+    let ids: Vec<&str> = hosted.iter().map(|h| h.id.as_str()).collect();
+    crate::presence::refuse_duplicate(
+        &session,
+        &keys,
+        Role::Follower,
+        crate::presence::Identities::These(&ids),
+    )
+    .await?;
     let states =
         session.declare_subscriber(keys.every_robot("state")).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     let measurements = session
@@ -170,14 +178,6 @@ pub async fn run(
     // The formation epoch this process holds: fetched on the first tick (a follower may
     // join a running fleet after changes) and whenever the clock names a new one.
     let mut epoch = None;
-    let ids: Vec<&str> = hosted.iter().map(|h| h.id.as_str()).collect();
-    crate::presence::refuse_duplicate(
-        &session,
-        &keys,
-        Role::Follower,
-        crate::presence::Identities::These(&ids),
-    )
-    .await?;
     let mut tokens = Vec::new();
     for h in &hosted {
         tokens.push(
@@ -208,6 +208,7 @@ pub async fn run(
                     });
                 match checked {
                     Ok(s) => {
+                        ticks.witness(s.stamp.tick);
                         if let Some(inputs) = ticks.input(s.stamp.tick, Instant::now()) {
                             inputs.states.insert(s.stamp.robot_id.to_string(), s.value);
                         }

@@ -182,11 +182,15 @@ impl FleetKeys {
         rest.split('/').next()
     }
 
-    /// The role and id in an `alive/<role>/<id>` key of this fleet.
+    /// The role and id in an `alive/<role>/<id>` key of this fleet (`None` for an id not
+    /// of 1–64 characters from `[A-Za-z0-9_-]`).
     #[must_use]
     pub fn alive_of(&self, key: &KeyExpr<'_>) -> Option<(Role, String)> {
         let rest = key.as_str().strip_prefix(self.root.as_str())?.strip_prefix("/alive/")?;
         let (role, id) = rest.split_once('/')?;
+        // Only well-formed ids: a token on `alive/recorder/a/b/…` or a megabyte-long id is
+        // nobody.
+        is_valid_robot_id(id).then_some(())?;
         Some((Role::parse(role)?, id.to_owned()))
     }
 }

@@ -111,6 +111,7 @@ pub async fn run(
                 let sample = sample.map_err(|e| anyhow::anyhow!("state closed: {e}"))?;
                 match decode_sample::<v1::RobotState>(&sample).map_err(anyhow::Error::from).and_then(|m| Ok(Stamped::<RobotState>::try_from(m)?)) {
                     Ok(s) if s.stamp.robot_id.as_str() == leader_id => {
+                        ticks.witness(s.stamp.tick);
                         if let Some(slot) = ticks.input(s.stamp.tick, Instant::now()) {
                             *slot = Some(s.value);
                         }

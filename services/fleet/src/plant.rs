@@ -85,6 +85,15 @@ impl Default for PlantOptions {
 /// How many ticks back a real-time command may be and still count.
 const COMMAND_WINDOW: u64 = 1000;
 
+/// Inputs taken off the subscribers before each decision, at most (a flood cannot keep
+/// the plant from stepping).
+const MAX_INPUTS_PER_POLL: usize = 10_000;
+
+/// Simulated time of tick `k`: saturating, never a panic on a huge `k · dt`.
+fn sim_time_of(k: u64, dt: f64) -> Duration {
+    Duration::try_from_secs_f64(k as f64 * dt).unwrap_or(Duration::MAX)
+}
+
 /// Per robot: commands the plant limited or refused.
 #[derive(Debug, Clone, Copy, Default, Serialize, PartialEq, Eq)]
 pub struct ActuatorStatus {
@@ -297,7 +306,7 @@ pub async fn run(
             robots: ids.clone(),
             mode: options.mode,
             total_ticks,
-            period: Duration::from_secs_f64(dt),
+            period: Duration::try_from_secs_f64(dt).context("the scenario's dt as a period")?,
             command_timeout: options.command_timeout,
             command_window: COMMAND_WINDOW,
             lockstep_timeout: options.lockstep_timeout,
@@ -317,6 +326,26 @@ pub async fn run(
     let mut limited_reported = vec![(0u64, 0u64); ids.len()];
     let mut last_waiting_log = Instant::now();
     loop {
+        // Everything that has arrived goes in before the conductor decides: a command
+        // queued behind a slow put is an answer, not a timeout, and a lockstep fleet with
+        // nobody to wait for still hears who joins.
+        for _ in 0..MAX_INPUTS_PER_POLL {
+            let taken = if let Ok(Some(sample)) = liveliness.try_recv() {
+                on_liveliness(&sample, &keys, &mut conductor, &shared, &mut warnings);
+                true
+            } else if let Ok(Some(sample)) = command_sub.try_recv() {
+                on_command(&sample, &keys, &index_of, &mut conductor, &shared, &mut warnings);
+                true
+            } else if let Ok(Some(sample)) = acks.try_recv() {
+                on_ack(&sample, &mut conductor, &shared, &mut warnings);
+                true
+            } else {
+                false
+            };
+            if !taken {
+                break;
+            }
+        }
         let now = Instant::now();
         let asked_paused = lock(&shared).paused;
         conductor.set_paused(asked_paused, now);
@@ -339,7 +368,7 @@ pub async fn run(
             }
             Action::Publish(plan) => {
                 let k = plan.tick;
-                let sim_time = Duration::from_secs_f64(k as f64 * dt);
+                let sim_time = sim_time_of(k, dt);
                 for (i, state) in plant.states().iter().enumerate() {
                     let seq = state_pubs[i].take_sequence();
                     let msg = v1::RobotState::from(Stamped::new(
@@ -387,6 +416,7 @@ pub async fn run(
                     controllers: plan.controllers,
                 };
                 clock_pub.put(&v1::Clock::from(clock)).await?;
+                conductor.published(Instant::now());
             }
             Action::Step(step) => {
                 debug!(tick = step.tick, "step");
@@ -432,15 +462,7 @@ pub async fn run(
                     }
                     sample = acks.recv_async() => {
                         let sample = sample.map_err(|e| anyhow::anyhow!("ack subscriber closed: {e}"))?;
-                        match decode_sample::<v1::RecorderAck>(&sample) {
-                            Ok(a) => conductor.on_ack(&a.recorder_id, a.tick),
-                            Err(e) => {
-                                lock(&shared).refusals.malformed += 1;
-                                if let Some(n) = warnings.ack.allow(Instant::now()) {
-                                    warn!(error = %e, held_back = n, "malformed recorder ack ignored");
-                                }
-                            }
-                        }
+                        on_ack(&sample, &mut conductor, &shared, &mut warnings);
                     }
                     sample = liveliness.recv_async() => {
                         let sample = sample.map_err(|e| anyhow::anyhow!("liveliness subscriber closed: {e}"))?;
@@ -456,6 +478,26 @@ pub async fn run(
                         }
                     }
                 }
+            }
+        }
+    }
+}
+
+/// A recorder's acknowledgement, checked, to the conductor.
+fn on_ack(
+    sample: &zenoh::sample::Sample,
+    conductor: &mut Conductor,
+    shared: &Mutex<Shared>,
+    warnings: &mut Warnings,
+) {
+    match decode_sample::<v1::RecorderAck>(sample) {
+        Ok(a) if flotilla_core::formation::is_valid_robot_id(&a.recorder_id) => {
+            conductor.on_ack(&a.recorder_id, a.tick);
+        }
+        Ok(_) | Err(_) => {
+            lock(shared).refusals.malformed += 1;
+            if let Some(n) = warnings.ack.allow(Instant::now()) {
+                warn!(held_back = n, "malformed recorder acknowledgement ignored");
             }
         }
     }
@@ -571,7 +613,7 @@ async fn publish_events(
     if events.is_empty() {
         return Ok(());
     }
-    let sim_time = flotilla_proto::convert::duration_to_wire(Duration::from_secs_f64(k as f64 * dt));
+    let sim_time = flotilla_proto::convert::duration_to_wire(sim_time_of(k, dt));
     for mut event in events {
         event.tick = k;
         event.sequence = publisher.take_sequence();

@@ -190,6 +190,13 @@ pub async fn run(
     options: RecorderServiceOptions,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<Summary> {
+    crate::presence::refuse_duplicate(
+        &session,
+        &keys,
+        Role::Recorder,
+        crate::presence::Identities::These(&[options.id.as_str()]),
+    )
+    .await?;
     let robots = session
         .declare_subscriber(format!("{}/robot/*/*", keys.root()))
         .await
@@ -200,13 +207,6 @@ pub async fn run(
         session.declare_subscriber(keys.events()).await.map_err(|e| anyhow!("events subscriber: {e}"))?;
     let mut ack = MessagePublisher::<v1::RecorderAck>::declare(&session, keys.recorder_ack()).await?;
     let mut event_pub = MessagePublisher::<v1::FleetEvent>::declare(&session, keys.events()).await?;
-    crate::presence::refuse_duplicate(
-        &session,
-        &keys,
-        Role::Recorder,
-        crate::presence::Identities::These(&[options.id.as_str()]),
-    )
-    .await?;
     let _token = session
         .liveliness()
         .declare_token(keys.alive(Role::Recorder, &options.id))
@@ -230,20 +230,30 @@ pub async fn run(
                 let Some(robot) = keys.robot_of(sample.key_expr()).map(str::to_owned) else { continue };
                 let leaf = key.rsplit('/').next().unwrap_or("");
                 let now = Instant::now();
-                let known = options.robot_ids.contains(&robot);
-                // Count a sample towards its tick (only a fleet robot's, named as on its key)
-                // and say whether it belongs to the run at all.
+                if !options.robot_ids.contains(&robot) {
+                    // Not a robot of this fleet: not recorded (a flood of made-up ids would
+                    // otherwise grow the file's channels without bound).
+                    if let Some(n) = log.allow(now) {
+                        warn!(key, held_back = n, "sample of a robot not in the fleet not recorded");
+                    }
+                    continue;
+                }
+                // A sample belongs to the run if it names the robot of its key and its tick is
+                // near the fleet's clock; then it counts towards its tick.
                 let mut count = |tick: u64, named: &str, set: fn(&mut TickCounts) -> &mut BTreeSet<String>| {
-                    if !ticks.plausible(tick) {
+                    if named != robot || !ticks.plausible(tick) {
                         return false;
                     }
-                    if known && named == robot && let Some(counts) = ticks.input(tick, now) {
-                        set(counts).insert(robot.clone());
+                    if let Some(counts) = ticks.input(tick, now) {
+                        let set = set(counts);
+                        set.insert(robot.clone());
                     }
                     true
                 };
+                let mut state_tick = None;
                 let written = match leaf {
                     "state" => decode::<v1::RobotState>(&sample, &mut log).map(|m| {
+                        state_tick = Some(m.tick);
                         count(m.tick, &m.robot_id, |c| &mut c.states).then(|| recorder.record(Sample::State(&m), now))
                     }),
                     "cmd" => decode::<v1::VelocityCommand>(&sample, &mut log).map(|m| {
@@ -256,14 +266,25 @@ pub async fn run(
                         count(m.tick, &m.robot_id, |c| &mut c.estimates).then(|| recorder.record(Sample::Estimate(&m), now))
                     }),
                     "measurement" => decode::<v1::Measurement>(&sample, &mut log).map(|m| {
-                        ticks.plausible(m.tick).then(|| recorder.record(Sample::Measurement(&m), now))
+                        (m.robot_id == robot && ticks.plausible(m.tick)).then(|| recorder.record(Sample::Measurement(&m), now))
                     }),
                     // Queryables and teleop share the robot's key space; they are not samples.
                     _ => None,
                 };
+                if let Some(tick) = state_tick
+                    && matches!(written, Some(Some(Ok(()))))
+                    // The plant's own sample: it vouches for the clock of its tick, held
+                    // until now if it came first.
+                    && let Some(clock) = ticks.witness(tick)
+                {
+                    if let Err(e) = recorder.record(Sample::Clock(&v1::Clock::from(clock)), now) {
+                        break Err(anyhow!("cannot write the recording: {}", with_causes(&e)));
+                    }
+                    first_tick.get_or_insert(clock.tick);
+                }
                 match written {
                     Some(None) => if let Some(n) = log.allow(now) {
-                        warn!(key, held_back = n, "sample of a tick far from the fleet's clock not recorded");
+                        warn!(key, held_back = n, "sample naming another robot than its key, or of a tick far from the fleet's clock, not recorded");
                     },
                     // A sample the recording refuses (e.g. a bad robot id) is lost alone.
                     Some(Some(Err(e))) if e.is_sample_error() => if let Some(n) = log.allow(now) {
@@ -286,7 +307,9 @@ pub async fn run(
                     }
                 };
                 match ticks.on_clock(tick, Instant::now()) {
-                    ClockVerdict::Accepted | ClockVerdict::Resynchronised => {}
+                    ClockVerdict::Accepted => {}
+                    // A restarted plant: its first tick seen is like a join's.
+                    ClockVerdict::Resynchronised => first_tick = Some(tick.tick),
                     ClockVerdict::Duplicate => continue,
                     ClockVerdict::Rejected(why) => {
                         if let Some(n) = log.allow(Instant::now()) {

@@ -17,7 +17,8 @@
 //! - its formation epoch never goes back;
 //! - `finished` only on the run's last tick (`tick == total_ticks`, a bounded run).
 //!
-//! The first clock sets the baseline (a peer may join a running fleet). A plant that
+//! The first clock sets the baseline (a peer may join a running fleet), once a state of
+//! its tick (which only the plant publishes) or the clock after it vouches for it. A plant that
 //! restarts counts from tick 0 again: once the believed clock has been silent for
 //! [`ClockRules::resync_after`] and [`ClockRules::resync_confirmations`] consecutive
 //! clocks agree with each other, they become the new baseline. Who may publish a clock at
@@ -70,7 +71,7 @@ pub enum ClockRejection {
         window: u64,
     },
     /// Mode, run or run length differ from the believed clocks'.
-    #[error("{field} is {got}, the fleet's clock says {expected}")]
+    #[error("{field} is {got} where {expected} was expected")]
     Inconsistent {
         /// Which field.
         field: &'static str,
@@ -78,6 +79,28 @@ pub enum ClockRejection {
         expected: String,
         /// What this clock says.
         got: String,
+    },
+    /// The tick jumps ahead (ticks were missed); believed once the next clock confirms it.
+    #[error("tick {got} jumps ahead of {last}: believed once the next clock confirms it")]
+    Unconfirmed {
+        /// The last believed tick.
+        last: u64,
+        /// The clock's tick.
+        got: u64,
+    },
+    /// Before any clock is believed: no sample of the plant's vouches for this one yet.
+    #[error("first clock (tick {got}) held until a state of its tick or the next clock vouches for it")]
+    Unvouched {
+        /// The clock's tick.
+        got: u64,
+    },
+    /// The formation epoch jumps further than the window.
+    #[error("formation epoch {got} jumps too far ahead of {last}")]
+    EpochJump {
+        /// The last believed epoch.
+        last: u64,
+        /// The clock's epoch.
+        got: u64,
     },
     /// The formation epoch went back.
     #[error("formation epoch {got} is older than {last}")]
@@ -103,6 +126,16 @@ pub enum ClockRejection {
         /// The run's length.
         total: u64,
     },
+}
+
+/// How a clock moves on from the believed one.
+enum Step {
+    /// The same tick again.
+    Same,
+    /// The next tick.
+    Next,
+    /// Further ahead, within the window.
+    Jump,
 }
 
 /// What became of a clock.
@@ -205,12 +238,23 @@ impl ClockGuard {
             return ClockVerdict::Accepted;
         };
         match self.against(&b, clock) {
-            Ok(true) => {
+            Ok(Step::Next) => {
                 self.believed = Some(Baseline::of(clock, now));
                 self.candidate = None;
                 ClockVerdict::Accepted
             }
-            Ok(false) => ClockVerdict::Duplicate,
+            Ok(Step::Same) => ClockVerdict::Duplicate,
+            Ok(Step::Jump) => {
+                // Ticks were missed (a link was down): believed once the next clock
+                // confirms it, so one forged clock cannot move the baseline.
+                if self.continues_candidate(clock) {
+                    self.believed = Some(Baseline::of(clock, now));
+                    self.candidate = None;
+                    return ClockVerdict::Accepted;
+                }
+                self.candidate = Some((Baseline::of(clock, now), 1));
+                ClockVerdict::Rejected(ClockRejection::Unconfirmed { last: b.tick, got: clock.tick })
+            }
             Err(e) => {
                 if self.confirms_restart(clock, now, b.at) {
                     self.believed = Some(Baseline::of(clock, now));
@@ -230,13 +274,13 @@ impl ClockGuard {
         Ok(())
     }
 
-    /// `Ok(true)`: a new tick to believe; `Ok(false)`: a duplicate.
-    fn against(&self, b: &Baseline, c: &ClockTick) -> Result<bool, ClockRejection> {
+    /// How `c` moves on from the believed clock `b`, if it may.
+    fn against(&self, b: &Baseline, c: &ClockTick) -> Result<Step, ClockRejection> {
         agree("mode", mode_name(b.mode), mode_name(c.mode))?;
         agree("run", b.run, c.run)?;
         agree("total_ticks", b.total_ticks, c.total_ticks)?;
         if c.tick == b.tick {
-            return Ok(false);
+            return Ok(Step::Same);
         }
         if c.tick < b.tick {
             return Err(ClockRejection::Backwards { last: b.tick, got: c.tick });
@@ -247,18 +291,27 @@ impl ClockGuard {
         if c.formation_epoch < b.epoch {
             return Err(ClockRejection::EpochBackwards { last: b.epoch, got: c.formation_epoch });
         }
-        Ok(true)
+        if c.formation_epoch - b.epoch > self.rules.window {
+            return Err(ClockRejection::EpochJump { last: b.epoch, got: c.formation_epoch });
+        }
+        Ok(if c.tick - b.tick == 1 { Step::Next } else { Step::Jump })
+    }
+
+    /// Whether `c` is the clock right after the candidate (a rejected clock held back).
+    fn continues_candidate(&self, c: &ClockTick) -> bool {
+        self.candidate.is_some_and(|(cand, _)| {
+            cand.tick.checked_add(1) == Some(c.tick)
+                && cand.mode == c.mode
+                && cand.run == c.run
+                && cand.total_ticks == c.total_ticks
+                && cand.epoch <= c.formation_epoch
+        })
     }
 
     /// A rejected clock counts towards a new baseline if it continues the candidate
     /// stream; enough of them after the believed clock fell silent make one.
     fn confirms_restart(&mut self, c: &ClockTick, now: Instant, believed_at: Instant) -> bool {
-        let continues = self.candidate.is_some_and(|(cand, _)| {
-            cand.tick.checked_add(1) == Some(c.tick)
-                && cand.mode == c.mode
-                && cand.run == c.run
-                && cand.total_ticks == c.total_ticks
-        });
+        let continues = self.continues_candidate(c);
         let count = if continues { self.candidate.map_or(1, |(_, n)| n.saturating_add(1)) } else { 1 };
         self.candidate = Some((Baseline::of(c, now), count));
         count >= self.rules.resync_confirmations
@@ -286,7 +339,14 @@ pub struct TickAssembly<T> {
     dropped_inputs: u64,
     /// Real-time ticks skipped because a newer one had started.
     skipped_ticks: u64,
+    /// Before any clock is believed: ticks the plant's own samples (states) have been seen
+    /// for, and clocks held until such a sample (or the next clock) vouches for them.
+    witnessed: std::collections::BTreeSet<u64>,
+    unvouched: Vec<(ClockTick, Instant)>,
 }
+
+/// Clocks held before the first is believed, at most.
+const MAX_UNVOUCHED: usize = 16;
 
 impl<T: Default> TickAssembly<T> {
     /// An empty assembly under `rules`, for run `run` when the peer knows it.
@@ -299,7 +359,30 @@ impl<T: Default> TickAssembly<T> {
             done: None,
             dropped_inputs: 0,
             skipped_ticks: 0,
+            witnessed: std::collections::BTreeSet::new(),
+            unvouched: Vec::new(),
         }
+    }
+
+    /// A sample only the plant publishes (a robot's state) was seen for `tick`. Before any
+    /// clock is believed, the first is one such a sample vouches for, or one followed by
+    /// its successor: a stray clock (say a far-future tick) sent while a peer joins cannot
+    /// become the baseline every genuine clock is then judged against. Returns the held
+    /// clock this sample vouched for, now believed (a recorder records it then).
+    pub fn witness(&mut self, tick: u64) -> Option<ClockTick> {
+        if self.guard.last_tick().is_some() {
+            return None;
+        }
+        self.witnessed.insert(tick);
+        if let Some(i) = self.unvouched.iter().position(|(c, _)| c.tick == tick) {
+            let (clock, at) = self.unvouched.swap_remove(i);
+            return matches!(self.on_clock(clock, at), ClockVerdict::Accepted).then_some(clock);
+        }
+        let cap = usize::try_from(self.window()).unwrap_or(usize::MAX).max(1);
+        while self.witnessed.len() > cap {
+            self.witnessed.pop_first();
+        }
+        None
     }
 
     fn window(&self) -> u64 {
@@ -308,6 +391,27 @@ impl<T: Default> TickAssembly<T> {
 
     /// Takes a clock; a believed one becomes a pending tick.
     pub fn on_clock(&mut self, clock: ClockTick, now: Instant) -> ClockVerdict {
+        if self.guard.last_tick().is_none() {
+            let vouched = self.witnessed.contains(&clock.tick)
+                || self.unvouched.iter().any(|(c, _)| {
+                    c.tick.checked_add(1) == Some(clock.tick)
+                        && c.mode == clock.mode
+                        && c.run == clock.run
+                        && c.total_ticks == clock.total_ticks
+                });
+            if !vouched {
+                if let Err(e) = self_check(&clock) {
+                    return ClockVerdict::Rejected(e);
+                }
+                if self.unvouched.len() >= MAX_UNVOUCHED {
+                    self.unvouched.remove(0);
+                }
+                self.unvouched.push((clock, now));
+                return ClockVerdict::Rejected(ClockRejection::Unvouched { got: clock.tick });
+            }
+            self.unvouched.clear();
+            self.witnessed.clear();
+        }
         let verdict = self.guard.check(&clock, now);
         match verdict {
             ClockVerdict::Accepted if self.done.is_some_and(|d| clock.tick <= d) => ClockVerdict::Duplicate,
@@ -367,14 +471,14 @@ impl<T: Default> TickAssembly<T> {
         }
     }
 
-    /// The oldest pending tick. In real time a tick whose successor's clock has arrived
-    /// is history: it is skipped (and counted), as its deadline has passed.
+    /// The oldest pending tick. A tick whose successor's clock has arrived is history, in
+    /// either mode: it is skipped (and counted). In real time its deadline has passed; in
+    /// lockstep the plant publishes tick `k + 1` only after stepping `k`, so it has already
+    /// gone on without this peer (one that joined mid-tick, was passed over, or follows a
+    /// restarted plant), and an answer for `k` would be stale.
     pub fn pending(&mut self) -> Option<ClockTick> {
         while self.clocks.len() > 1 {
-            let (&k, (c, _)) = self.clocks.iter().next()?;
-            if c.mode != ClockMode::RealTime {
-                break;
-            }
+            let (&k, _) = self.clocks.iter().next()?;
             self.clocks.remove(&k);
             self.inputs.retain(|&t, _| t > k);
             self.done = Some(k);
@@ -479,6 +583,7 @@ mod tests {
     fn an_early_finish_is_not_believed() {
         let mut a = assembly();
         let t0 = Instant::now();
+        a.witness(5);
         assert_eq!(a.on_clock(clock(5), t0), ClockVerdict::Accepted);
         let mut stray = clock(0);
         stray.finished = true;
@@ -500,6 +605,7 @@ mod tests {
     fn a_clock_running_backwards_or_jumping_is_not_believed() {
         let mut a = assembly();
         let t0 = Instant::now();
+        a.witness(50);
         a.on_clock(clock(50), t0);
         assert_eq!(
             a.on_clock(clock(3), t0),
@@ -514,6 +620,7 @@ mod tests {
         let mut a2: TickAssembly<()> = TickAssembly::new(ClockRules::default(), None);
         let mut start = clock(7);
         start.total_ticks = 0;
+        a2.witness(7);
         a2.on_clock(start, t0);
         assert!(matches!(a2.on_clock(huge, t0), ClockVerdict::Rejected(ClockRejection::TooFarAhead { .. })));
         assert_eq!(a.on_clock(clock(50), t0), ClockVerdict::Duplicate);
@@ -526,6 +633,7 @@ mod tests {
         let t0 = Instant::now();
         let mut c = clock(1);
         c.formation_epoch = 3;
+        a.witness(1);
         a.on_clock(c, t0);
         let mut rt = clock(2);
         rt.mode = ClockMode::RealTime;
@@ -549,6 +657,7 @@ mod tests {
     fn a_restarted_plant_is_followed_after_silence() {
         let mut a = assembly();
         let t0 = Instant::now();
+        a.witness(40);
         a.on_clock(clock(40), t0);
         a.complete(40);
         // Quickly after: three restarted clocks are still refused (the old one may live).
@@ -561,6 +670,7 @@ mod tests {
         assert_eq!(a.pending().map(|c| c.tick), Some(3));
         // A lone stray after silence is not enough.
         let mut b = assembly();
+        b.witness(40);
         b.on_clock(clock(40), t0);
         assert!(matches!(b.on_clock(clock(7), later), ClockVerdict::Rejected(_)));
         assert!(matches!(b.on_clock(clock(2), later), ClockVerdict::Rejected(_)));
@@ -575,6 +685,7 @@ mod tests {
             a.input(k, t0).unwrap().push("s");
         }
         assert!(a.held() <= 10);
+        a.witness(95);
         a.on_clock(clock(95), t0);
         assert!(a.input(95 + 11, t0).is_none());
         assert!(a.input(u64::MAX, t0).is_none());
@@ -586,20 +697,64 @@ mod tests {
     }
 
     #[test]
-    fn lockstep_keeps_every_tick_real_time_skips_history() {
+    fn a_tick_superseded_by_a_newer_clock_is_history_in_either_mode() {
+        let t0 = Instant::now();
+        for mode in [ClockMode::Lockstep, ClockMode::RealTime] {
+            let mut a = assembly();
+            // The first clock is believed once the second follows it.
+            for k in 1..=3 {
+                let mut c = clock(k);
+                c.mode = mode;
+                a.on_clock(c, t0);
+            }
+            assert_eq!(a.counts().1, 0);
+            a.input(1, t0).unwrap().push("s");
+            a.input(2, t0).unwrap().push("s");
+            assert_eq!(a.pending().map(|c| c.tick), Some(3), "{mode:?}");
+            assert_eq!(a.counts().1, 1, "tick 2 skipped (tick 1 was never believed)");
+            assert!(a.inputs(2).is_none(), "the skipped tick's inputs go with it");
+        }
+    }
+
+    #[test]
+    fn a_stray_first_clock_cannot_become_the_baseline() {
         let mut a = assembly();
         let t0 = Instant::now();
-        a.on_clock(clock(1), t0);
-        a.on_clock(clock(2), t0);
-        assert_eq!(a.pending().map(|c| c.tick), Some(1));
+        // A stray far-future clock, then the genuine plant's tick 7 with its states.
+        let mut stray = clock(1_000_000);
+        stray.total_ticks = 0;
+        assert!(matches!(a.on_clock(stray, t0), ClockVerdict::Rejected(ClockRejection::Unvouched { .. })));
+        assert!(matches!(a.on_clock(clock(7), t0), ClockVerdict::Rejected(ClockRejection::Unvouched { .. })));
+        // Its state arrives after the clock: that clock is believed now.
+        assert_eq!(a.witness(7).map(|c| c.tick), Some(7));
+        assert_eq!(a.pending().map(|c| c.tick), Some(7));
+        assert_eq!(a.on_clock(clock(8), t0), ClockVerdict::Accepted);
+        // Or, with no state: the next clock vouches for the one before.
         let mut b = assembly();
-        for k in 1..=3 {
-            let mut c = clock(k);
-            c.mode = ClockMode::RealTime;
-            b.on_clock(c, t0);
-        }
-        assert_eq!(b.pending().map(|c| c.tick), Some(3));
-        assert_eq!(b.counts().1, 2);
+        b.on_clock(clock(3), t0);
+        assert_eq!(b.on_clock(clock(4), t0), ClockVerdict::Accepted);
+    }
+
+    #[test]
+    fn one_forged_clock_ahead_cannot_move_the_baseline() {
+        let mut a = assembly();
+        let t0 = Instant::now();
+        a.witness(10);
+        a.on_clock(clock(10), t0);
+        assert!(matches!(
+            a.on_clock(clock(18), t0),
+            ClockVerdict::Rejected(ClockRejection::Unconfirmed { .. })
+        ));
+        // The genuine next clock is still believed.
+        assert_eq!(a.on_clock(clock(11), t0), ClockVerdict::Accepted);
+        // A real jump (ticks lost on a link that was down) is believed at its second clock.
+        assert!(matches!(a.on_clock(clock(15), t0), ClockVerdict::Rejected(_)));
+        assert_eq!(a.on_clock(clock(16), t0), ClockVerdict::Accepted);
+        // An epoch from nowhere is not believed either.
+        let mut c = clock(17);
+        c.formation_epoch = u64::MAX;
+        assert!(matches!(a.on_clock(c, t0), ClockVerdict::Rejected(ClockRejection::EpochJump { .. })));
+        assert_eq!(a.on_clock(clock(17), t0), ClockVerdict::Accepted);
     }
 
     #[test]

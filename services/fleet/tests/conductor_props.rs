@@ -79,6 +79,7 @@ fn drain(c: &mut Conductor, now: Instant, published: &mut Vec<u64>, stepped: &mu
     for _ in 0..100 {
         match c.poll(now) {
             Action::Publish(p) => {
+                c.published(now);
                 assert_eq!(p.tick, published.len() as u64, "ticks are published in order");
                 assert_eq!(stepped.len(), published.len(), "a tick is stepped before the next is published");
                 published.push(p.tick);
@@ -149,6 +150,7 @@ proptest! {
                 0 => {
                     // The genuine plant's next clock.
                     let c = clock(genuine, false);
+                    a.witness(genuine);
                     genuine += 1;
                     let _ = a.on_clock(c, now);
                 }

@@ -55,7 +55,8 @@ struct Args {
     /// Largest desired distance a formation change may set, metres.
     #[arg(long, default_value_t = 10.0)]
     max_distance: f64,
-    /// Seconds to wait for the controllers to come alive.
+    /// Seconds to wait for the expected peers (controllers, recorders) before tick 0; then
+    /// the plant exits naming who is missing.
     #[arg(long, default_value_t = 60)]
     start_timeout: u64,
 }
@@ -80,6 +81,9 @@ fn main() -> ExitCode {
             }
             if args.command_timeout_ms == 0 || args.command_timeout_ms > 3_600_000 {
                 bail!("--command-timeout-ms must be within 1..=3600000, got {}", args.command_timeout_ms);
+            }
+            if args.start_timeout == 0 || args.start_timeout > 86_400 {
+                bail!("--start-timeout must be within 1..=86400 seconds, got {}", args.start_timeout);
             }
             if args.expect_recorders > 64 {
                 bail!("--expect-recorders must be at most 64, got {}", args.expect_recorders);
