@@ -197,6 +197,12 @@ impl Conductor {
         self.events.push(v1::FleetEvent::about(kind, subject, role, detail));
     }
 
+    /// When `tick` was put on the wire, if recently (the newest is looked at first: it is
+    /// the one answered).
+    fn published_at(&self, tick: u64) -> Option<Instant> {
+        self.published_at.iter().rev().find(|(t, _)| *t == tick).map(|(_, at)| *at)
+    }
+
     /// Events since the last call, oldest first (the caller stamps and publishes them).
     pub fn take_events(&mut self) -> Vec<v1::FleetEvent> {
         std::mem::take(&mut self.events)
@@ -312,11 +318,6 @@ impl Conductor {
         if tick > last {
             return CommandVerdict::Future;
         }
-        let latency = self
-            .published_at
-            .iter()
-            .find(|(t, _)| *t == tick)
-            .map(|(_, at)| now.saturating_duration_since(*at));
         match self.config.mode {
             ClockMode::Lockstep => {
                 let Phase::Collect(c) = &mut self.phase else { return CommandVerdict::Stale };
@@ -337,7 +338,8 @@ impl Conductor {
                     return CommandVerdict::Duplicate;
                 }
                 c.got.insert(robot, v);
-                CommandVerdict::Accepted(latency)
+                // Latencies are a real-time figure (in lockstep they time the controllers).
+                CommandVerdict::Accepted(None)
             }
             ClockMode::RealTime => {
                 if tick.saturating_add(self.config.command_window) < last {
@@ -348,7 +350,9 @@ impl Conductor {
                     Some((t, _, _)) if t > tick => CommandVerdict::Stale,
                     _ => {
                         self.latest[robot] = Some((tick, v, now));
-                        CommandVerdict::Accepted(latency)
+                        CommandVerdict::Accepted(
+                            self.published_at(tick).map(|at| now.saturating_duration_since(at)),
+                        )
                     }
                 }
             }
@@ -577,8 +581,8 @@ impl Conductor {
                 {
                     commands[i] = v;
                     self.ever_commanded[i] = true;
-                    if let Some((_, published)) = self.published_at.iter().find(|(t, _)| *t == tick) {
-                        delays.push(now.saturating_duration_since(*published));
+                    if let Some(published) = self.published_at(tick) {
+                        delays.push(now.saturating_duration_since(published));
                     }
                 }
                 _ if !self.ever_commanded[i] => {}
@@ -662,10 +666,7 @@ mod tests {
 
     fn answer_all(c: &mut Conductor, tick: u64, now: Instant) {
         for i in 0..3 {
-            assert_eq!(
-                c.on_command(i, tick, Velocity::new(0.1, 0.0), now),
-                CommandVerdict::Accepted(Some(Duration::ZERO))
-            );
+            assert_eq!(c.on_command(i, tick, Velocity::new(0.1, 0.0), now), CommandVerdict::Accepted(None));
         }
     }
 
