@@ -161,3 +161,15 @@ fn bad_configuration_exits_2_before_any_session() {
         assert!(text(&o.stderr).contains(expected), "{program} {args:?}: {}", text(&o.stderr));
     }
 }
+
+#[test]
+fn bench_record_finishes_its_file_with_nothing_lost() {
+    // The recorder believes only a consistent last clock: the bench must send one.
+    let out = run_with_timeout(
+        Command::new(binary("flotilla")).args(["bench-record", "--samples", "4000"]),
+        Duration::from_secs(120),
+    );
+    let stdout = text(&out.stdout);
+    assert!(out.status.success(), "{stdout}{}", text(&out.stderr));
+    assert!(stdout.contains(", 0 lost"), "{stdout}");
+}

@@ -293,6 +293,8 @@ pub async fn record_throughput(args: RecordBenchArgs) -> Result<()> {
     let mut clock =
         flotilla_fleet::wire::MessagePublisher::<v1::Clock>::declare(&session, keys.clock()).await?;
     tokio::time::sleep(Duration::from_millis(200)).await;
+    // The run's last clock, as the plant sends it: `finished` on tick `total_ticks`, the
+    // one after the last step (the recorder believes no other).
     let last = ClockTick {
         tick: ticks - 1,
         sequence: clock.take_sequence(),
@@ -301,7 +303,7 @@ pub async fn record_throughput(args: RecordBenchArgs) -> Result<()> {
         mode: flotilla_proto::ClockMode::RealTime,
         paused: false,
         finished: true,
-        total_ticks: ticks,
+        total_ticks: ticks - 1,
         run: 0,
         leader_absent: false,
         controllers: 0,
