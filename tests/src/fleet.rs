@@ -154,20 +154,7 @@ impl Fleet {
     /// # Panics
     /// When it is still running after `timeout`, with every log.
     pub fn wait(&mut self, label: &str, timeout: Duration) -> bool {
-        let Some(mut child) = self.children.remove(label) else { return false };
-        let deadline = std::time::Instant::now() + timeout;
-        loop {
-            match child.try_wait() {
-                Ok(Some(status)) => return status.success(),
-                Ok(None) if std::time::Instant::now() > deadline => {
-                    let _ = child.kill();
-                    let _ = child.wait();
-                    panic!("{label} still running after {timeout:?}\n{}", self.logs());
-                }
-                Ok(None) => std::thread::sleep(Duration::from_millis(20)),
-                Err(e) => panic!("{label}: {e}"),
-            }
-        }
+        self.children.contains_key(label) && self.exit_code(label, timeout) == Some(0)
     }
 
     /// Waits for a process to exit by itself; returns its exit code (`None`: a signal).

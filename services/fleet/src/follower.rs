@@ -25,7 +25,7 @@ use tracing::{info, warn};
 use zenoh::Session;
 
 use crate::keys::{FleetKeys, Role};
-use crate::tick::{ClockRules, ClockVerdict, Throttle, TickAssembly};
+use crate::tick::{ClockRules, Throttle, TickAssembly};
 use crate::wire::{MessagePublisher, decode_sample};
 
 /// How the follower process runs.
@@ -239,18 +239,8 @@ pub async fn run(
             }
             sample = recv(&clock, "clock") => {
                 let sample = sample?;
-                match decode_sample::<v1::Clock>(&sample).map_err(anyhow::Error::from).and_then(|c| Ok(ClockTick::try_from(c)?)) {
-                    Ok(c) => match ticks.on_clock(c, Instant::now()) {
-                        ClockVerdict::Rejected(why) => if let Some(n) = refused_log.allow(Instant::now()) {
-                            warn!(tick = c.tick, held_back = n, "clock not believed: {why}");
-                        },
-                        ClockVerdict::Resynchronised => warn!(tick = c.tick, "the plant's clock restarted: following it"),
-                        ClockVerdict::Accepted | ClockVerdict::Duplicate => {}
-                    },
-                    Err(e) => if let Some(n) = refused_log.allow(Instant::now()) {
-                        warn!(error = %e, held_back = n, "malformed clock ignored");
-                    },
-                }
+                let decoded = decode_sample::<v1::Clock>(&sample).map_err(anyhow::Error::from).and_then(|c| Ok(ClockTick::try_from(c)?));
+                ticks.take_clock(decoded, &mut refused_log, Instant::now());
             }
         }
         // Compute every tick whose inputs are complete, oldest first.

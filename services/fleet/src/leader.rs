@@ -17,7 +17,7 @@ use tracing::{info, warn};
 use zenoh::Session;
 
 use crate::keys::{FleetKeys, Role};
-use crate::tick::{ClockRules, ClockVerdict, Throttle, TickAssembly};
+use crate::tick::{ClockRules, Throttle, TickAssembly};
 use crate::wire::{MessagePublisher, decode_sample};
 
 /// Where the leader's commands come from.
@@ -94,18 +94,8 @@ pub async fn run(
         tokio::select! {
             sample = clock.recv_async() => {
                 let sample = sample.map_err(|e| anyhow::anyhow!("clock closed: {e}"))?;
-                match decode_sample::<v1::Clock>(&sample).map_err(anyhow::Error::from).and_then(|c| Ok(ClockTick::try_from(c)?)) {
-                    Ok(t) => match ticks.on_clock(t, Instant::now()) {
-                        ClockVerdict::Rejected(why) => if let Some(n) = refused_log.allow(Instant::now()) {
-                            warn!(tick = t.tick, held_back = n, "clock not believed: {why}");
-                        },
-                        ClockVerdict::Resynchronised => warn!(tick = t.tick, "the plant's clock restarted: following it"),
-                        ClockVerdict::Accepted | ClockVerdict::Duplicate => {}
-                    },
-                    Err(e) => if let Some(n) = refused_log.allow(Instant::now()) {
-                        warn!(error = %e, held_back = n, "malformed clock ignored");
-                    },
-                }
+                let decoded = decode_sample::<v1::Clock>(&sample).map_err(anyhow::Error::from).and_then(|c| Ok(ClockTick::try_from(c)?));
+                ticks.take_clock(decoded, &mut refused_log, Instant::now());
             }
             sample = own_state.recv_async() => {
                 let sample = sample.map_err(|e| anyhow::anyhow!("state closed: {e}"))?;

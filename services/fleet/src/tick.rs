@@ -526,6 +526,41 @@ impl<T: Default> TickAssembly<T> {
     }
 }
 
+impl<T: Default> TickAssembly<T> {
+    /// Takes a clock as it came off the wire (decoded, or why not) and logs what is not
+    /// believed, at most once per `log`'s period: the one clock intake of the leader and
+    /// the followers.
+    pub fn take_clock(
+        &mut self,
+        decoded: Result<ClockTick, impl std::fmt::Display>,
+        log: &mut Throttle,
+        now: Instant,
+    ) -> Option<ClockVerdict> {
+        let clock = match decoded {
+            Ok(c) => c,
+            Err(e) => {
+                if let Some(n) = log.allow(now) {
+                    tracing::warn!(error = %e, held_back = n, "malformed clock ignored");
+                }
+                return None;
+            }
+        };
+        let verdict = self.on_clock(clock, now);
+        match &verdict {
+            ClockVerdict::Rejected(why) => {
+                if let Some(n) = log.allow(now) {
+                    tracing::warn!(tick = clock.tick, held_back = n, "clock not believed: {why}");
+                }
+            }
+            ClockVerdict::Resynchronised => {
+                tracing::warn!(tick = clock.tick, "the plant's clock restarted: following it");
+            }
+            ClockVerdict::Accepted | ClockVerdict::Duplicate => {}
+        }
+        Some(verdict)
+    }
+}
+
 /// Rate limits a log line: at most one per `every`, saying how many were held back.
 #[derive(Debug, Clone)]
 pub struct Throttle {
