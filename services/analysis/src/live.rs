@@ -30,7 +30,10 @@ struct FollowerLive {
     /// Most recent samples, `(sim time s, error)`, at most the kept window.
     recent: VecDeque<(f64, ErrorPosture)>,
     last_tick: u64,
-    last_sequence: Option<u64>,
+    /// Sequence numbers, counted by the recorder's rule (duplicates, late arrivals and
+    /// restarts are not losses).
+    sequences: flotilla_record::gaps::SequenceTracker,
+    /// Error samples lost.
     gaps: u64,
 }
 
@@ -90,12 +93,7 @@ impl LiveStats {
     /// Adds one error sample.
     pub fn push(&mut self, robot: &str, tick: u64, sequence: u64, sim_time: f64, e: &ErrorPosture) {
         let f = self.followers.entry(robot.to_owned()).or_default();
-        if let Some(last) = f.last_sequence
-            && sequence > last + 1
-        {
-            f.gaps += sequence - last - 1;
-        }
-        f.last_sequence = Some(sequence);
+        f.gaps = f.gaps.saturating_add(f.sequences.observe(sequence));
         f.stats.push(e);
         for (m, v) in f.max_abs.iter_mut().zip([e.x, e.y, e.theta]) {
             *m = m.max(v.abs());
@@ -144,7 +142,7 @@ impl LiveStats {
             for (m, v) in all.max_abs.iter_mut().zip(f.max_abs) {
                 *m = m.max(v);
             }
-            all.gaps += f.gaps;
+            all.gaps = all.gaps.saturating_add(f.gaps);
             all.last_tick = all.last_tick.max(f.last_tick);
         }
         Ok(LiveView {
@@ -256,5 +254,19 @@ mod tests {
         assert!(s.view(Some("ghost"), None).is_err());
         assert!(s.view(None, Some(11.0)).is_err());
         assert!(s.view(None, Some(f64::NAN)).is_err());
+    }
+
+    #[test]
+    fn extreme_sequence_numbers_count_by_the_recorders_rule() {
+        let mut s = LiveStats::new(10.0);
+        let e = ErrorPosture { x: 0.1, y: 0.0, theta: 0.0 };
+        s.push("f1", 0, 0, 0.0, &e);
+        s.push("f1", 1, u64::MAX, 0.01, &e); // a forged or broken number: no overflow
+        s.push("f1", 2, 0, 0.02, &e); // a restarted publisher: not a loss
+        s.push("f1", 3, 1, 0.03, &e);
+        let v = s.view(Some("f1"), None).unwrap();
+        assert_eq!(v.followers[0].gaps, u64::MAX - 1);
+        let all = s.view(None, None).unwrap();
+        assert_eq!(all.overall.unwrap().gaps, u64::MAX - 1);
     }
 }

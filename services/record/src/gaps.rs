@@ -1,9 +1,10 @@
 //! Sequence-number accounting: every flotilla publisher numbers its messages 0, 1, 2, … on
 //! its key, so a number skipped on a channel is a message lost before it reached us.
 
-/// Tracks one channel's sequence numbers.
+/// Tracks one channel's sequence numbers: the one policy for the recorder's gap counts
+/// and the live analysis's.
 #[derive(Debug, Clone, Default)]
-pub(crate) struct SequenceTracker {
+pub struct SequenceTracker {
     last: Option<u64>,
     /// Sequence numbers missing so far.
     pub(crate) gaps: u64,
@@ -20,7 +21,7 @@ impl SequenceTracker {
     /// counted is not counted twice.
     ///
     /// Any `u64` is accepted: the counts saturate at `u64::MAX` rather than overflow.
-    pub(crate) fn observe(&mut self, sequence: u64) -> u64 {
+    pub fn observe(&mut self, sequence: u64) -> u64 {
         let Some(last) = self.last else {
             // The first message seen: whatever came before it was before the recording.
             self.last = Some(sequence);
@@ -39,6 +40,20 @@ impl SequenceTracker {
             }
             0
         }
+    }
+}
+
+impl SequenceTracker {
+    /// Sequence numbers missing so far.
+    #[must_use]
+    pub fn gaps(&self) -> u64 {
+        self.gaps
+    }
+
+    /// Times the publisher started again from 0.
+    #[must_use]
+    pub fn restarts(&self) -> u64 {
+        self.restarts
     }
 }
 

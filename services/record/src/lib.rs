@@ -43,7 +43,7 @@
 
 mod channels;
 pub mod error;
-mod gaps;
+pub mod gaps;
 pub mod limits;
 pub mod recorder;
 pub mod recover;
