@@ -17,6 +17,7 @@ use flotilla_analysis::{ReportOptions, analyse};
 use flotilla_proto::v1;
 use flotilla_record::limits::MAX_TICK;
 use flotilla_record::{Recorder, RecorderOptions, RunMetadata, Sample};
+use flotilla_testkit::{FuzzRng, mutate};
 
 /// Address space the binary may use: far below the 3.2 GB per series a table indexed by
 /// tick 10⁸ would take, far above what the analysis needs.
@@ -123,66 +124,6 @@ fn the_address_space_limit_is_real() {
     assert!(!out.status.success(), "3 GiB fit under the limit");
 }
 
-/// SplitMix64: a seeded stream of numbers, the same on every run.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n.max(1) as u64) as usize
-    }
-}
-
-/// One mutation of `bytes`: bit flips, a cut, a length field overwritten with a huge value,
-/// a span spliced in from elsewhere, or a few of these together.
-fn mutate(bytes: &[u8], rng: &mut Rng) -> Vec<u8> {
-    let mut out = bytes.to_vec();
-    for _ in 0..=rng.below(3) {
-        if out.is_empty() {
-            break;
-        }
-        match rng.below(5) {
-            0 => {
-                for _ in 0..=rng.below(8) {
-                    let at = rng.below(out.len());
-                    out[at] ^= 1 << rng.below(8);
-                }
-            }
-            1 => out.truncate(rng.below(out.len())),
-            2 | 3 => {
-                let at = rng.below(out.len());
-                let value: u64 = match rng.below(4) {
-                    0 => u64::MAX,
-                    1 => 1 << 40,
-                    2 => u64::from(u32::MAX),
-                    _ => out.len() as u64 + rng.below(64) as u64,
-                };
-                let width = if rng.below(2) == 0 { 8 } else { 4 };
-                for (i, b) in value.to_le_bytes().iter().take(width).enumerate() {
-                    if let Some(slot) = out.get_mut(at + i) {
-                        *slot = *b;
-                    }
-                }
-            }
-            _ => {
-                let from = rng.below(out.len());
-                let len = rng.below(512).min(out.len() - from);
-                let span = out[from..from + len].to_vec();
-                let to = rng.below(out.len());
-                out.splice(to..to, span);
-            }
-        }
-    }
-    out
-}
-
 #[test]
 fn fuzz_report_with_seeded_mutations_of_a_real_recording() {
     let dir = tempfile::tempdir().unwrap();
@@ -194,11 +135,11 @@ fn fuzz_report_with_seeded_mutations_of_a_real_recording() {
     let meta = BTreeMap::from([("method".to_owned(), "stable-tracking".to_owned())]);
     common::synthetic(&path, meta, &positions, &errors);
     let original = std::fs::read(&path).unwrap();
-    let mut rng = Rng(2010);
+    let mut rng = FuzzRng::new(2010);
     let case_path: PathBuf = dir.path().join("case.mcap");
     let (mut ok, mut failed) = (0, 0);
     for case in 0..2000 {
-        std::fs::write(&case_path, mutate(&original, &mut rng)).unwrap();
+        std::fs::write(&case_path, mutate(&mut rng, &original)).unwrap();
         match analyse(std::slice::from_ref(&case_path), &ReportOptions::default()) {
             Ok(report) => {
                 ok += 1;

@@ -17,40 +17,11 @@ use flotilla_fleet::formation::{
     BEARING_MAX, FormationBook, GAIN_MAX, ParsedRequest, Request, RequestError, parse_query,
 };
 use flotilla_proto::{encode, v1};
+use flotilla_testkit::{FuzzRng, mutate};
 
 const FORMATION_PB: &str = "application/protobuf;flotilla.v1.Formation";
 const SPEC_PB: &str = "application/protobuf;flotilla.v1.FollowerSpec";
 const LIMITS: FormationLimits = FormationLimits { min_distance: 0.05, max_distance: 10.0 };
-
-/// SplitMix64: small, seeded, the same on every machine.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n as u64) as usize
-    }
-
-    fn chance(&mut self, one_in: usize) -> bool {
-        self.below(one_in) == 0
-    }
-
-    fn pick<T: Copy>(&mut self, items: &[T]) -> T {
-        items[self.below(items.len())]
-    }
-
-    fn bytes(&mut self, max: usize) -> Vec<u8> {
-        let n = self.below(max + 1);
-        (0..n).map(|_| self.next() as u8).collect()
-    }
-}
 
 /// One request as the plant hands it over: the key's robot, the selector's parameters,
 /// the payload and its encoding.
@@ -236,23 +207,23 @@ const ENCODINGS: [Option<&str>; 11] = [
     Some(""),
 ];
 
-fn value(rng: &mut Rng) -> String {
+fn value(rng: &mut FuzzRng) -> String {
     match rng.below(6) {
         0 => rng.pick(&WORDS).to_string(),
-        1 => format!("{}", f64::from_bits(rng.next())),
-        2 => format!("{:e}", (rng.next() as f64 / u64::MAX as f64 - 0.5) * 40.0),
+        1 => format!("{}", f64::from_bits(rng.next_u64())),
+        2 => format!("{:e}", (rng.next_u64() as f64 / u64::MAX as f64 - 0.5) * 40.0),
         3 => "9".repeat(1 + rng.below(2000)),
         4 => rng.bytes(12).iter().map(|b| char::from(b' ' + b % 95)).collect(),
         _ => rng.pick(&NUMBERS).to_string(),
     }
 }
 
-fn random_params(rng: &mut Rng) -> Vec<(String, String)> {
+fn random_params(rng: &mut FuzzRng) -> Vec<(String, String)> {
     (0..rng.below(6)).map(|_| (rng.pick(&NAMES).to_string(), value(rng))).collect()
 }
 
 /// A valid request, then zero or more mutations of it.
-fn mutated_valid(rng: &mut Rng) -> (Option<&'static str>, Vec<(String, String)>) {
+fn mutated_valid(rng: &mut FuzzRng) -> (Option<&'static str>, Vec<(String, String)>) {
     let (robot, mut params): (Option<&str>, Vec<(String, String)>) = match rng.below(4) {
         0 => (
             None,
@@ -261,7 +232,7 @@ fn mutated_valid(rng: &mut Rng) -> (Option<&'static str>, Vec<(String, String)>)
         1 => (Some("f2"), vec![("d".into(), format!("{}", 0.1 + rng.below(50) as f64 / 10.0))]),
         2 => (Some("f3"), vec![("beta".into(), format!("{}", rng.below(25) as f64 / 2.0 - 6.0))]),
         _ => (
-            Some(rng.pick(&["f1", "f2", "f3"])),
+            Some(*rng.pick(&["f1", "f2", "f3"])),
             vec![
                 ("kx".into(), format!("{}", rng.below(2000) as f64 / 10.0)),
                 ("ktheta".into(), "0.2".into()),
@@ -281,23 +252,6 @@ fn mutated_valid(rng: &mut Rng) -> (Option<&'static str>, Vec<(String, String)>)
     (robot, params)
 }
 
-fn mutate_bytes(rng: &mut Rng, mut bytes: Vec<u8>) -> Vec<u8> {
-    for _ in 0..1 + rng.below(4) {
-        if bytes.is_empty() {
-            bytes.push(rng.next() as u8);
-            continue;
-        }
-        let i = rng.below(bytes.len());
-        match rng.below(4) {
-            0 => bytes[i] = rng.next() as u8,
-            1 => bytes[i] ^= 1 << rng.below(8),
-            2 => bytes.truncate(i),
-            _ => bytes.insert(i, rng.next() as u8),
-        }
-    }
-    bytes
-}
-
 const JSONS: [&str; 8] = [
     r#"{"shape": "wedge", "spacing": 0.4}"#,
     r#"{"followers": [{"id": "f3", "leader": "f1", "distance": 0.2, "bearing_deg": 0}]}"#,
@@ -314,9 +268,10 @@ fn spec_for(book: &FormationBook, id: &str) -> v1::FollowerSpec {
 }
 
 /// A protobuf message built field by field from nasty values.
-fn random_spec(rng: &mut Rng, book: &FormationBook, id: &str) -> v1::FollowerSpec {
+fn random_spec(rng: &mut FuzzRng, book: &FormationBook, id: &str) -> v1::FollowerSpec {
     let mut spec = spec_for(book, id);
-    let number = |rng: &mut Rng| rng.pick(&NUMBERS).parse::<f64>().unwrap_or(f64::from_bits(rng.next()));
+    let number =
+        |rng: &mut FuzzRng| rng.pick(&NUMBERS).parse::<f64>().unwrap_or(f64::from_bits(rng.next_u64()));
     for _ in 0..rng.below(3) {
         match rng.below(9) {
             0 => spec.robot_id = rng.pick(&WORDS).to_string(),
@@ -338,7 +293,7 @@ fn random_spec(rng: &mut Rng, book: &FormationBook, id: &str) -> v1::FollowerSpe
     spec
 }
 
-fn random_case(rng: &mut Rng, book: &FormationBook) -> Case {
+fn random_case(rng: &mut FuzzRng, book: &FormationBook) -> Case {
     let robot = rng.pick(&ROBOTS).map(str::to_owned);
     match rng.below(8) {
         0 | 1 => Case { robot, params: random_params(rng), payload: None },
@@ -353,7 +308,7 @@ fn random_case(rng: &mut Rng, book: &FormationBook) -> Case {
         },
         5 => {
             let json = rng.pick(&JSONS).as_bytes().to_vec();
-            let json = if rng.chance(3) { json } else { mutate_bytes(rng, json) };
+            let json = if rng.chance(3) { json } else { mutate(rng, &json) };
             Case { robot, params: Vec::new(), payload: Some((json, rng.pick(&ENCODINGS).map(str::to_owned))) }
         }
         6 => {
@@ -374,14 +329,14 @@ fn random_case(rng: &mut Rng, book: &FormationBook) -> Case {
                 encode(&f)
             };
             let encoding = if rng.chance(4) {
-                rng.pick(&ENCODINGS)
+                *rng.pick(&ENCODINGS)
             } else {
                 Some(if robot.is_some() { SPEC_PB } else { FORMATION_PB })
             };
             Case { robot, params: Vec::new(), payload: Some((bytes, encoding.map(str::to_owned))) }
         }
         _ => {
-            let bytes = mutate_bytes(rng, encode(&book.to_proto()));
+            let bytes = mutate(rng, &encode(&book.to_proto()));
             Case { robot: None, params: Vec::new(), payload: Some((bytes, Some(FORMATION_PB.to_owned()))) }
         }
     }
@@ -391,7 +346,7 @@ fn random_case(rng: &mut Rng, book: &FormationBook) -> Case {
 fn thousands_of_arbitrary_requests_never_panic_nor_leave_a_bad_book() {
     let base = base_book();
     let mut book = base.clone();
-    let mut rng = Rng(0x0f10_7111_a009);
+    let mut rng = FuzzRng::new(0x0f10_7111_a009);
     let (mut read, mut refused, mut applied) = (0, 0, 0);
     for tick in 0..4000 {
         // Start again now and then, so accepted changes do not drift the book far.
@@ -410,13 +365,13 @@ fn thousands_of_arbitrary_requests_never_panic_nor_leave_a_bad_book() {
 }
 
 /// The kinds of bad request of the issue's seeded run, each surely bad.
-fn bad_case(rng: &mut Rng, book: &FormationBook, kind: usize) -> Case {
-    let follower = rng.pick(&["f1", "f2", "f3"]);
-    let gain = rng.pick(&["kx", "ky", "ktheta"]);
+fn bad_case(rng: &mut FuzzRng, book: &FormationBook, kind: usize) -> Case {
+    let follower = *rng.pick(&["f1", "f2", "f3"]);
+    let gain = *rng.pick(&["kx", "ky", "ktheta"]);
     match kind {
         0 => Case::params(
             Some(follower),
-            &[(gain, rng.pick(&["1e300", "inf", "NaN", "-1", "0", "100.5", "1e9", "-0"]))],
+            &[(gain, *rng.pick(&["1e300", "inf", "NaN", "-1", "0", "100.5", "1e9", "-0"]))],
         ),
         1 => {
             let beta = format!(
@@ -432,7 +387,7 @@ fn bad_case(rng: &mut Rng, book: &FormationBook, kind: usize) -> Case {
         }
         2 => Case::payload(
             None,
-            (0..1 + rng.below(24)).map(|_| rng.next() as u8).collect(),
+            (0..1 + rng.below(24)).map(|_| rng.next_u64() as u8).collect(),
             Some(FORMATION_PB),
         ),
         3 => {
@@ -441,12 +396,12 @@ fn bad_case(rng: &mut Rng, book: &FormationBook, kind: usize) -> Case {
             let params: Vec<(&str, &str)> = values.iter().map(|v| ("", v.as_str())).collect();
             Case::params(if rng.chance(2) { None } else { Some(follower) }, &params)
         }
-        4 => Case::params(Some(follower), &[("d", "0.3"), (rng.pick(&["d", "distance"]), "0.4")]),
+        4 => Case::params(Some(follower), &[("d", "0.3"), (*rng.pick(&["d", "distance"]), "0.4")]),
         5 => Case::params(
             None,
-            &[("shape", "line"), ("spacing", "0.3"), (rng.pick(&["colour", "D", "d", "spacing "]), "1")],
+            &[("shape", "line"), ("spacing", "0.3"), (*rng.pick(&["colour", "D", "d", "spacing "]), "1")],
         ),
-        6 => Case::params(Some(follower), &[("epoch", rng.pick(&["abc", "-1", "1.5", "", "1e3"]))]),
+        6 => Case::params(Some(follower), &[("epoch", *rng.pick(&["abc", "-1", "1.5", "", "1e3"]))]),
         7 => Case::params(Some(follower), &[("epoch", "0"), ("d", "0.3")]),
         8 => {
             let d = format!(
@@ -455,11 +410,11 @@ fn bad_case(rng: &mut Rng, book: &FormationBook, kind: usize) -> Case {
             );
             Case::params(Some(follower), &[("d", &d)])
         }
-        9 => Case::params(Some(follower), &[("d", rng.pick(&["50", "0.01", "-1", "0.05", "10.0001"]))]),
+        9 => Case::params(Some(follower), &[("d", *rng.pick(&["50", "0.01", "-1", "0.05", "10.0001"]))]),
         10 => Case::payload(
             None,
             br#"{"shape": "line", "spacing": 0.3}"#.to_vec(),
-            rng.pick(&[None, Some("zenoh/bytes"), Some("text/plain")]),
+            *rng.pick(&[None, Some("zenoh/bytes"), Some("text/plain")]),
         ),
         11 => {
             let mut f = book.to_proto();
@@ -467,7 +422,7 @@ fn bad_case(rng: &mut Rng, book: &FormationBook, kind: usize) -> Case {
             Case::payload(
                 None,
                 encode(&f),
-                rng.pick(&[None, Some("zenoh/bytes"), Some("application/protobuf"), Some(SPEC_PB)]),
+                *rng.pick(&[None, Some("zenoh/bytes"), Some("application/protobuf"), Some(SPEC_PB)]),
             )
         }
         12 => Case::params(Some(follower), &[("leader", &"f".repeat(65 + rng.below(10_000)))]),
@@ -483,7 +438,7 @@ fn bad_case(rng: &mut Rng, book: &FormationBook, kind: usize) -> Case {
         }
         _ => Case::params(
             None,
-            &[("shape", "wedge"), ("spacing", rng.pick(&["0", "-0.3", "20", "1e300", "NaN"]))],
+            &[("shape", "wedge"), ("spacing", *rng.pick(&["0", "-0.3", "20", "1e300", "NaN"]))],
         ),
     }
 }
@@ -491,7 +446,7 @@ fn bad_case(rng: &mut Rng, book: &FormationBook, kind: usize) -> Case {
 #[test]
 fn none_of_three_hundred_seeded_bad_requests_is_accepted() {
     let mut book = base_book();
-    let mut rng = Rng(300);
+    let mut rng = FuzzRng::new(300);
     let mut accepted = Vec::new();
     for i in 0..300 {
         let case = bad_case(&mut rng, &book, i % 15);

@@ -18,61 +18,30 @@ use flotilla_proto::{
     ClockMode, ClockTick, FollowerSettings, FormationSettings, ScenarioResults, Stamp, Stamped, Table1Entry,
     TrackingError, WireMessage, decode, encode, v1,
 };
-
-/// SplitMix64: small, seeded, enough for test inputs.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    fn below(&mut self, n: usize) -> usize {
-        usize::try_from(self.next() % (n.max(1) as u64)).unwrap()
-    }
-
-    fn bytes(&mut self, max: usize) -> Vec<u8> {
-        let n = self.below(max + 1);
-        (0..n).map(|_| self.next() as u8).collect()
-    }
-}
+use flotilla_testkit::FuzzRng;
 
 const NASTY_DOUBLES: [f64; 7] =
     [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 1e300, -1e308, f64::MIN_POSITIVE, -0.0];
 
-fn mutate(rng: &mut Rng, valid: &[u8]) -> Vec<u8> {
+/// The shared byte mutations, mixed with two of protobuf's own: a field with a huge varint
+/// value (or length), and a double field set to something nasty.
+fn mutate(rng: &mut FuzzRng, valid: &[u8]) -> Vec<u8> {
     let mut b = valid.to_vec();
     for _ in 0..=rng.below(3) {
         match rng.below(6) {
-            0 if !b.is_empty() => {
-                let i = rng.below(b.len());
-                b[i] ^= 1 << rng.below(8);
-            }
-            1 => b.truncate(rng.below(b.len() + 1)),
-            2 => {
-                let i = rng.below(b.len() + 1);
-                let junk = rng.bytes(8);
-                b.splice(i..i, junk);
-            }
-            3 => {
-                // A field with a huge varint value (or length).
+            0 => {
                 let field = u8::try_from(rng.below(15) + 1).unwrap();
-                let wire = if rng.below(2) == 0 { 0 } else { 2 };
+                let wire = if rng.chance(2) { 0 } else { 2 };
                 b.push((field << 3) | wire);
                 b.extend([0xFF; 9]);
                 b.push(0x01);
             }
-            4 => {
-                // A double field set to something nasty.
+            1 => {
                 let field = u8::try_from(rng.below(15) + 1).unwrap();
                 b.push((field << 3) | 1);
-                b.extend(NASTY_DOUBLES[rng.below(NASTY_DOUBLES.len())].to_le_bytes());
+                b.extend(rng.pick(&NASTY_DOUBLES).to_le_bytes());
             }
-            _ => b.extend(rng.bytes(4)),
+            _ => flotilla_testkit::mutate_once(rng, &mut b),
         }
     }
     b
@@ -191,7 +160,7 @@ fn exercise(name: &str, bytes: &[u8]) {
 
 #[test]
 fn every_decoder_survives_arbitrary_bytes() {
-    let mut rng = Rng(2010);
+    let mut rng = FuzzRng::new(2010);
     let samples = samples();
     for (name, valid) in &samples {
         exercise(name, valid);

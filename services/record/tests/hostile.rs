@@ -14,6 +14,7 @@ use std::path::Path;
 use common::*;
 use flotilla_record::limits::{MAX_CHUNK_UNCOMPRESSED_BYTES, MAX_NAME_BYTES};
 use flotilla_record::{RecordError, RecoverReport, recover};
+use flotilla_testkit::{FuzzRng, mutate};
 
 /// One MCAP record: opcode, little-endian length, body.
 fn record(opcode: u8, body: &[u8]) -> Vec<u8> {
@@ -187,67 +188,6 @@ fn garbage_and_truncation_are_errors_or_warnings_naming_the_file() {
     assert!(report.truncated_at_byte.is_some() && report.messages_saved == 0, "{report:?}");
 }
 
-/// SplitMix64: a seeded stream of numbers, the same on every run.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n.max(1) as u64) as usize
-    }
-}
-
-/// One mutation of `bytes`: bit flips, a cut, a length field overwritten with a huge value,
-/// a span spliced in from elsewhere, or a few of these together.
-fn mutate(bytes: &[u8], rng: &mut Rng) -> Vec<u8> {
-    let mut out = bytes.to_vec();
-    for _ in 0..=rng.below(3) {
-        if out.is_empty() {
-            break;
-        }
-        match rng.below(5) {
-            0 => {
-                for _ in 0..=rng.below(8) {
-                    let at = rng.below(out.len());
-                    out[at] ^= 1 << rng.below(8);
-                }
-            }
-            1 => out.truncate(rng.below(out.len())),
-            2 | 3 => {
-                // A u64 or u32 "length" anywhere: huge, all-ones or just past the end.
-                let at = rng.below(out.len());
-                let value: u64 = match rng.below(4) {
-                    0 => u64::MAX,
-                    1 => 1 << 40,
-                    2 => u64::from(u32::MAX),
-                    _ => out.len() as u64 + rng.below(64) as u64,
-                };
-                let width = if rng.below(2) == 0 { 8 } else { 4 };
-                for (i, b) in value.to_le_bytes().iter().take(width).enumerate() {
-                    if let Some(slot) = out.get_mut(at + i) {
-                        *slot = *b;
-                    }
-                }
-            }
-            _ => {
-                let from = rng.below(out.len());
-                let len = rng.below(512).min(out.len() - from);
-                let span = out[from..from + len].to_vec();
-                let to = rng.below(out.len());
-                out.splice(to..to, span);
-            }
-        }
-    }
-    out
-}
-
 #[test]
 fn fuzz_recover_with_seeded_mutations_of_a_real_recording() {
     let dir = tempfile::tempdir().unwrap();
@@ -256,12 +196,12 @@ fn fuzz_recover_with_seeded_mutations_of_a_real_recording() {
     options.chunk_size = 4096;
     write_run(options, 20, &Faults::default());
     let original = std::fs::read(&path).unwrap();
-    let mut rng = Rng(2010);
+    let mut rng = FuzzRng::new(2010);
     let input = dir.path().join("case.mcap");
     let output = dir.path().join("case.recovered.mcap");
     let cases = 1000;
     for case in 0..cases {
-        let bytes = mutate(&original, &mut rng);
+        let bytes = mutate(&mut rng, &original);
         std::fs::write(&input, &bytes).unwrap();
         let _ = std::fs::remove_file(&output);
         match recover(&input, &output) {

@@ -13,6 +13,7 @@ use std::path::Path;
 use flotilla_core::rng::SeedTree;
 use flotilla_core::sim::{FleetSim, FollowerSample, RobotState};
 use flotilla_scenario::{ScenarioError, parse, presets};
+use flotilla_testkit::FuzzRng;
 
 /// Inputs per run: about a second in a debug build. `FLOTILLA_FUZZ_CASES` and
 /// `FLOTILLA_FUZZ_SEED` (decimal) run a longer or different, still seeded, search.
@@ -21,28 +22,6 @@ const SEED: u64 = 0x00F1_0711_1A5C_E4A1;
 
 fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
     std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
-}
-
-/// SplitMix64: small, seeded, good enough to pick mutations.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in `0..n` (`n > 0`).
-    fn below(&mut self, n: usize) -> usize {
-        usize::try_from(self.next() % n.max(1) as u64).unwrap_or(0)
-    }
-
-    fn pick<'a, T>(&mut self, items: &'a [T]) -> &'a T {
-        &items[self.below(items.len())]
-    }
 }
 
 /// Values a number in a scenario is replaced with: the ones that break naive code.
@@ -144,8 +123,10 @@ fn splice(text: &mut Vec<u8>, (start, end): (usize, usize), by: &[u8]) {
     text.splice(start..end, by.iter().copied());
 }
 
-/// One to four random edits of `text`.
-fn mutate(rng: &mut Rng, text: &str) -> Vec<u8> {
+/// One to four random edits of `text`: TOML's own (a byte replaced by its punctuation, a
+/// number replaced by a nasty one, a line deleted or duplicated) mixed with the shared byte
+/// mutations.
+fn mutate(rng: &mut FuzzRng, text: &str) -> Vec<u8> {
     let mut t = text.as_bytes().to_vec();
     for _ in 0..=rng.below(4) {
         if t.is_empty() {
@@ -154,48 +135,38 @@ fn mutate(rng: &mut Rng, text: &str) -> Vec<u8> {
         match rng.below(8) {
             0 => {
                 let i = rng.below(t.len());
-                t[i] ^= 1 << rng.below(8);
-            }
-            1 => {
-                let i = rng.below(t.len());
                 t[i] = *rng.pick(b"=[]{}\",.#\n\t 0123456789-+eE_\\'\x00\xff\xc3");
             }
-            2 => t.truncate(rng.below(t.len())),
-            3 | 4 => {
+            1 | 2 => {
                 let spans = numbers(&t);
                 if !spans.is_empty() {
                     let span = *rng.pick(&spans);
                     splice(&mut t, span, rng.pick(NASTY_NUMBERS).as_bytes());
                 }
             }
-            5 => {
+            3 => {
                 let spans = lines(&t);
                 let span = *rng.pick(&spans);
                 splice(&mut t, span, b"");
             }
-            6 => {
+            4 => {
                 let spans = lines(&t);
                 let (start, end) = *rng.pick(&spans);
                 let line = t[start..end].to_vec();
                 t.splice(start..start, line);
             }
-            _ => {
-                let i = rng.below(t.len() + 1);
-                let junk: Vec<u8> = (0..rng.below(16)).map(|_| rng.next() as u8).collect();
-                t.splice(i..i, junk);
-            }
+            _ => flotilla_testkit::mutate_once(rng, &mut t),
         }
     }
     t
 }
 
 /// Arbitrary bytes, half the time from TOML's own punctuation so the parser gets further.
-fn arbitrary(rng: &mut Rng) -> Vec<u8> {
-    let len = rng.below(256);
-    if rng.below(2) == 0 {
-        (0..len).map(|_| rng.next() as u8).collect()
+fn arbitrary(rng: &mut FuzzRng) -> Vec<u8> {
+    if rng.chance(2) {
+        rng.bytes(255)
     } else {
-        (0..len).map(|_| *rng.pick(b"abc_xyz=[]{}\".,#\n 019-+.einfa")).collect()
+        (0..rng.below(256)).map(|_| *rng.pick(b"abc_xyz=[]{}\".,#\n 019-+.einfa")).collect()
     }
 }
 
@@ -266,7 +237,7 @@ fn survives(text: &str) -> Result<bool, String> {
 fn seeded_fuzz_of_every_shipped_scenario() {
     let corpus = corpus();
     let (cases, seed) = (env_or("FLOTILLA_FUZZ_CASES", CASES), env_or("FLOTILLA_FUZZ_SEED", SEED));
-    let mut rng = Rng(seed);
+    let mut rng = FuzzRng::new(seed);
     let mut failures = Vec::new();
     let mut accepted = 0;
     for _ in 0..cases {
@@ -300,8 +271,8 @@ fn the_mutators_do_what_they_say() {
         vec![(5, 9), (18, 23), (27, 30), (36, 37)]
     );
     assert_eq!(lines(b"a\nb\nc"), vec![(0, 2), (2, 4), (4, 5)]);
-    let mut a = Rng(7);
-    let mut b = Rng(7);
+    let mut a = FuzzRng::new(7);
+    let mut b = FuzzRng::new(7);
     assert_eq!(mutate(&mut a, "dt = 0.01\nseed = 3\n"), mutate(&mut b, "dt = 0.01\nseed = 3\n"));
 }
 
