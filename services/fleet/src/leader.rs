@@ -169,20 +169,11 @@ mod tests {
 
     #[test]
     fn teleop_survives_arbitrary_bytes() {
-        // Seeded SplitMix64 bytes, a few thousand cases: no panic, and whatever parses is
-        // finite.
-        let mut state = 2010u64;
-        let mut next = || {
-            state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = state;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        };
+        // Seeded bytes, a few thousand cases: no panic, and whatever parses is finite.
+        let mut rng = flotilla_testkit::FuzzRng::new(2010);
         for _ in 0..5000 {
-            let n = usize::try_from(next() % 48).unwrap_or(0);
-            let mut bytes: Vec<u8> = (0..n).map(|_| next() as u8).collect();
-            if next() % 3 == 0 {
+            let mut bytes = rng.bytes(48);
+            if rng.chance(3) {
                 bytes.insert(0, b'{');
             }
             if let Ok(v) = parse_teleop(&bytes) {
