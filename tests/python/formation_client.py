@@ -14,18 +14,8 @@ import json
 import sys
 import time
 
-import zenoh
 
-
-def open_session(endpoint, client):
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"' if client else '"peer"')
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    if not client:
-        # Loopback only: peers connect to each other's advertised listening locators.
-        conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(conf)
+from fleet_session import open_session
 
 
 def get(session, selector, payload=None, encoding=None):

@@ -23,7 +23,8 @@ import struct
 import sys
 import time
 
-import zenoh
+
+from fleet_session import open_session
 
 U64_MAX = (1 << 64) - 1
 
@@ -75,14 +76,6 @@ def command(robot, tick, v, omega=0.0):
 
 PROTOBUF_CLOCK = "application/protobuf;flotilla.v1.Clock"
 PROTOBUF_COMMAND = "application/protobuf;flotilla.v1.VelocityCommand"
-
-
-def open_session(endpoint):
-    conf = zenoh.Config()
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(conf)
 
 
 def ask(session, selector, payload=None, encoding=None):
