@@ -261,7 +261,13 @@ async fn a_recorder_whose_disk_fills_tells_the_fleet_and_exits_with_the_cause() 
     let session = client(&fleet).await;
     let keys = FleetKeys::new(&fleet.name).unwrap();
     let events = session.declare_subscriber(keys.events()).await.unwrap();
-    fleet.recorder(&["--out", "/dev", "--file", "full", "--overwrite", "--id", "full"]);
+    // The recording's file is a link to /dev/full (its folder is an ordinary one, so the
+    // recorder's write probe passes).
+    let out = fleet.dir().join("full-disk");
+    std::fs::create_dir_all(&out).unwrap();
+    std::os::unix::fs::symlink("/dev/full", out.join("full.mcap")).unwrap();
+    let out = out.display().to_string();
+    fleet.recorder(&["--out", &out, "--file", "full.mcap", "--overwrite", "--id", "full"]);
     let code = fleet.exit_code("recorder", Duration::from_secs(60));
     let log = fleet.log("recorder");
     assert!(code.is_some_and(|c| c != 0), "{log}");
