@@ -15,3 +15,13 @@ def open_session(endpoint, client=False):
         conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
     conf.insert_json5("scouting/multicast/enabled", "false")
     return zenoh.open(conf)
+
+
+def get_options(payload=None, encoding=None, timeout=5.0):
+    """Keyword arguments of a `session.get`: a payload and its encoding only when given."""
+    kwargs = {"timeout": timeout}
+    if payload is not None:
+        kwargs["payload"] = payload
+    if encoding is not None:
+        kwargs["encoding"] = encoding
+    return kwargs

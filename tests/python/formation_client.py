@@ -15,18 +15,13 @@ import sys
 import time
 
 
-from fleet_session import open_session
+from fleet_session import get_options, open_session
 
 
 def get(session, selector, payload=None, encoding=None):
     """(ok, text) of the first reply; retried while there is no reply at all."""
     for _ in range(100):
-        kwargs = {"timeout": 5.0}
-        if payload is not None:
-            kwargs["payload"] = payload
-        if encoding is not None:
-            kwargs["encoding"] = encoding
-        for reply in session.get(selector, **kwargs):
+        for reply in session.get(selector, **get_options(payload, encoding)):
             if reply.ok is not None:
                 return True, reply.ok.payload.to_string()
             return False, reply.err.payload.to_string()

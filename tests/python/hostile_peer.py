@@ -24,7 +24,7 @@ import sys
 import time
 
 
-from fleet_session import open_session
+from fleet_session import get_options, open_session
 
 U64_MAX = (1 << 64) - 1
 
@@ -80,12 +80,7 @@ PROTOBUF_COMMAND = "application/protobuf;flotilla.v1.VelocityCommand"
 
 def ask(session, selector, payload=None, encoding=None):
     """'ok', 'err' or 'none' for the first reply."""
-    kwargs = {"timeout": 5.0}
-    if payload is not None:
-        kwargs["payload"] = payload
-    if encoding is not None:
-        kwargs["encoding"] = encoding
-    for reply in session.get(selector, **kwargs):
+    for reply in session.get(selector, **get_options(payload, encoding)):
         return "ok" if reply.ok is not None else "err"
     return "none"
 

@@ -143,6 +143,22 @@ enum Topic {
     Skipped,
 }
 
+impl ReadSummary {
+    /// Whether a sample stamped `stamp` is analysed: its tick within [`MAX_TICK`] and its
+    /// robot one of the file's first [`MAX_ROBOTS`]; a skipped one is counted by why.
+    fn admit(&mut self, stamp: &flotilla_proto::Stamp, robots: &mut Robots) -> bool {
+        if stamp.tick > MAX_TICK {
+            self.skipped_tick_samples += 1;
+            return false;
+        }
+        if !robots.admit(stamp.robot_id.as_str()) {
+            self.skipped_robot_samples += 1;
+            return false;
+        }
+        true
+    }
+}
+
 /// Robot ids seen in a file, at most [`MAX_ROBOTS`].
 #[derive(Default)]
 struct Robots(HashSet<String>);
@@ -255,12 +271,7 @@ pub fn read_recording(path: &Path, visitor: &mut impl Visitor) -> Result<ReadSum
                                 let sample: Stamped<TrackingError> = decode::<v1::TrackingErrorSample>(&data)
                                     .and_then(TryInto::try_into)
                                     .map_err(bad)?;
-                                if sample.stamp.tick > MAX_TICK {
-                                    summary.skipped_tick_samples += 1;
-                                    continue;
-                                }
-                                if !sample_robots.admit(sample.stamp.robot_id.as_str()) {
-                                    summary.skipped_robot_samples += 1;
+                                if !summary.admit(&sample.stamp, &mut sample_robots) {
                                     continue;
                                 }
                                 summary.error_samples += 1;
@@ -271,12 +282,7 @@ pub fn read_recording(path: &Path, visitor: &mut impl Visitor) -> Result<ReadSum
                                 let sample: Stamped<RobotState> = decode::<v1::RobotState>(&data)
                                     .and_then(TryInto::try_into)
                                     .map_err(bad)?;
-                                if sample.stamp.tick > MAX_TICK {
-                                    summary.skipped_tick_samples += 1;
-                                    continue;
-                                }
-                                if !sample_robots.admit(sample.stamp.robot_id.as_str()) {
-                                    summary.skipped_robot_samples += 1;
+                                if !summary.admit(&sample.stamp, &mut sample_robots) {
                                     continue;
                                 }
                                 summary.state_samples += 1;

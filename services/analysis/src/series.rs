@@ -96,18 +96,7 @@ impl TickSeries {
     /// RMS over time of the per-tick mean, θ in degrees.
     #[must_use]
     pub fn rms(&self) -> RmsTriple {
-        let (mut sq, mut n) = ([0.0; 3], 0usize);
-        for (_, m) in self.means() {
-            for (acc, value) in sq.iter_mut().zip(m) {
-                *acc += value * value;
-            }
-            n += 1;
-        }
-        if n == 0 {
-            return RmsTriple::default();
-        }
-        let n = n as f64;
-        RmsTriple { x: (sq[0] / n).sqrt(), y: (sq[1] / n).sqrt(), theta_deg: (sq[2] / n).sqrt().to_degrees() }
+        flotilla_core::stats::rms_over_time(self.means().map(|(_, m)| m))
     }
 
     /// Ticks held in memory (dense slots, used or not, plus sparse entries): what the series

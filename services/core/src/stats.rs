@@ -130,6 +130,24 @@ pub struct RmsTriple {
     pub theta_deg: f64,
 }
 
+/// RMS over time of per-instant mean errors `[x, y, θ rad]`, θ reported in degrees: the
+/// ensemble aggregation's last step, whatever holds the means (zero for no instants).
+#[must_use]
+pub fn rms_over_time(means: impl IntoIterator<Item = [f64; 3]>) -> RmsTriple {
+    let (mut sq, mut n) = ([0.0; 3], 0usize);
+    for m in means {
+        for (acc, value) in sq.iter_mut().zip(m) {
+            *acc += value * value;
+        }
+        n += 1;
+    }
+    if n == 0 {
+        return RmsTriple::default();
+    }
+    let n = n as f64;
+    RmsTriple { x: (sq[0] / n).sqrt(), y: (sq[1] / n).sqrt(), theta_deg: (sq[2] / n).sqrt().to_degrees() }
+}
+
 /// Streaming statistics of error postures, per axis.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct ErrorStats {
@@ -240,18 +258,7 @@ impl EnsembleSeries {
     /// RMS over time of the per-instant mean, θ in degrees.
     #[must_use]
     pub fn rms(&self) -> RmsTriple {
-        let (mut sq, mut n) = ([0.0; 3], 0usize);
-        for (_, m) in self.means() {
-            for (acc, value) in sq.iter_mut().zip(m) {
-                *acc += value * value;
-            }
-            n += 1;
-        }
-        if n == 0 {
-            return RmsTriple::default();
-        }
-        let n = n as f64;
-        RmsTriple { x: (sq[0] / n).sqrt(), y: (sq[1] / n).sqrt(), theta_deg: (sq[2] / n).sqrt().to_degrees() }
+        rms_over_time(self.means().map(|(_, m)| m))
     }
 }
 

@@ -135,7 +135,7 @@ struct Shared {
     actuators: BTreeMap<String, ActuatorStatus>,
     /// Per robot: commands refused before they reached the plant (not decodable as a
     /// finite velocity).
-    wire_refused: BTreeMap<String, u64>,
+    wire_refused: Vec<u64>,
     refusals: Refusals,
     /// Events from the queryables (formation changes); the loop publishes them.
     events: Vec<v1::FleetEvent>,
@@ -239,7 +239,7 @@ pub async fn run(
         latencies_us: VecDeque::new(),
         stopped_robots: BTreeMap::new(),
         actuators: BTreeMap::new(),
-        wire_refused: BTreeMap::new(),
+        wire_refused: vec![0; ids.len()],
         refusals: Refusals::default(),
         events: Vec::new(),
     }));
@@ -323,6 +323,9 @@ pub async fn run(
         presence: Throttle::new(Duration::from_secs(1)),
     };
     let mut published_epoch = None;
+    // Per robot: the limited and refused counts last put in the status, and last told in an
+    // event.
+    let mut limited_seen = vec![(0u64, 0u64); ids.len()];
     let mut limited_reported = vec![(0u64, 0u64); ids.len()];
     let mut last_waiting_log = Instant::now();
     loop {
@@ -430,10 +433,13 @@ pub async fn run(
                 for (i, id) in ids.iter().enumerate() {
                     let counts = plant.actuator_counts(i);
                     let saturated = counts.saturated;
-                    let refused = counts.refused.saturating_add(s.wire_refused.get(id).copied().unwrap_or(0));
-                    if saturated > 0 || refused > 0 {
-                        s.actuators.insert(id.clone(), ActuatorStatus { saturated, refused });
+                    let refused = counts.refused.saturating_add(s.wire_refused[i]);
+                    // Most robots are never limited: nothing to update for them.
+                    if (saturated, refused) == limited_seen[i] {
+                        continue;
                     }
+                    limited_seen[i] = (saturated, refused);
+                    s.actuators.insert(id.clone(), ActuatorStatus { saturated, refused });
                     // Tell the fleet when a robot starts being limited, then at most every
                     // thousand more limited commands.
                     let (was_saturated, was_refused) = limited_reported[i];
@@ -536,7 +542,9 @@ fn on_command(
         Err(e) => {
             // A command the plant cannot apply (not finite, say) counts against the
             // robot; in lockstep the tick is then answered with a stop.
-            *lock(shared).wire_refused.entry(robot.to_owned()).or_default() += 1;
+            if let Some(n) = lock(shared).wire_refused.get_mut(i) {
+                *n = n.saturating_add(1);
+            }
             if let Some(n) = warnings.command.allow(now) {
                 warn!(robot, held_back = n, error = %e, "command refused: the robot brakes");
             }
