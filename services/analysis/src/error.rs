@@ -39,6 +39,20 @@ pub enum AnalysisError {
         /// The topics it does have, comma-separated (or `none`).
         topics: String,
     },
+    /// The file is MCAP but was cut short before any `/robot/<id>/error` channel.
+    #[error(
+        "{}: truncated after {file_bytes} bytes, before any Flotilla channel ({reason}): nothing to \
+         analyse (`flotilla-recorder recover` saves what a crashed recorder left)",
+        path.display()
+    )]
+    TruncatedBeforeChannels {
+        /// The file.
+        path: PathBuf,
+        /// Its size.
+        file_bytes: u64,
+        /// Where the reader stopped.
+        reason: String,
+    },
     /// A flotilla message could not be decoded or converted.
     #[error("{}: message on `{topic}` (log time {log_time} ns): {source}", path.display())]
     BadMessage {

@@ -307,6 +307,13 @@ pub fn read_recording(path: &Path, visitor: &mut impl Visitor) -> Result<ReadSum
         summary.truncated = Some(Truncation { file_bytes, reason: describe(&e) });
     }
     if followers.is_empty() {
+        if let Some(t) = summary.truncated {
+            return Err(AnalysisError::TruncatedBeforeChannels {
+                path: path.to_path_buf(),
+                file_bytes: t.file_bytes,
+                reason: t.reason,
+            });
+        }
         let mut topics = if all_topics.is_empty() {
             "none".to_owned()
         } else {

@@ -285,6 +285,21 @@ fn truncated_file_gives_partial_results_and_a_warning() {
 }
 
 #[test]
+fn a_file_cut_before_its_channels_is_called_truncated() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("run.mcap");
+    common::record_run(&common::scenario(), Method::StableTracking, 0, 0, &path, 16 * 1024);
+    let bytes = std::fs::read(&path).unwrap();
+    let cut = dir.path().join("cut100.mcap");
+    std::fs::write(&cut, &bytes[..100]).unwrap();
+    let err = analyse(std::slice::from_ref(&cut), &ReportOptions::default()).unwrap_err();
+    assert!(matches!(err, AnalysisError::TruncatedBeforeChannels { file_bytes: 100, .. }), "{err}");
+    let msg = err.to_string();
+    assert!(msg.contains("cut100.mcap") && msg.contains("truncated after 100 bytes"), "{msg}");
+    assert!(!msg.contains("no Flotilla channels"), "{msg}");
+}
+
+#[test]
 fn not_mcap_and_no_flotilla_channels_fail_naming_the_file() {
     let dir = tempfile::tempdir().unwrap();
     let text = dir.path().join("notes.mcap");

@@ -6,13 +6,13 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum FigureError {
     /// Reading a font or writing an output file failed.
-    #[error("I/O error on {}: {source}", path.display())]
+    #[error("I/O error on {}: {cause}", path.display())]
     Io {
         /// The file or directory involved.
         path: PathBuf,
-        /// The underlying error.
-        #[source]
-        source: std::io::Error,
+        /// The underlying error. Told in the message, so not a `source()`: a caller
+        /// printing the chain (`{e:#}`) names it once.
+        cause: std::io::Error,
     },
     /// The plotting library or the PNG encoder reported an error.
     #[error("cannot draw {figure}: {message}")]

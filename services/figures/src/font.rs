@@ -82,9 +82,7 @@ pub(crate) fn find_font(candidates: &[PathBuf]) -> Result<(PathBuf, Vec<u8>), Fi
             Ok(bytes) => return Ok((path.clone(), bytes)),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
             Err(e) if e.kind() == std::io::ErrorKind::IsADirectory => continue,
-            Err(source) => {
-                return Err(FigureError::Io { path: path.clone(), source });
-            }
+            Err(cause) => return Err(FigureError::Io { path: path.clone(), cause }),
         }
     }
     Err(FigureError::NoFont { searched: candidates.to_vec() })

@@ -148,10 +148,10 @@ pub fn draw_figures_with(
             outputs.push((dir.join(name), render(p, format, options)?));
         }
     }
-    std::fs::create_dir_all(dir).map_err(|source| FigureError::Io { path: dir.to_path_buf(), source })?;
+    std::fs::create_dir_all(dir).map_err(|cause| FigureError::Io { path: dir.to_path_buf(), cause })?;
     let mut written = Vec::with_capacity(outputs.len());
     for (path, bytes) in outputs {
-        std::fs::write(&path, bytes).map_err(|source| FigureError::Io { path: path.clone(), source })?;
+        std::fs::write(&path, bytes).map_err(|cause| FigureError::Io { path: path.clone(), cause })?;
         written.push(path);
     }
     written.sort();

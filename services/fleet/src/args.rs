@@ -85,13 +85,25 @@ impl CommonArgs {
             bail!("--lease-ms must be between 100 and 600000, got {}", self.lease_ms);
         }
         let mut config = match &self.zenoh_config {
-            Some(path) => zenoh::Config::from_file(path)
-                .map_err(|e| anyhow::anyhow!("{e}"))
-                .with_context(|| format!("zenoh config {}", path.display()))?,
+            // Read here, so a missing file is named with its OS cause, and parsed from text,
+            // so zenoh's message carries no path from inside the zenoh crate.
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .map_err(|e| anyhow::anyhow!("--zenoh-config {}: {e}", path.display()))?;
+                zenoh::Config::from_json5(&text).map_err(|e| {
+                    anyhow::anyhow!(
+                        "--zenoh-config {}: {}",
+                        path.display(),
+                        without_source_location(&e.to_string())
+                    )
+                })?
+            }
             None => zenoh::Config::default(),
         };
         let set = |config: &mut zenoh::Config, key: &str, value: String| {
-            config.insert_json5(key, &value).map_err(|e| anyhow::anyhow!("zenoh config {key} = {value}: {e}"))
+            config.insert_json5(key, &value).map_err(|e| {
+                anyhow::anyhow!("zenoh config {key} = {value}: {}", without_source_location(&e.to_string()))
+            })
         };
         match self.zenoh_mode {
             ZenohMode::Peer => set(&mut config, "mode", "\"peer\"".into())?,
@@ -165,7 +177,19 @@ impl RunArgs {
             Some(name) => presets::load(name).with_context(|| {
                 format!("unknown preset `{name}`; presets: {}", presets::names().join(", "))
             })??,
-            None => flotilla_scenario::load(std::path::Path::new(&self.scenario))?,
+            None => {
+                let path = std::path::Path::new(&self.scenario);
+                match flotilla_scenario::load(path) {
+                    Ok(s) => s,
+                    Err(e) => match preset_meant(path) {
+                        Some(name) => bail!(
+                            "{e}; `{name}` is the name of a shipped preset: give --scenario preset:{name} \
+                             (flotilla up: --preset {name})"
+                        ),
+                        None => return Err(e.into()),
+                    },
+                }
+            }
         };
         let levels = scenario.noise.levels.get_ref().len();
         if self.level >= levels {
@@ -176,10 +200,74 @@ impl RunArgs {
     }
 }
 
-/// Logs to stderr, filtered by `RUST_LOG` (default `info`).
+/// The preset a missing scenario file most likely meant: `paper-fit`, `paper-fit.toml` or
+/// `scenarios/paper-fit.toml` given where no such file is.
+fn preset_meant(path: &std::path::Path) -> Option<&'static str> {
+    if path.exists() {
+        return None;
+    }
+    let stem = path.file_stem()?.to_str()?;
+    presets::names().into_iter().find(|n| *n == stem)
+}
+
+/// Zenoh's error text without the `at <file>.rs:<line>.` it appends (a place inside the
+/// zenoh crate, which tells an operator nothing).
+#[must_use]
+pub fn without_source_location(text: &str) -> String {
+    let mut out = text.to_owned();
+    while let Some(at) = out.find(" at ") {
+        let rest = &out[at + 4..];
+        let end = rest.find(|c: char| c.is_whitespace()).unwrap_or(rest.len());
+        let place = rest[..end].trim_end_matches('.');
+        let is_source_place = place
+            .rsplit_once(':')
+            .is_some_and(|(file, line)| file.ends_with(".rs") && line.chars().all(|c| c.is_ascii_digit()));
+        if !is_source_place {
+            break;
+        }
+        out.replace_range(at..at + 4 + end, "");
+    }
+    out
+}
+
+/// An error and its causes, each once: `{e:#}` prints every source after its message, and
+/// a message that already embeds its source (`cannot read x: No such file`) would name
+/// the cause twice.
+#[must_use]
+pub fn error_text(e: &anyhow::Error) -> String {
+    let mut text = String::new();
+    for cause in e.chain() {
+        let part = without_source_location(&cause.to_string());
+        if part.is_empty() || text.contains(&part) {
+            continue;
+        }
+        if !text.is_empty() {
+            text.push_str(": ");
+        }
+        text.push_str(&part);
+    }
+    text
+}
+
+/// Logs to stderr, filtered by `RUST_LOG` (default `info`, zenoh's own warnings included:
+/// a service's stderr is its log).
 pub fn init_tracing() {
+    init_tracing_with("info,zenoh=warn");
+}
+
+/// Logs of an operator's command: its stderr is the terminal, so zenoh's messages stay out
+/// unless asked for (`-v`: zenoh's warnings, `-vv`: debug); `RUST_LOG` overrides.
+pub fn init_cli_tracing(verbose: u8) {
+    init_tracing_with(match verbose {
+        0 => "info,zenoh=off",
+        1 => "info,zenoh=warn",
+        _ => "debug",
+    });
+}
+
+fn init_tracing_with(default_filter: &str) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter));
     // Colours only on a terminal: container logs and test captures stay plain text.
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let _ = tracing_subscriber::fmt()
@@ -202,7 +290,7 @@ where
     let config = match validate() {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_text(&e));
             return std::process::ExitCode::from(2);
         }
     };
@@ -214,11 +302,15 @@ where
         }
     };
     let outcome = runtime.block_on(async move {
-        let mut terminate = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+        use tokio::signal::unix::{SignalKind, signal};
+        let mut terminate = signal(SignalKind::terminate())?;
+        // A closed terminal (or `flotilla up` going away) sends SIGHUP: leave as cleanly.
+        let mut hangup = signal(SignalKind::hangup())?;
         tokio::select! {
             result = serve(config) => result,
             _ = tokio::signal::ctrl_c() => { tracing::info!("interrupted"); Ok(()) }
             _ = terminate.recv() => { tracing::info!("terminated"); Ok(()) }
+            _ = hangup.recv() => { tracing::info!("hung up"); Ok(()) }
         }
     });
     exit_code(outcome)
@@ -231,7 +323,7 @@ pub fn exit_code(outcome: Result<()>) -> std::process::ExitCode {
     match outcome {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_text(&e));
             if e.downcast_ref::<crate::presence::DuplicatePeer>().is_some() {
                 std::process::ExitCode::from(2)
             } else {
@@ -243,7 +335,9 @@ pub fn exit_code(outcome: Result<()>) -> std::process::ExitCode {
 
 /// Opens a Zenoh session from a checked configuration.
 pub async fn open(config: zenoh::Config) -> Result<zenoh::Session> {
-    zenoh::open(config).await.map_err(|e| anyhow::anyhow!("cannot open zenoh session: {e}"))
+    zenoh::open(config).await.map_err(|e| {
+        anyhow::anyhow!("cannot open zenoh session: {}", without_source_location(&e.to_string()))
+    })
 }
 
 #[cfg(test)]
@@ -284,6 +378,44 @@ mod tests {
         let mut a = args(&[]);
         a.zenoh_mode = ZenohMode::Client;
         assert!(a.zenoh_config().unwrap_err().to_string().contains("needs --connect"));
+    }
+
+    #[test]
+    fn each_cause_is_told_once() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "No such file or directory (os error 2)");
+        let e = anyhow::Error::new(io).context("cannot read x.toml: No such file or directory (os error 2)");
+        assert_eq!(error_text(&e), "cannot read x.toml: No such file or directory (os error 2)");
+        let e = anyhow::anyhow!("disk full").context("cannot write y");
+        assert_eq!(error_text(&e), "cannot write y: disk full");
+        let e = anyhow::anyhow!("bad key at /root/.cargo/registry/src/zenoh-config/src/lib.rs:67.");
+        assert_eq!(error_text(&e), "bad key");
+        assert_eq!(without_source_location("meet at noon"), "meet at noon");
+    }
+
+    #[test]
+    fn a_missing_zenoh_config_is_named_once_without_zenoh_paths() {
+        let mut a = args(&[]);
+        a.zenoh_config = Some("/nonexistent/zenoh.json5".into());
+        let err = error_text(&a.zenoh_config().unwrap_err());
+        assert!(err.starts_with("--zenoh-config /nonexistent/zenoh.json5: No such file"), "{err}");
+        assert!(!err.contains(".rs:"), "{err}");
+        let dir = tempfile::tempdir().unwrap();
+        let bad = dir.path().join("bad.json5");
+        std::fs::write(&bad, "{ mode: ").unwrap();
+        a.zenoh_config = Some(bad);
+        let err = error_text(&a.zenoh_config().unwrap_err());
+        assert!(err.contains("bad.json5") && !err.contains(".rs:"), "{err}");
+    }
+
+    #[test]
+    fn a_preset_name_given_as_a_file_gets_a_hint() {
+        let r = RunArgs { scenario: "paper-fit".into(), method: Method::Ekf, level: 0, run: 0 };
+        let err = error_text(&r.load().unwrap_err());
+        assert!(err.contains("preset:paper-fit") && err.contains("--preset paper-fit"), "{err}");
+        assert_eq!(err.matches("os error 2").count(), 1, "{err}");
+        let r = RunArgs { scenario: "no-such-scenario.toml".into(), ..r };
+        let err = error_text(&r.load().unwrap_err());
+        assert!(!err.contains("preset"), "{err}");
     }
 
     #[test]

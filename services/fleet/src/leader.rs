@@ -2,7 +2,9 @@
 //! scenario's motion (the paper's `v = 0.3 m/s` with a smooth `ω`); or follows a path of
 //! waypoints from a file (pure pursuit on its own state, stopping at the end); or, in
 //! teleop mode, the latest velocity an operator put on `robot/<leader>/teleop` (JSON
-//! `{"v": …, "omega": …}` or a `flotilla.v1.Velocity2D`).
+//! `{"v": …, "omega": …}` or a `flotilla.v1.Velocity2D`). A `get` on that key with the
+//! velocity as payload is answered: taken in teleop mode, refused in the others, so an
+//! operator learns at once that a profile leader ignores them.
 
 use std::time::{Duration, Instant};
 
@@ -51,6 +53,31 @@ fn parse_teleop(bytes: &[u8]) -> Result<Velocity> {
     Ok(v)
 }
 
+impl LeaderSource {
+    /// The `--source` name of this source.
+    #[must_use]
+    pub fn name(&self) -> &'static str {
+        match self {
+            LeaderSource::Profile(_) => "profile",
+            LeaderSource::Teleop => "teleop",
+            LeaderSource::Path(_) => "path",
+        }
+    }
+}
+
+/// The answer to a teleop `get`: the velocity taken, or why not.
+fn teleop_answer(source: &LeaderSource, leader_id: &str, payload: Option<&[u8]>) -> Result<Velocity, String> {
+    if !matches!(source, LeaderSource::Teleop) {
+        return Err(format!(
+            "leader `{leader_id}` runs with --source {} and ignores teleop: start it with --source teleop",
+            source.name()
+        ));
+    }
+    let bytes =
+        payload.ok_or_else(|| "give the velocity as the payload: {\"v\": …, \"omega\": …}".to_owned())?;
+    parse_teleop(bytes).map_err(|e| format!("malformed teleop command: {e:#}"))
+}
+
 /// Runs the leader until the plant's clock says the run is finished.
 pub async fn run(
     session: Session,
@@ -64,10 +91,13 @@ pub async fn run(
         .declare_subscriber(keys.clock())
         .await
         .map_err(|e| anyhow::anyhow!("clock subscriber: {e}"))?;
+    let teleop_key = format!("{}/robot/{leader_id}/teleop", keys.root());
     let teleop = session
-        .declare_subscriber(format!("{}/robot/{leader_id}/teleop", keys.root()))
+        .declare_subscriber(&teleop_key)
         .await
         .map_err(|e| anyhow::anyhow!("teleop subscriber: {e}"))?;
+    let teleop_queries =
+        session.declare_queryable(&teleop_key).await.map_err(|e| anyhow::anyhow!("teleop queryable: {e}"))?;
     let own_state = session
         .declare_subscriber(keys.state(leader_id))
         .await
@@ -117,8 +147,29 @@ pub async fn run(
             sample = teleop.recv_async() => {
                 let sample = sample.map_err(|e| anyhow::anyhow!("teleop closed: {e}"))?;
                 match parse_teleop(&sample.payload().to_bytes()) {
-                    Ok(v) => { info!(v = v.v, omega = v.omega, "teleop"); manual = v; }
-                    Err(e) => warn!(error = %e, "malformed teleop command ignored"),
+                    Ok(v) if matches!(source, LeaderSource::Teleop) => { info!(v = v.v, omega = v.omega, "teleop"); manual = v; }
+                    Ok(_) => if let Some(n) = refused_log.allow(Instant::now()) {
+                        warn!(source = source.name(), held_back = n, "teleop command ignored: this leader does not run with --source teleop");
+                    },
+                    Err(e) => if let Some(n) = refused_log.allow(Instant::now()) {
+                        warn!(error = %e, held_back = n, "malformed teleop command ignored");
+                    },
+                }
+            }
+            query = teleop_queries.recv_async() => {
+                let query = query.map_err(|e| anyhow::anyhow!("teleop queryable closed: {e}"))?;
+                let payload = query.payload().map(|p| p.to_bytes().into_owned());
+                let replied = match teleop_answer(&source, leader_id, payload.as_deref()) {
+                    Ok(v) => {
+                        info!(v = v.v, omega = v.omega, "teleop");
+                        manual = v;
+                        let answer = serde_json::json!({ "v": v.v, "omega": v.omega }).to_string();
+                        query.reply(query.key_expr().clone(), answer).encoding(zenoh::bytes::Encoding::APPLICATION_JSON).await
+                    }
+                    Err(refusal) => query.reply_err(refusal).encoding(zenoh::bytes::Encoding::TEXT_PLAIN).await,
+                };
+                if let Err(e) = replied {
+                    warn!(error = %e, "teleop reply failed");
                 }
             }
         }
@@ -152,6 +203,22 @@ pub async fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn only_a_teleop_leader_takes_teleop_queries() {
+        let json = br#"{"v": 0.2, "omega": 0.0}"#.as_slice();
+        assert_eq!(teleop_answer(&LeaderSource::Teleop, "leader", Some(json)), Ok(Velocity::new(0.2, 0.0)));
+        let profile = LeaderSource::Profile(flotilla_core::sim::LeaderMotion {
+            speed: 0.3,
+            omega: flotilla_core::sim::OmegaProfile::Constant { omega: 0.0 },
+        });
+        let refusal = teleop_answer(&profile, "leader", Some(json)).unwrap_err();
+        assert!(refusal.contains("--source profile") && refusal.contains("--source teleop"), "{refusal}");
+        assert!(teleop_answer(&LeaderSource::Teleop, "leader", None).unwrap_err().contains("payload"));
+        assert!(
+            teleop_answer(&LeaderSource::Teleop, "leader", Some(b"{")).unwrap_err().contains("malformed")
+        );
+    }
 
     #[test]
     fn teleop_takes_json_or_protobuf_and_refuses_the_rest() {

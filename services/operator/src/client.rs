@@ -26,17 +26,18 @@ pub enum FormationAction {
         /// Spacing of the shape, metres.
         #[arg(long, allow_negative_numbers = true)]
         spacing: Option<f64>,
-        /// The follower to change (with --d, --beta, --beta-deg, --leader, --kx, --ky, --ktheta).
+        /// The follower to change (with --d/--distance, --beta/--bearing, --beta-deg, --leader,
+        /// --kx, --ky, --ktheta).
         #[arg(long)]
         robot: Option<String>,
         /// Desired distance, metres.
-        #[arg(long, requires = "robot", allow_negative_numbers = true)]
+        #[arg(long, visible_alias = "distance", requires = "robot", allow_negative_numbers = true)]
         d: Option<f64>,
         /// Desired bearing, radians.
-        #[arg(long, requires = "robot", allow_negative_numbers = true)]
+        #[arg(long, visible_alias = "bearing", requires = "robot", allow_negative_numbers = true)]
         beta: Option<f64>,
         /// Desired bearing, degrees.
-        #[arg(long, requires = "robot", allow_negative_numbers = true)]
+        #[arg(long, visible_alias = "bearing-deg", requires = "robot", allow_negative_numbers = true)]
         beta_deg: Option<f64>,
         /// The robot it follows.
         #[arg(long, requires = "robot")]
@@ -55,37 +56,146 @@ pub enum FormationAction {
     },
 }
 
+/// A session to the fleet an operator command names, and where it was looked for, so a
+/// fleet that does not answer can be reported exactly.
+struct FleetLink {
+    session: zenoh::Session,
+    fleet: String,
+    endpoints: String,
+}
+
+/// How long an operator command waits for the fleet before it says why nothing answered.
+const ANSWER_WITHIN: Duration = Duration::from_secs(2);
+
 /// Opens a session; with no endpoint given, connects to a local `flotilla up` fleet.
-async fn session(common: &CommonArgs) -> Result<zenoh::Session> {
+async fn session(common: &CommonArgs) -> Result<FleetLink> {
     let mut common = common.clone();
     if common.connect.is_empty() && common.listen.is_empty() && !common.multicast_scouting {
         common.connect.push(format!("tcp/127.0.0.1:{}", crate::up::DEFAULT_PORT));
     }
-    common.open().await
+    let endpoints =
+        if common.connect.is_empty() { "multicast scouting".to_owned() } else { common.connect.join(", ") };
+    let session = common.open().await.with_context(|| format!("cannot reach {endpoints}"))?;
+    Ok(FleetLink { session, fleet: common.fleet.clone(), endpoints })
 }
 
-/// One `get` on `selector`: the reply's text, or the error reply's text as an error.
-async fn get(session: &zenoh::Session, selector: &str) -> Result<String> {
-    for attempt in 0..20 {
-        let replies = session
-            .get(selector)
-            .timeout(Duration::from_secs(5))
-            .await
-            .map_err(|e| anyhow::anyhow!("get {selector}: {e}"))?;
-        if let Ok(reply) = replies.recv_async().await {
-            return match reply.result() {
-                Ok(sample) => {
-                    Ok(sample.payload().try_to_string().map(|s| s.into_owned()).unwrap_or_default())
-                }
-                Err(e) => {
-                    bail!("{}", e.payload().try_to_string().map(|s| s.into_owned()).unwrap_or_default())
-                }
-            };
+impl FleetLink {
+    /// Waits (briefly) for a link to any other Zenoh node: false when nothing answers on
+    /// the endpoints at all.
+    async fn connected(&self) -> bool {
+        let deadline = tokio::time::Instant::now() + Duration::from_millis(1000);
+        loop {
+            let info = self.session.info();
+            if info.peers_zid().await.next().is_some() || info.routers_zid().await.next().is_some() {
+                return true;
+            }
+            if tokio::time::Instant::now() >= deadline {
+                return false;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
         }
-        // No reply yet: the plant's queryable may not have reached this new session.
-        tokio::time::sleep(Duration::from_millis(50 * (attempt + 1))).await;
     }
-    bail!("no reply from the fleet on {selector}: is it running (flotilla status), and is --connect right?")
+
+    /// The fleets whose plant is alive on the network reached, sorted.
+    async fn visible_fleets(&self) -> Vec<String> {
+        let mut fleets = std::collections::BTreeSet::new();
+        if let Ok(replies) =
+            self.session.liveliness().get("flotilla/*/alive/plant/*").timeout(Duration::from_millis(500)).await
+        {
+            while let Ok(reply) = replies.recv_async().await {
+                if let Ok(sample) = reply.result()
+                    && let Some(fleet) = sample.key_expr().as_str().split('/').nth(1)
+                {
+                    fleets.insert(fleet.to_owned());
+                }
+            }
+        }
+        fleets.into_iter().collect()
+    }
+
+    /// The ids holding a liveliness token of `role` in this fleet, sorted.
+    async fn alive(&self, role: &str) -> Vec<String> {
+        let mut ids = std::collections::BTreeSet::new();
+        let key = format!("flotilla/{}/alive/{role}/*", self.fleet);
+        if let Ok(replies) = self.session.liveliness().get(&key).timeout(Duration::from_millis(500)).await {
+            while let Ok(reply) = replies.recv_async().await {
+                if let Ok(sample) = reply.result()
+                    && let Some(id) = sample.key_expr().as_str().rsplit('/').next()
+                {
+                    ids.insert(id.to_owned());
+                }
+            }
+        }
+        ids.into_iter().collect()
+    }
+
+    /// Why the fleet did not answer `selector`: nothing on the endpoints, no such fleet
+    /// there (and which fleets are), or the fleet there but this key unanswered.
+    async fn silence(&self, selector: &str) -> anyhow::Error {
+        let (fleet, endpoints) = (&self.fleet, &self.endpoints);
+        if !self.connected().await {
+            return anyhow::anyhow!(
+                "nothing answers on {endpoints}: no fleet runs there (start one with `flotilla up`, or give \
+                 --connect the endpoint of a running fleet's peer)"
+            );
+        }
+        let fleets = self.visible_fleets().await;
+        if fleets.iter().any(|f| f == fleet) {
+            return anyhow::anyhow!(
+                "fleet `{fleet}` is up on {endpoints}, but nothing answered {selector} within {} s",
+                ANSWER_WITHIN.as_secs()
+            );
+        }
+        match fleets.as_slice() {
+            [] => anyhow::anyhow!(
+                "no fleet `{fleet}` on {endpoints}: a Zenoh peer answers there, but no Flotilla plant \
+                 (nothing alive under flotilla/*/alive/plant/*)"
+            ),
+            [only] => anyhow::anyhow!(
+                "no fleet `{fleet}` on {endpoints}; the fleet there is `{only}`: give --fleet {only}"
+            ),
+            many => anyhow::anyhow!(
+                "no fleet `{fleet}` on {endpoints}; fleets there: {} (choose one with --fleet)",
+                many.join(", ")
+            ),
+        }
+    }
+
+    /// One `get` on `selector` (with `payload`, if any): the reply's text, or the error
+    /// reply's text as an error. Retries for [`ANSWER_WITHIN`] (a new session learns the
+    /// fleet's queryables within a few hundred milliseconds), then says why nothing came.
+    async fn get(&self, selector: &str, payload: Option<&str>) -> Result<String> {
+        let deadline = tokio::time::Instant::now() + ANSWER_WITHIN;
+        let mut asked_fleets = false;
+        loop {
+            let mut query = self.session.get(selector).timeout(Duration::from_secs(5));
+            if let Some(p) = payload {
+                query = query.payload(p.to_owned()).encoding(zenoh::bytes::Encoding::APPLICATION_JSON);
+            }
+            let replies = query.await.map_err(|e| anyhow::anyhow!("get {selector}: {e}"))?;
+            if let Ok(reply) = replies.recv_async().await {
+                let text = |b: &zenoh::bytes::ZBytes| b.try_to_string().map(|s| s.into_owned()).unwrap_or_default();
+                return match reply.result() {
+                    Ok(sample) => Ok(text(sample.payload())),
+                    Err(e) => Err(anyhow::anyhow!("{}", text(e.payload()))),
+                };
+            }
+            if tokio::time::Instant::now() >= deadline {
+                return Err(self.silence(selector).await);
+            }
+            // A fleet that is not there at all need not be waited for: once the link is
+            // up and no plant of this fleet is alive, say so at once.
+            if !asked_fleets && self.connected().await {
+                asked_fleets = true;
+                tokio::time::sleep(Duration::from_millis(200)).await;
+                let fleets = self.visible_fleets().await;
+                if !fleets.iter().any(|f| f == &self.fleet) {
+                    return Err(self.silence(selector).await);
+                }
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
 }
 
 fn pretty(text: &str) -> String {
@@ -100,7 +210,7 @@ pub async fn formation(action: FormationAction) -> Result<()> {
         FormationAction::Get { common, .. } | FormationAction::Set { common, .. } => common.clone(),
     };
     let keys = common.keys()?;
-    let session = session(&common).await?;
+    let link = session(&common).await?;
     let selector = match action {
         FormationAction::Get { robot: None, .. } => keys.formation(),
         FormationAction::Get { robot: Some(id), .. } => keys.robot_formation(&id),
@@ -127,7 +237,7 @@ pub async fn formation(action: FormationAction) -> Result<()> {
         }
         FormationAction::Set { .. } => bail!("give --shape and --spacing, or --robot with values"),
     };
-    let text = get(&session, &selector).await?;
+    let text = link.get(&selector, None).await?;
     println!("{}", pretty(&text));
     Ok(())
 }
@@ -135,44 +245,48 @@ pub async fn formation(action: FormationAction) -> Result<()> {
 /// `flotilla status|stop|resume`.
 pub async fn control(common: &CommonArgs, what: &str) -> Result<()> {
     let keys = common.keys()?;
-    let session = session(common).await?;
-    let text = get(&session, &format!("{}/control/{what}", keys.root())).await?;
+    let link = session(common).await?;
+    let text = link.get(&format!("{}/control/{what}", keys.root()), None).await?;
     println!("{}", pretty(&text));
     Ok(())
 }
 
-/// `flotilla teleop`.
+/// `flotilla teleop`: one `get` on the leader's teleop key with the velocity as JSON. The
+/// leader answers whether it took it: one following its profile or a path refuses.
 pub async fn teleop(common: &CommonArgs, leader: &str, v: f64, omega: f64) -> Result<()> {
     if !(v.is_finite() && omega.is_finite()) {
         bail!("--v and --omega must be finite");
     }
+    if !flotilla_core::formation::is_valid_robot_id(leader) {
+        bail!("--leader `{leader}`: use 1-64 characters from [A-Za-z0-9_-]");
+    }
     let keys = common.keys()?;
-    let session = session(common).await?;
+    let link = session(common).await?;
     let key = format!("{}/robot/{leader}/teleop", keys.root());
     let payload = serde_json::json!({ "v": v, "omega": omega }).to_string();
-    let publisher = session
-        .declare_publisher(key.clone())
-        .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-        .await
-        .map_err(|e| anyhow::anyhow!("publisher on {key}: {e}"))?;
-    // A put sent before this new session knows the leader's subscriber reaches no one:
-    // wait until it matches.
-    let mut matched = false;
-    for _ in 0..100 {
-        if publisher.matching_status().await.map_err(|e| anyhow::anyhow!("{e}"))?.matching() {
-            matched = true;
-            break;
+    match link.get(&key, Some(&payload)).await {
+        Ok(text) => {
+            println!("leader `{leader}` took v = {v} m/s, omega = {omega} rad/s ({})", text.trim());
+            Ok(())
         }
-        tokio::time::sleep(Duration::from_millis(50)).await;
+        // The plant answers nothing on this key, so a running fleet without that leader
+        // is silent: say which leaders there are.
+        Err(e) if link.visible_fleets().await.contains(&link.fleet) => {
+            let leaders = link.alive("leader").await;
+            if leaders.iter().any(|l| l == leader) {
+                Err(e)
+            } else if leaders.is_empty() {
+                Err(anyhow::anyhow!("fleet `{}` has no leader running", link.fleet))
+            } else {
+                Err(anyhow::anyhow!(
+                    "fleet `{}` has no leader `{leader}`; its leader is {} (give --leader)",
+                    link.fleet,
+                    leaders.join(", ")
+                ))
+            }
+        }
+        Err(e) => Err(e),
     }
-    if !matched {
-        bail!("no leader listens on {key}: is it running with --source teleop?");
-    }
-    publisher.put(payload).await.map_err(|e| anyhow::anyhow!("put {key}: {e}"))?;
-    // Let the sample leave before the session closes.
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    println!("sent v = {v} m/s, omega = {omega} rad/s to {key}");
-    Ok(())
 }
 
 /// `flotilla health ROLE/ID`: succeeds when that peer's liveliness token is present. As a
@@ -188,7 +302,7 @@ pub async fn health(common: &CommonArgs, peer: &str, timeout: Duration) -> Resul
     let mut common = common.clone();
     common.zenoh_mode = flotilla_fleet::args::ZenohMode::Client;
     common.listen.clear();
-    let session = session(&common).await?;
+    let session = session(&common).await?.session;
     let deadline = tokio::time::Instant::now() + timeout;
     loop {
         let replies = session

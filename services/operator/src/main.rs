@@ -15,6 +15,9 @@ use flotilla_fleet::CommonArgs;
 #[derive(Parser)]
 #[command(version, about)]
 struct Cli {
+    /// Show zenoh's own messages too (-v: warnings, -vv: debug).
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
     #[command(subcommand)]
     command: Command,
 }
@@ -80,8 +83,8 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    flotilla_fleet::args::init_tracing();
     let cli = Cli::parse();
+    flotilla_fleet::args::init_cli_tracing(cli.verbose);
     let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
         Ok(r) => r,
         Err(e) => {
@@ -110,7 +113,7 @@ fn main() -> ExitCode {
     match outcome {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", flotilla_fleet::args::error_text(&e));
             ExitCode::FAILURE
         }
     }

@@ -30,12 +30,13 @@ use thiserror::Error;
 #[derive(Debug, Error)]
 pub enum ScenarioError {
     /// The file could not be read.
-    #[error("{origin}: cannot read: {source}")]
+    #[error("{origin}: cannot read: {cause}")]
     Io {
         /// The file.
         origin: String,
-        /// The I/O error.
-        source: std::io::Error,
+        /// The I/O error. Told in the message, so not a `source()`: a caller printing the
+        /// chain (`{e:#}`) names it once.
+        cause: std::io::Error,
     },
     /// The text is not valid TOML, or a field is missing, unknown or out of range.
     #[error("{origin}:{line}:{column}: {message}")]
@@ -125,7 +126,7 @@ pub fn parse(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
 pub fn load(path: &Path) -> Result<Scenario, ScenarioError> {
     let origin = path.display().to_string();
     let text = std::fs::read_to_string(path)
-        .map_err(|source| ScenarioError::Io { origin: origin.clone(), source })?;
+        .map_err(|cause| ScenarioError::Io { origin: origin.clone(), cause })?;
     parse(&text, &origin)
 }
 
