@@ -99,8 +99,12 @@ impl FleetLink {
     /// The fleets whose plant is alive on the network reached, sorted.
     async fn visible_fleets(&self) -> Vec<String> {
         let mut fleets = std::collections::BTreeSet::new();
-        if let Ok(replies) =
-            self.session.liveliness().get("flotilla/*/alive/plant/*").timeout(Duration::from_millis(500)).await
+        if let Ok(replies) = self
+            .session
+            .liveliness()
+            .get("flotilla/*/alive/plant/*")
+            .timeout(Duration::from_millis(500))
+            .await
         {
             while let Ok(reply) = replies.recv_async().await {
                 if let Ok(sample) = reply.result()
@@ -174,7 +178,8 @@ impl FleetLink {
             }
             let replies = query.await.map_err(|e| anyhow::anyhow!("get {selector}: {e}"))?;
             if let Ok(reply) = replies.recv_async().await {
-                let text = |b: &zenoh::bytes::ZBytes| b.try_to_string().map(|s| s.into_owned()).unwrap_or_default();
+                let text =
+                    |b: &zenoh::bytes::ZBytes| b.try_to_string().map(|s| s.into_owned()).unwrap_or_default();
                 return match reply.result() {
                     Ok(sample) => Ok(text(sample.payload())),
                     Err(e) => Err(anyhow::anyhow!("{}", text(e.payload()))),

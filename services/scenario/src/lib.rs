@@ -125,8 +125,8 @@ pub fn parse(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
 /// Reads, parses and validates a scenario file.
 pub fn load(path: &Path) -> Result<Scenario, ScenarioError> {
     let origin = path.display().to_string();
-    let text = std::fs::read_to_string(path)
-        .map_err(|cause| ScenarioError::Io { origin: origin.clone(), cause })?;
+    let text =
+        std::fs::read_to_string(path).map_err(|cause| ScenarioError::Io { origin: origin.clone(), cause })?;
     parse(&text, &origin)
 }
 
