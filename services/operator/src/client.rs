@@ -133,16 +133,10 @@ impl FleetLink {
         ids.into_iter().collect()
     }
 
-    /// Why the fleet did not answer `selector`: nothing on the endpoints, no such fleet
-    /// there (and which fleets are), or the fleet there but this key unanswered.
+    /// Why the fleet did not answer `selector`, the link being up: no such fleet there
+    /// (and which fleets are), or the fleet there but this key unanswered.
     async fn silence(&self, selector: &str) -> anyhow::Error {
         let (fleet, endpoints) = (&self.fleet, &self.endpoints);
-        if !self.connected().await {
-            return anyhow::anyhow!(
-                "nothing answers on {endpoints}: no fleet runs there (start one with `flotilla up`, or give \
-                 --connect the endpoint of a running fleet's peer)"
-            );
-        }
         let fleets = self.visible_fleets().await;
         if fleets.iter().any(|f| f == fleet) {
             return anyhow::anyhow!(
@@ -170,6 +164,13 @@ impl FleetLink {
     /// fleet's queryables within a few hundred milliseconds), then says why nothing came.
     async fn get(&self, selector: &str, payload: Option<&str>) -> Result<String> {
         let deadline = tokio::time::Instant::now() + ANSWER_WITHIN;
+        if !self.connected().await {
+            bail!(
+                "nothing answers on {}: no fleet runs there (start one with `flotilla up`, or give \
+                 --connect the endpoint of a running fleet's peer)",
+                self.endpoints
+            );
+        }
         let mut asked_fleets = false;
         loop {
             let mut query = self.session.get(selector).timeout(Duration::from_secs(5));
@@ -188,13 +189,12 @@ impl FleetLink {
             if tokio::time::Instant::now() >= deadline {
                 return Err(self.silence(selector).await);
             }
-            // A fleet that is not there at all need not be waited for: once the link is
-            // up and no plant of this fleet is alive, say so at once.
-            if !asked_fleets && self.connected().await {
+            // A fleet that is not there at all need not be waited for: with the link up
+            // and no plant of this fleet alive (tokens arrive with the link), say so now.
+            if !asked_fleets {
                 asked_fleets = true;
                 tokio::time::sleep(Duration::from_millis(200)).await;
-                let fleets = self.visible_fleets().await;
-                if !fleets.iter().any(|f| f == &self.fleet) {
+                if !self.visible_fleets().await.contains(&self.fleet) {
                     return Err(self.silence(selector).await);
                 }
             }
