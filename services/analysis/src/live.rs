@@ -7,6 +7,10 @@
 //! Samples reach it in the order each follower published them, the order they are written
 //! to a recording, so after a run the live per-follower RMS equals the batch report of
 //! that run's recording.
+//!
+//! Before it joins, it asks the fleet's plant what run it plays (`flotilla/<fleet>/run`),
+//! and every answer carries that run (`run`: scenario, method, noise level and σ, run
+//! index, clock mode…), so its figures are labelled with the run actually played.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::{Arc, Mutex};
@@ -16,6 +20,7 @@ use anyhow::{Result, anyhow};
 use flotilla_core::control::ErrorPosture;
 use flotilla_core::stats::{ErrorStats, RmsTriple};
 use flotilla_fleet::FleetKeys;
+use flotilla_fleet::run_info::{self, RunLabel};
 use flotilla_fleet::wire::decode_sample;
 use flotilla_proto::{Stamped, TrackingError, v1};
 use serde::Serialize;
@@ -42,6 +47,7 @@ struct FollowerLive {
 pub struct LiveStats {
     followers: BTreeMap<String, FollowerLive>,
     keep_seconds: f64,
+    run: Option<RunLabel>,
 }
 
 /// One follower in a reply.
@@ -77,6 +83,8 @@ pub struct WindowView {
 /// The reply of `analysis/rms` and the summary.
 #[derive(Debug, Serialize)]
 pub struct LiveView {
+    /// The run the fleet plays, as its plant described it.
+    pub run: Option<RunLabel>,
     /// Every follower (or the one asked for), sorted by id.
     pub followers: Vec<FollowerView>,
     /// Every follower's samples pooled.
@@ -87,7 +95,14 @@ impl LiveStats {
     /// Empty statistics keeping up to `keep_seconds` of recent samples per follower.
     #[must_use]
     pub fn new(keep_seconds: f64) -> Self {
-        Self { followers: BTreeMap::new(), keep_seconds }
+        Self { followers: BTreeMap::new(), keep_seconds, run: None }
+    }
+
+    /// Labels every view with the run the statistics are of.
+    #[must_use]
+    pub fn of_run(mut self, run: RunLabel) -> Self {
+        self.run = Some(run);
+        self
     }
 
     /// Adds one error sample.
@@ -134,7 +149,11 @@ impl LiveStats {
         }
         if let Some(id) = robot {
             let f = self.followers.get(id).ok_or_else(|| format!("no error samples from robot `{id}`"))?;
-            return Ok(LiveView { followers: vec![Self::view_of(id, f, window)], overall: None });
+            return Ok(LiveView {
+                run: self.run.clone(),
+                followers: vec![Self::view_of(id, f, window)],
+                overall: None,
+            });
         }
         let mut all = FollowerLive::default();
         for f in self.followers.values() {
@@ -146,15 +165,24 @@ impl LiveStats {
             all.last_tick = all.last_tick.max(f.last_tick);
         }
         Ok(LiveView {
+            run: self.run.clone(),
             followers: self.followers.iter().map(|(id, f)| Self::view_of(id, f, window)).collect(),
             overall: (!self.followers.is_empty()).then(|| Self::view_of("all", &all, None)),
         })
     }
 }
 
-/// Serves live statistics until the session ends or the process is stopped.
-pub async fn serve(session: zenoh::Session, keys: FleetKeys, keep_seconds: f64) -> Result<()> {
-    let stats = Arc::new(Mutex::new(LiveStats::new(keep_seconds)));
+/// Serves live statistics until the session ends or the process is stopped. First it asks
+/// the fleet's plant what run it plays, for up to `start_timeout`.
+pub async fn serve(
+    session: zenoh::Session,
+    keys: FleetKeys,
+    keep_seconds: f64,
+    start_timeout: Duration,
+) -> Result<()> {
+    let fleet_run = run_info::fetch(&session, &keys, start_timeout).await?;
+    let label = fleet_run.label();
+    let stats = Arc::new(Mutex::new(LiveStats::new(keep_seconds).of_run(label.clone())));
     let s = Arc::clone(&stats);
     let _errors = session
         .declare_subscriber(keys.every_robot("error"))
@@ -189,7 +217,14 @@ pub async fn serve(session: zenoh::Session, keys: FleetKeys, keep_seconds: f64) 
         .declare_token(keys.alive(flotilla_fleet::keys::Role::Analysis, "analysis"))
         .await
         .map_err(|e| anyhow!("liveliness token: {e}"))?;
-    info!(fleet = keys.root(), "live analysis up");
+    info!(
+        fleet = keys.root(),
+        scenario = label.scenario,
+        method = label.method.as_str(),
+        level = label.level,
+        run = label.run,
+        "live analysis up"
+    );
     let mut every_second = tokio::time::interval(Duration::from_secs(1));
     loop {
         tokio::select! {
@@ -254,6 +289,34 @@ mod tests {
         assert!(s.view(Some("ghost"), None).is_err());
         assert!(s.view(None, Some(11.0)).is_err());
         assert!(s.view(None, Some(f64::NAN)).is_err());
+        assert!(s.view(None, None).unwrap().run.is_none());
+    }
+
+    #[test]
+    fn views_are_labelled_with_the_run() {
+        let keys = FleetKeys::new("demo").unwrap();
+        let source = run_info::ScenarioSource::read("preset:paper-fit").unwrap();
+        let d = run_info::RunDescription::new(
+            &keys,
+            &source,
+            flotilla_core::sim::Method::Ekf,
+            1,
+            4,
+            flotilla_proto::ClockMode::RealTime,
+            0,
+        )
+        .unwrap();
+        let run = run_info::FleetRun::parse(&d.to_json().unwrap(), "demo").unwrap();
+        let mut s = LiveStats::new(10.0).of_run(run.label());
+        s.push("f1", 0, 0, 0.0, &ErrorPosture { x: 0.1, y: 0.0, theta: 0.0 });
+        let v = serde_json::to_value(s.view(None, None).unwrap()).unwrap();
+        assert_eq!(v["run"]["method"], "ekf", "{v}");
+        assert_eq!(v["run"]["level"], 1);
+        assert_eq!(v["run"]["run"], 4);
+        assert_eq!(v["run"]["mode"], "real-time");
+        assert_eq!(v["run"]["scenario"], "paper-fit");
+        let one = serde_json::to_value(s.view(Some("f1"), None).unwrap()).unwrap();
+        assert_eq!(one["run"]["method"], "ekf");
     }
 
     #[test]

@@ -67,13 +67,17 @@ enum Command {
         out: PathBuf,
     },
     /// Join a running fleet and serve its statistics live: `flotilla/<fleet>/analysis/rms`
-    /// (JSON; `?robot=ID`, `?window=SECONDS`) and a summary on `analysis/summary` every second.
+    /// (JSON; `?robot=ID`, `?window=SECONDS`) and a summary on `analysis/summary` every second,
+    /// each labelled with the run the fleet's plant says it plays.
     Serve {
         #[command(flatten)]
         common: flotilla_fleet::CommonArgs,
         /// Seconds of recent samples kept per follower for windowed RMS.
         #[arg(long, default_value_t = 60.0)]
         keep_seconds: f64,
+        /// Seconds to wait for the fleet's plant to say what run it plays; then give up.
+        #[arg(long, default_value_t = 10, value_name = "SECONDS")]
+        start_timeout: u64,
     },
     /// Messages per second through `report` beside the bare `mcap` read of the same files.
     Bench {
@@ -134,17 +138,23 @@ fn run(cli: Cli) -> Result<ExitCode> {
         }
         // As every fleet service: a bad configuration exits 2 before a session opens;
         // SIGINT and SIGTERM (`docker compose down`) close the session and exit 0.
-        Command::Serve { common, keep_seconds } => {
+        Command::Serve { common, keep_seconds, start_timeout } => {
             return Ok(flotilla_fleet::args::service_main(
                 || {
                     if !(keep_seconds.is_finite() && keep_seconds > 0.0) {
                         anyhow::bail!("--keep-seconds: expected a positive number, got {keep_seconds}");
                     }
+                    if start_timeout == 0 || start_timeout > 86_400 {
+                        anyhow::bail!(
+                            "--start-timeout must be within 1..=86400 seconds, got {start_timeout}"
+                        );
+                    }
                     Ok((common.keys()?, common.zenoh_config()?))
                 },
                 |(keys, config)| async move {
                     let session = flotilla_fleet::args::open(config).await?;
-                    flotilla_analysis::live::serve(session, keys, keep_seconds).await
+                    let start_timeout = std::time::Duration::from_secs(start_timeout);
+                    flotilla_analysis::live::serve(session, keys, keep_seconds, start_timeout).await
                 },
             ));
         }

@@ -11,6 +11,7 @@
 //! | `formation` | queryable: `Formation` (get, set) | plant |
 //! | `robot/<id>/formation` | queryable: one follower's `FollowerSpec` (get, set) | plant |
 //! | `control/{status,stop,resume}` | queryable: JSON | plant |
+//! | `run` | queryable: JSON, the run the plant plays (fleet, scenario name, source, TOML text and its SHA-256, method, noise level, run index, clock mode, total ticks, dt, seed; see [`crate::run_info`]) | plant |
 //! | `events` | `FleetEvent` | plant, when a peer joins or leaves, a robot stops or moves again, the formation changes, the clock pauses or resumes |
 //! | `recorder/ack` | `RecorderAck` | recorder, once it holds every sample of a tick |
 //! | `analysis/rms`, `analysis/summary` | queryable / JSON | live analysis |
@@ -85,6 +86,18 @@ impl FleetKeys {
     #[must_use]
     pub fn root(&self) -> &str {
         &self.root
+    }
+
+    /// The fleet's name.
+    #[must_use]
+    pub fn fleet(&self) -> &str {
+        self.root.strip_prefix("flotilla/").unwrap_or(&self.root)
+    }
+
+    /// `run`: the plant's description of the run it plays.
+    #[must_use]
+    pub fn run(&self) -> String {
+        format!("{}/run", self.root)
     }
 
     fn robot(&self, id: &str, leaf: &str) -> String {
@@ -204,6 +217,8 @@ mod tests {
         let k = FleetKeys::new("demo").unwrap();
         assert_eq!(k.state("f1"), "flotilla/demo/robot/f1/state");
         assert_eq!(k.every_robot("cmd"), "flotilla/demo/robot/*/cmd");
+        assert_eq!(k.run(), "flotilla/demo/run");
+        assert_eq!(k.fleet(), "demo");
         assert_eq!(k.alive(Role::Follower, "f2"), "flotilla/demo/alive/follower/f2");
         let key = KeyExpr::try_from("flotilla/demo/robot/f3/state").unwrap();
         assert_eq!(k.robot_of(&key), Some("f3"));

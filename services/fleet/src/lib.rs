@@ -9,7 +9,9 @@
 //! - [`formation`]: the formation book, named shapes, and parsing of formation requests
 //!   from selector parameters or JSON / protobuf payloads;
 //! - [`plant`], [`leader`], [`follower`]: each role's run loop, called by its binary and
-//!   by the tests.
+//!   by the tests;
+//! - [`run_info`]: the run a fleet plays, as its plant describes it on `run`, checked by
+//!   the recorder and the live analysis before they join.
 
 pub mod args;
 pub mod conductor;
@@ -20,6 +22,7 @@ pub mod leader;
 pub mod plant;
 pub mod presence;
 pub mod recorder;
+pub mod run_info;
 pub mod tick;
 pub mod wire;
 

@@ -29,7 +29,7 @@ use serde::Serialize;
 use tokio::sync::watch;
 use tracing::{debug, info, warn};
 use zenoh::Session;
-use zenoh::bytes::Encoding;
+use zenoh::bytes::{Encoding, ZBytes};
 use zenoh::query::Query;
 use zenoh::sample::SampleKind;
 
@@ -38,6 +38,7 @@ use crate::formation::{
     FormationBook, ParsedRequest, ReplyFormat, Request, parse_query, selector_parameters, view_of,
 };
 use crate::keys::{FleetKeys, Role};
+use crate::run_info::RunDescription;
 use crate::tick::Throttle;
 use crate::wire::{MessagePublisher, decode_sample};
 
@@ -216,16 +217,37 @@ struct Warnings {
 }
 
 /// Runs the plant until the run's last tick (or forever in unbounded real time).
+/// `description` is what it answers on `run`: the run it plays, which must be this one
+/// (its run index, step, clock mode and ticks).
 pub async fn run(
     session: Session,
     keys: FleetKeys,
     config: SimConfig,
     seeds: SeedTree,
-    run_index: u64,
+    description: RunDescription,
     options: PlantOptions,
 ) -> Result<()> {
     let ids: Vec<String> = config.formation.robots().map(ToString::to_string).collect();
     let total_ticks = options.ticks.unwrap_or(config.ticks);
+    let run_index = description.run;
+    if description.fleet != keys.fleet()
+        || description.total_ticks != total_ticks
+        || description.mode != options.mode
+        || description.dt != config.dt
+    {
+        bail!(
+            "the run description (fleet `{}`, {} ticks, {}, dt {} s) is not the run played (fleet `{}`, {total_ticks} ticks, {}, dt {} s)",
+            description.fleet,
+            description.total_ticks,
+            crate::run_info::mode_name(description.mode),
+            description.dt,
+            keys.fleet(),
+            crate::run_info::mode_name(options.mode),
+            config.dt
+        );
+    }
+    // Made once: every answer on `run` is these bytes.
+    let run_answer = ZBytes::from(description.to_json()?);
     let mut plant = Plant::new(&config, &seeds, run_index).context("plant configuration")?;
     let book = FormationBook::new(&config, options.limits).map_err(anyhow::Error::msg)?;
     let shared = Arc::new(Mutex::new(Shared {
@@ -288,7 +310,7 @@ pub async fn run(
         let mode = options.mode;
         tokio::spawn(async move {
             while let Ok(query) = queryable.recv_async().await {
-                answer(&query, &keys, &shared, &control_tx, mode, total_ticks).await;
+                answer(&query, &keys, &shared, &control_tx, mode, total_ticks, &run_answer).await;
             }
         });
     }
@@ -679,7 +701,8 @@ async fn reply_error(query: &Query, message: &str) {
     }
 }
 
-/// Answers one query on the fleet's keys: formation, a follower's formation, control.
+/// Answers one query on the fleet's keys: formation, a follower's formation, control,
+/// the run.
 async fn answer(
     query: &Query,
     keys: &FleetKeys,
@@ -687,6 +710,7 @@ async fn answer(
     control: &watch::Sender<u64>,
     mode: ClockMode,
     total_ticks: u64,
+    run: &ZBytes,
 ) {
     let key = query.key_expr().as_str();
     let rest = key.strip_prefix(keys.root()).unwrap_or(key);
@@ -731,6 +755,18 @@ async fn answer(
             };
             reply_json(query, &status).await;
         }
+        "/run" => {
+            if let Some(refusal) =
+                read_only_refusal("run takes", &params, query.payload().is_some_and(|p| !p.is_empty()))
+            {
+                return reply_error(query, &refusal).await;
+            }
+            if let Err(e) =
+                query.reply(query.key_expr().clone(), run.clone()).encoding(Encoding::APPLICATION_JSON).await
+            {
+                warn!(error = %e, "reply failed");
+            }
+        }
         "/control/stop" | "/control/resume" => {
             let pause = rest == "/control/stop";
             if let Some(refusal) = control_refusal(&params, query.payload().is_some_and(|p| !p.is_empty())) {
@@ -760,12 +796,18 @@ async fn answer(
 
 /// Control keys take no parameters (but Zenoh's own, `_…`) and no payload.
 fn control_refusal(params: &[(String, String)], payload: bool) -> Option<String> {
+    read_only_refusal("control/stop and control/resume take", params, payload)
+}
+
+/// Read-only keys take no parameters (but Zenoh's own, `_…`) and no payload; `what` names
+/// them with their verb (`run takes`).
+fn read_only_refusal(what: &str, params: &[(String, String)], payload: bool) -> Option<String> {
     if let Some((k, _)) = params.iter().find(|(k, _)| !k.starts_with('_')) {
         let name =
             if k.is_empty() { "an empty parameter name".to_owned() } else { format!("parameter `{k}`") };
-        return Some(format!("control/stop and control/resume take no parameters: {name} refused"));
+        return Some(format!("{what} no parameters: {name} refused"));
     }
-    payload.then(|| "control/stop and control/resume take no payload".to_owned())
+    payload.then(|| format!("{what} no payload"))
 }
 
 /// How a formation change was asked for, for its event: `shape=line;spacing=0.3`, or

@@ -1,6 +1,7 @@
 //! `flotilla-plant`: the simulator peer of a Flotilla fleet. It owns every robot's true
 //! state, applies commands with input noise, publishes states, measurements and the clock,
-//! and answers the formation and control queryables.
+//! and answers the formation and control queryables, and `run`: the run it plays, so a
+//! recorder or the live analysis takes it from the fleet (and refuses flags that disagree).
 
 use std::process::ExitCode;
 use std::time::Duration;
@@ -10,6 +11,7 @@ use clap::Parser;
 use flotilla_core::formation::FormationLimits;
 use flotilla_core::rng::SeedTree;
 use flotilla_fleet::plant::{self, PlantOptions};
+use flotilla_fleet::run_info::{RunDescription, ScenarioSource};
 use flotilla_fleet::{CommonArgs, RunArgs, args::service_main};
 use flotilla_proto::ClockMode;
 
@@ -63,12 +65,17 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    let run_index = args.run.run;
     service_main(
         || {
             let keys = args.common.keys()?;
             let zenoh_config = args.common.zenoh_config()?;
             let (scenario, config) = args.run.load()?;
+            // The text the run description carries: read once more, and it must still be
+            // the scenario loaded.
+            let source = ScenarioSource::read(&args.run.scenario)?;
+            if source.scenario != scenario {
+                bail!("--scenario {}: the file changed while it was read", args.run.scenario);
+            }
             if !(args.min_distance.is_finite()
                 && args.max_distance.is_finite()
                 && 0.0 <= args.min_distance
@@ -89,8 +96,18 @@ fn main() -> ExitCode {
                 bail!("--expect-recorders must be at most 64, got {}", args.expect_recorders);
             }
 
+            let mode = if args.mode == "real-time" { ClockMode::RealTime } else { ClockMode::Lockstep };
+            let description = RunDescription::new(
+                &keys,
+                &source,
+                args.run.method,
+                args.run.level,
+                args.run.run,
+                mode,
+                args.ticks.unwrap_or(config.ticks),
+            )?;
             let options = PlantOptions {
-                mode: if args.mode == "real-time" { ClockMode::RealTime } else { ClockMode::Lockstep },
+                mode,
                 ticks: args.ticks,
                 start_paused: args.paused,
                 wait_for_controllers: !args.no_wait,
@@ -100,11 +117,11 @@ fn main() -> ExitCode {
                 limits: FormationLimits { min_distance: args.min_distance, max_distance: args.max_distance },
                 start_timeout: Duration::from_secs(args.start_timeout),
             };
-            Ok((zenoh_config, keys, config, SeedTree::new(scenario.seed), options))
+            Ok((zenoh_config, keys, config, SeedTree::new(scenario.seed), description, options))
         },
-        |(zenoh_config, keys, config, seeds, options)| async move {
+        |(zenoh_config, keys, config, seeds, description, options)| async move {
             let session = flotilla_fleet::args::open(zenoh_config).await?;
-            plant::run(session, keys, config, seeds, run_index, options).await
+            plant::run(session, keys, config, seeds, description, options).await
         },
     )
 }

@@ -2,6 +2,12 @@
 //! running fleet to MCAP, with our protobuf schemas and Foxglove's, so a user opens the
 //! file in Foxglove and sees the formation at once. `flotilla-recorder recover` turns a
 //! file cut short by a crash into a valid, indexed one.
+//!
+//! The run comes from the fleet: before it joins, `record` asks the plant
+//! (`flotilla/<fleet>/run`) what scenario, method, noise level and run it plays, and names
+//! and labels the file with that. `--scenario`, `--method`, `--level` and `--run` are
+//! optional checks: one that disagrees with the fleet refuses the start (exit 2) and says
+//! which; with no plant answering within `--start-timeout` it gives up (exit 1).
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -9,13 +15,15 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
-use clap::{Parser, Subcommand};
+use clap::parser::ValueSource;
+use clap::{ArgMatches, CommandFactory, FromArgMatches, Parser, Subcommand};
 use flotilla_core::sim::{Localisation, Method};
+use flotilla_fleet::CommonArgs;
 use flotilla_fleet::formation::FormationBook;
 use flotilla_fleet::recorder::{self, RecorderServiceOptions, Recording};
-use flotilla_fleet::{CommonArgs, RunArgs};
+use flotilla_fleet::run_info::{self, AskedRun, FleetRun, ScenarioSource};
 use flotilla_record::{Recorder, RecorderOptions, RunMetadata};
-use flotilla_scenario::presets;
+use tracing::info;
 
 /// Record a Flotilla fleet to MCAP (or repair a recording).
 #[derive(Parser)]
@@ -27,8 +35,8 @@ struct Args {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Join a fleet and record it until its run ends (or SIGINT / SIGTERM, which finish
-    /// the file properly).
+    /// Join a fleet and record the run its plant says it plays until the run ends (or
+    /// SIGINT / SIGTERM, which finish the file properly).
     Record(Box<RecordArgs>),
     /// Turn a file cut short by a crash (SIGKILL, power loss) into a valid, indexed file,
     /// keeping its metadata and attachments; print how many messages were saved.
@@ -41,12 +49,41 @@ enum Command {
     },
 }
 
+/// The run flags, each optional: the recorder takes the run from the fleet's plant, and
+/// refuses to start when one given disagrees with it.
+#[derive(clap::Args)]
+struct FleetRunFlags {
+    /// Scenario the fleet must be playing: a TOML file or `preset:NAME`, compared by content
+    /// (default: the fleet's, from its plant).
+    #[arg(long, env = "FLOTILLA_SCENARIO", value_name = "FILE")]
+    scenario: Option<String>,
+    /// Method the fleet must be running: stable-tracking or ekf (default: the fleet's).
+    #[arg(long, env = "FLOTILLA_METHOD", value_parser = parse_method)]
+    method: Option<Method>,
+    /// Noise level the fleet must be running (default: the fleet's).
+    #[arg(long, env = "FLOTILLA_LEVEL")]
+    level: Option<usize>,
+    /// Monte Carlo run index the fleet must be running (default: the fleet's).
+    #[arg(long, env = "FLOTILLA_RUN")]
+    run: Option<u64>,
+}
+
+fn parse_method(s: &str) -> Result<Method, String> {
+    Method::ALL
+        .into_iter()
+        .find(|m| m.as_str() == s)
+        .ok_or_else(|| format!("unknown method `{s}`: use stable-tracking or ekf"))
+}
+
 #[derive(clap::Args)]
 struct RecordArgs {
     #[command(flatten)]
     common: CommonArgs,
     #[command(flatten)]
-    run: RunArgs,
+    run: FleetRunFlags,
+    /// Seconds to wait for the fleet's plant to say what run it plays; then give up.
+    #[arg(long, default_value_t = 10, value_name = "SECONDS")]
+    start_timeout: u64,
     /// Folder for the recordings (created if missing).
     #[arg(long, env = "FLOTILLA_RECORD_DIR", default_value = "recordings")]
     out: PathBuf,
@@ -93,27 +130,46 @@ fn recover(input: &std::path::Path, output: Option<&std::path::Path>) -> Result<
     Ok(())
 }
 
-fn prepare(
-    args: &RecordArgs,
-) -> Result<(zenoh::Config, flotilla_fleet::FleetKeys, Recording, RecorderServiceOptions)> {
+/// What the recorder was asked, checked before any session opens.
+struct Prepared {
+    zenoh_config: zenoh::Config,
+    keys: flotilla_fleet::FleetKeys,
+    asked: AskedRun,
+    start_timeout: Duration,
+}
+
+/// Where a run flag came from: `--method`, or the environment variable that set it.
+fn origin(matches: Option<&ArgMatches>, id: &str, env: &str) -> String {
+    match matches.and_then(|m| m.value_source(id)) {
+        Some(ValueSource::EnvVariable) => env.to_owned(),
+        _ => format!("--{id}"),
+    }
+}
+
+/// Everything that can be checked alone: the flags, the scenario given, and that the
+/// folder is writable (a recorder that cannot write says so before it joins and is waited
+/// for).
+fn prepare(args: &RecordArgs, matches: Option<&ArgMatches>) -> Result<Prepared> {
     let keys = args.common.keys()?;
     let zenoh_config = args.common.zenoh_config()?;
-    let (scenario, config) = args.run.load()?;
     if !flotilla_core::formation::is_valid_robot_id(&args.id) {
         bail!("--id `{}`: use 1-64 characters from [A-Za-z0-9_-]", args.id);
     }
-    let method = args.run.method;
-    let fleet = args.common.fleet.clone();
-    let (scenario_name, level, run_index) = (scenario.name.clone(), args.run.level, args.run.run);
-    let chosen_file = args.file.clone();
-    let file_name = move |run_start_ns: u64| {
-        chosen_file.clone().unwrap_or_else(|| {
-            format!(
-                "{fleet}-{scenario_name}-{}-level{level}-run{run_index}-{}.mcap",
-                method.as_str(),
-                run_start_ns / 1_000_000_000
-            )
-        })
+    if args.start_timeout == 0 || args.start_timeout > 86_400 {
+        bail!("--start-timeout must be within 1..=86400 seconds, got {}", args.start_timeout);
+    }
+    let scenario = match &args.run.scenario {
+        Some(arg) => Some((
+            ScenarioSource::read(arg).context("--scenario")?,
+            origin(matches, "scenario", "FLOTILLA_SCENARIO"),
+        )),
+        None => None,
+    };
+    let asked = AskedRun {
+        scenario,
+        method: args.run.method.map(|m| (m, origin(matches, "method", "FLOTILLA_METHOD"))),
+        level: args.run.level.map(|l| (l, origin(matches, "level", "FLOTILLA_LEVEL"))),
+        run: args.run.run.map(|r| (r, origin(matches, "run", "FLOTILLA_RUN"))),
     };
     std::fs::create_dir_all(&args.out).with_context(|| format!("--out {}", args.out.display()))?;
     // A recorder that cannot write says so now, before it joins (and is waited for).
@@ -124,40 +180,57 @@ fn prepare(
     {
         bail!("--file {}: exists in {} (give --overwrite to replace it)", file, args.out.display());
     }
+    Ok(Prepared { zenoh_config, keys, asked, start_timeout: Duration::from_secs(args.start_timeout) })
+}
 
-    let book = FormationBook::new(&config, flotilla_core::formation::FormationLimits::default())
-        .map_err(anyhow::Error::msg)?;
+/// The recording of the fleet's run, as its plant described it.
+fn recording_of(args: &RecordArgs, fleet_run: &FleetRun) -> Result<(Recording, RecorderServiceOptions)> {
+    let d = &fleet_run.description;
+    let (scenario, config) = (&fleet_run.scenario, &fleet_run.config);
+    let method = d.method;
+    let fleet = args.common.fleet.clone();
+    let (scenario_name, level, run_index) = (d.scenario.clone(), d.level, d.run);
+    let chosen_file = args.file.clone();
+    let file_name = move |run_start_ns: u64| {
+        chosen_file.clone().unwrap_or_else(|| {
+            format!(
+                "{fleet}-{scenario_name}-{}-level{level}-run{run_index}-{}.mcap",
+                method.as_str(),
+                run_start_ns / 1_000_000_000
+            )
+        })
+    };
+
+    let book = FormationBook::new(config, flotilla_core::formation::FormationLimits::default())
+        .map_err(anyhow::Error::msg)
+        .context("the fleet's formation")?;
     let tracking = config.followers.first().map(|f| f.tracking);
     let mut run = BTreeMap::new();
     run.insert("scenario".to_owned(), scenario.name.clone());
     run.insert("description".to_owned(), scenario.description.clone());
+    run.insert("scenario_source".to_owned(), d.scenario_source.clone());
+    run.insert("scenario_sha256".to_owned(), d.scenario_sha256.clone());
     run.insert("fleet".to_owned(), args.common.fleet.clone());
     run.insert("seed".to_owned(), scenario.seed.to_string());
     run.insert("method".to_owned(), method.as_str().to_owned());
     run.insert("controller".to_owned(), method.as_str().to_owned());
-    run.insert("noise_level".to_owned(), args.run.level.to_string());
-    let noise = scenario.noise.levels.get_ref()[args.run.level];
-    run.insert("sigma_v".to_owned(), noise.sigma_v.get().to_string());
-    run.insert("sigma_omega".to_owned(), noise.sigma_omega.get().to_string());
-    run.insert("run".to_owned(), args.run.run.to_string());
+    run.insert("noise_level".to_owned(), level.to_string());
+    if let Some(noise) = scenario.noise.levels.get_ref().get(level) {
+        run.insert("sigma_v".to_owned(), noise.sigma_v.get().to_string());
+        run.insert("sigma_omega".to_owned(), noise.sigma_omega.get().to_string());
+    }
+    run.insert("run".to_owned(), run_index.to_string());
     run.insert("dt".to_owned(), config.dt.to_string());
     run.insert("ticks".to_owned(), config.ticks.to_string());
+    run.insert("total_ticks".to_owned(), d.total_ticks.to_string());
+    run.insert("clock_mode".to_owned(), run_info::mode_name(d.mode).to_owned());
     run.insert("formation".to_owned(), serde_json::to_string(&book.view())?);
     if let Some(t) = tracking {
         run.insert("gains".to_owned(), serde_json::to_string(&t)?);
     }
     run.insert("flotilla_version".to_owned(), env!("CARGO_PKG_VERSION").to_owned());
     run.insert("zenoh_version".to_owned(), "1.10.2".to_owned());
-    let (toml_name, toml) = match args.run.scenario.strip_prefix("preset:") {
-        Some(name) => (format!("{name}.toml"), presets::text(name).unwrap_or_default().to_owned()),
-        None => {
-            let path = PathBuf::from(&args.run.scenario);
-            let name = path
-                .file_name()
-                .map_or_else(|| "scenario.toml".to_owned(), |n| n.to_string_lossy().into_owned());
-            (name, std::fs::read_to_string(&path).with_context(|| format!("--scenario {}", path.display()))?)
-        }
-    };
+    let (toml_name, toml) = (fleet_run.scenario_file_name(), d.scenario_toml.clone());
     let (out, rotate_mib, rotate_seconds, overwrite) =
         (args.out.clone(), args.rotate_mib, args.rotate_seconds, args.overwrite);
     let open = move |run_start_ns: u64| {
@@ -178,16 +251,64 @@ fn prepare(
     let service = RecorderServiceOptions {
         id: args.id.clone(),
         robot_ids: config.formation.robots().map(ToString::to_string).collect(),
-        run: Some(args.run.run),
+        run: Some(run_index),
         estimates: method == Method::Ekf
             && config.followers.iter().all(|f| matches!(f.localisation, Localisation::Ekf(_))),
         ack_timeout: Duration::from_millis(args.ack_timeout_ms),
     };
-    Ok((zenoh_config, keys, recording, service))
+    Ok((recording, service))
+}
+
+/// How a recording ended badly: refused at its start (exit 2), or failed (exit 1, or 2
+/// for an identity already live).
+enum Failure {
+    Refused(anyhow::Error),
+    Failed(anyhow::Error),
+}
+
+impl<E: Into<anyhow::Error>> From<E> for Failure {
+    fn from(e: E) -> Self {
+        Failure::Failed(e.into())
+    }
+}
+
+/// Asks the fleet's plant what run it plays, refuses flags that disagree, then records.
+async fn record_fleet(record: &RecordArgs, prepared: Prepared) -> Result<(), Failure> {
+    let Prepared { zenoh_config, keys, asked, start_timeout } = prepared;
+    let session = flotilla_fleet::args::open(zenoh_config).await?;
+    let mut terminate = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+    // SIGINT / SIGTERM end the recording properly: the file is finished, not cut.
+    let shutdown = async move {
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = terminate.recv() => {}
+        }
+    };
+    tokio::pin!(shutdown);
+    // The run comes from the fleet, before this recorder declares its token: a recorder
+    // that disagrees never joins (and is never waited for).
+    let fleet_run = tokio::select! {
+        run = run_info::fetch(&session, &keys, start_timeout) => run?,
+        () = &mut shutdown => {
+            info!("stopped while waiting for the plant");
+            return Ok(());
+        }
+    };
+    fleet_run.check(&asked).map_err(|e| Failure::Refused(e.into()))?;
+    let (recording, service) = recording_of(record, &fleet_run).map_err(Failure::Refused)?;
+    let summary = recorder::run(session, keys, recording, service, shutdown).await?;
+    let total: u64 = summary.messages.values().sum();
+    let gaps: u64 = summary.gaps.values().sum();
+    for f in &summary.files {
+        println!("wrote {}", f.display());
+    }
+    println!("{total} messages, {gaps} lost");
+    Ok(())
 }
 
 fn main() -> ExitCode {
-    let args = Args::parse();
+    let matches = Args::command().get_matches();
+    let args = Args::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
     flotilla_fleet::args::init_tracing();
     let record = match args.command {
         Command::Recover { input, output } => {
@@ -201,7 +322,7 @@ fn main() -> ExitCode {
         }
         Command::Record(record) => record,
     };
-    let (zenoh_config, keys, recorder, service) = match prepare(&record) {
+    let prepared = match prepare(&record, matches.subcommand_matches("record")) {
         Ok(p) => p,
         Err(e) => {
             eprintln!("error: {e:#}");
@@ -215,24 +336,12 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    let outcome = runtime.block_on(async move {
-        let session = flotilla_fleet::args::open(zenoh_config).await?;
-        let mut terminate = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
-        // SIGINT / SIGTERM end the recording properly: the file is finished, not cut.
-        let shutdown = async move {
-            tokio::select! {
-                _ = tokio::signal::ctrl_c() => {}
-                _ = terminate.recv() => {}
-            }
-        };
-        let summary = recorder::run(session, keys, recorder, service, shutdown).await?;
-        let total: u64 = summary.messages.values().sum();
-        let gaps: u64 = summary.gaps.values().sum();
-        for f in &summary.files {
-            println!("wrote {}", f.display());
+    match runtime.block_on(record_fleet(&record, prepared)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(Failure::Refused(e)) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
         }
-        println!("{total} messages, {gaps} lost");
-        Ok::<(), anyhow::Error>(())
-    });
-    flotilla_fleet::args::exit_code(outcome)
+        Err(Failure::Failed(e)) => flotilla_fleet::args::exit_code(Err(e)),
+    }
 }
