@@ -119,3 +119,47 @@ async fn python_client_changes_the_formation_and_followers_converge() {
         assert!(ahead.abs() < 0.02 && (lateral - left).abs() < 0.02, "{id} at ({ahead:.3}, {lateral:.3})");
     }
 }
+
+/// Two changes applied before the same tick are told apart: each event carries the epoch
+/// its own change made, not the later one.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_changes_before_one_tick_carry_their_own_epochs() {
+    let mut fleet = Fleet::new("epochs", "preset:paper-fit", &[]);
+    fleet.plant(&["--paused", "--ticks", "20"]);
+    let session = client(&fleet).await;
+    let keys = FleetKeys::new(&fleet.name).unwrap();
+    let events: Arc<Mutex<Vec<v1::FleetEvent>>> = Arc::default();
+    let e = Arc::clone(&events);
+    let _events = session
+        .declare_subscriber(keys.events())
+        .callback(move |sample| {
+            if let Ok(event) = decode_sample::<v1::FleetEvent>(&sample) {
+                e.lock().unwrap().push(event);
+            }
+        })
+        .await
+        .unwrap();
+    for shape in ["line", "wedge"] {
+        let reply =
+            get_text(&session, &format!("{}?shape={shape};spacing=0.4", keys.formation()), None).await;
+        assert!(reply.contains("epoch"), "{reply}");
+    }
+    get_text(&session, &format!("{}/control/resume", keys.root()), None).await;
+    let changed = |events: &[v1::FleetEvent]| {
+        events
+            .iter()
+            .filter(|e| e.kind == v1::FleetEventKind::FormationChanged as i32)
+            .map(|e| (e.tick, e.formation_epoch))
+            .collect::<Vec<_>>()
+    };
+    for _ in 0..200 {
+        if changed(&events.lock().unwrap()).len() >= 2 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let changed = changed(&events.lock().unwrap());
+    assert_eq!(changed.len(), 2, "{changed:?}\n{}", fleet.logs());
+    assert_eq!(changed[0].0, changed[1].0, "both applied before the same tick: {changed:?}");
+    assert_eq!([changed[0].1, changed[1].1], [1, 2], "{changed:?}");
+}

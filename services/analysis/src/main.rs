@@ -166,7 +166,7 @@ fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", flotilla_fleet::args::error_text(&e));
             ExitCode::FAILURE
         }
     }

@@ -143,8 +143,12 @@ struct Shared {
 }
 
 impl Shared {
+    /// An event of a queryable, stamped with the formation epoch as it is now: two changes
+    /// applied before the same tick are epochs n and n + 1, not both the later.
     fn event(&mut self, kind: v1::FleetEventKind, subject: &str, role: &str, detail: impl Into<String>) {
-        self.events.push(v1::FleetEvent::about(kind, subject, role, detail));
+        let mut event = v1::FleetEvent::about(kind, subject, role, detail);
+        event.formation_epoch = self.book.epoch();
+        self.events.push(event);
     }
 }
 
@@ -633,13 +637,19 @@ async fn publish_events(
     shared: &Mutex<Shared>,
     dt: f64,
 ) -> Result<()> {
-    let mut events = conductor.take_events();
+    // The conductor's events carry no epoch (it knows no formation): they get the current
+    // one; the queryables' carry theirs, stamped when each change was applied.
     let k = conductor.next_tick();
+    let (mut events, mut stamped) = (conductor.take_events(), Vec::new());
     let epoch = {
         let mut s = lock(shared);
-        events.append(&mut s.events);
+        std::mem::swap(&mut stamped, &mut s.events);
         s.book.epoch()
     };
+    for event in &mut events {
+        event.formation_epoch = epoch;
+    }
+    events.append(&mut stamped);
     if events.is_empty() {
         return Ok(());
     }
@@ -648,7 +658,6 @@ async fn publish_events(
         event.tick = k;
         event.sequence = publisher.take_sequence();
         event.sim_time = Some(sim_time);
-        event.formation_epoch = epoch;
         if event.is_warning() {
             warn!(tick = k, event = event.describe(), "fleet event");
         } else {

@@ -315,7 +315,7 @@ fn main() -> ExitCode {
             return match recover(&input, output.as_deref()) {
                 Ok(()) => ExitCode::SUCCESS,
                 Err(e) => {
-                    eprintln!("error: {e:#}");
+                    eprintln!("error: {}", flotilla_fleet::args::error_text(&e));
                     ExitCode::FAILURE
                 }
             };
@@ -325,7 +325,7 @@ fn main() -> ExitCode {
     let prepared = match prepare(&record, matches.subcommand_matches("record")) {
         Ok(p) => p,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", flotilla_fleet::args::error_text(&e));
             return ExitCode::from(2);
         }
     };
@@ -339,7 +339,7 @@ fn main() -> ExitCode {
     match runtime.block_on(record_fleet(&record, prepared)) {
         Ok(()) => ExitCode::SUCCESS,
         Err(Failure::Refused(e)) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", flotilla_fleet::args::error_text(&e));
             ExitCode::from(2)
         }
         Err(Failure::Failed(e)) => flotilla_fleet::args::exit_code(Err(e)),
