@@ -15,7 +15,6 @@ use anyhow::{Context, Result, bail};
 use flotilla_fleet::wire::decode_sample;
 use flotilla_fleet::{CommonArgs, FleetKeys};
 use flotilla_proto::{ClockTick, v1};
-use tokio::process::Command;
 
 use crate::up::{LocalFleet, UpArgs};
 
@@ -79,7 +78,7 @@ async fn round_trips(count: usize) -> Result<Vec<f64>> {
     let me = loopback(port, true);
     let session = me.open().await?;
     let exe = std::env::current_exe()?;
-    let mut echo = Command::new(exe)
+    let mut echo = crate::up::supervised(&exe)
         .args(["bench-pong", "--fleet", "bench", "--connect", &format!("tcp/127.0.0.1:{port}")])
         .kill_on_drop(true)
         .spawn()
@@ -126,7 +125,7 @@ fn up_args(preset: &str, fleet: &str, mode: &str, ticks: u64) -> UpArgs {
 async fn lockstep_ticks_per_second(preset: &str, ticks: u64) -> Result<(f64, u64)> {
     let args = up_args(preset, "bench-lockstep", "lockstep", ticks);
     let (mut fleet, _, _) = LocalFleet::plant(&args).await?;
-    let session = fleet.watcher("bench-lockstep").open().await?;
+    let session = fleet.session().clone();
     let keys = FleetKeys::new("bench-lockstep").map_err(anyhow::Error::msg)?;
     let marks: Arc<Mutex<Vec<(u64, Instant)>>> = Arc::default();
     let m = Arc::clone(&marks);
@@ -143,8 +142,7 @@ async fn lockstep_ticks_per_second(preset: &str, ticks: u64) -> Result<(f64, u64
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     fleet.controllers()?;
-    fleet.wait_plant().await?;
-    fleet.shut_down().await;
+    fleet.finish().await?;
     let marks = marks.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
     // Skip the start-up ticks; time the steady state.
     let from = marks.iter().find(|(t, _)| *t >= 200).copied().context("no clock seen")?;
@@ -159,7 +157,7 @@ async fn real_time_delays(preset: &str, seconds: u64) -> Result<serde_json::Valu
     let ticks = ((seconds + 1) as f64 / dt).round() as u64;
     let args = up_args(preset, "bench-rt", "real-time", ticks);
     let (mut fleet, _, _) = LocalFleet::plant(&args).await?;
-    let session = fleet.watcher("bench-rt").open().await?;
+    let session = fleet.session().clone();
     fleet.controllers()?;
     tokio::time::sleep(Duration::from_secs(seconds)).await;
     let replies = session
@@ -175,8 +173,7 @@ async fn real_time_delays(preset: &str, seconds: u64) -> Result<serde_json::Valu
         .try_to_string()
         .map(|s| s.into_owned())
         .unwrap_or_default();
-    fleet.wait_plant().await?;
-    fleet.shut_down().await;
+    fleet.finish().await?;
     Ok(serde_json::from_str(&text)?)
 }
 
@@ -234,7 +231,23 @@ pub async fn record_throughput(args: RecordBenchArgs) -> Result<()> {
     std::fs::create_dir_all(&dir)?;
     let exe = std::env::current_exe()?;
     let recorder_bin = exe.parent().context("no folder")?.join("flotilla-recorder");
-    let recorder = Command::new(&recorder_bin)
+    let keys = FleetKeys::new("bench").map_err(anyhow::Error::msg)?;
+    let robots = ["leader", "f1", "f2", "f3"];
+    let ticks = args.samples / robots.len() as u64;
+    // The recorder takes its run from the plant's `run` key: this bench stands in for the
+    // plant, and describes the run its last clock ends (tick `ticks - 1`, real time).
+    let source = flotilla_fleet::run_info::ScenarioSource::read("preset:paper-fit")?;
+    let description = flotilla_fleet::run_info::RunDescription::new(
+        &keys,
+        &source,
+        flotilla_core::sim::Method::StableTracking,
+        0,
+        0,
+        flotilla_proto::ClockMode::RealTime,
+        ticks.saturating_sub(1),
+    )?;
+    let _run = flotilla_fleet::run_info::declare_queryable(&session, &keys, &description).await?;
+    let recorder = crate::up::supervised(&recorder_bin)
         .args(["record", "--fleet", "bench", "--scenario", "preset:paper-fit", "--connect"])
         .arg(format!("tcp/127.0.0.1:{port}"))
         .arg("--out")
@@ -244,7 +257,6 @@ pub async fn record_throughput(args: RecordBenchArgs) -> Result<()> {
         .kill_on_drop(true)
         .spawn()
         .with_context(|| format!("cannot start {}", recorder_bin.display()))?;
-    let keys = FleetKeys::new("bench").map_err(anyhow::Error::msg)?;
     // Wait for the recorder to be up (its liveliness token).
     let mut up = false;
     for _ in 0..200 {
@@ -262,7 +274,6 @@ pub async fn record_throughput(args: RecordBenchArgs) -> Result<()> {
     if !up {
         bail!("the recorder never came up");
     }
-    let robots = ["leader", "f1", "f2", "f3"];
     let mut publishers = Vec::new();
     for id in robots {
         publishers.push(
@@ -272,7 +283,6 @@ pub async fn record_throughput(args: RecordBenchArgs) -> Result<()> {
     }
     // Let the recorder's subscriber meet the new publishers.
     tokio::time::sleep(Duration::from_millis(500)).await;
-    let ticks = args.samples / robots.len() as u64;
     let started = Instant::now();
     for tick in 0..ticks {
         let sim_time = Duration::from_millis(tick * 10);
