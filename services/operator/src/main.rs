@@ -6,6 +6,7 @@ mod bench;
 mod client;
 mod up;
 
+use std::io::Write as _;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
@@ -113,7 +114,9 @@ fn main() -> ExitCode {
     match outcome {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {}", flotilla_fleet::args::error_text(&e));
+            // Not `eprintln!`: after SIGHUP the terminal may be gone, and a panic here would
+            // turn the failure's exit status into 101.
+            let _ = writeln!(std::io::stderr(), "error: {}", flotilla_fleet::args::error_text(&e));
             ExitCode::FAILURE
         }
     }

@@ -69,8 +69,20 @@ const REAP: Duration = Duration::from_secs(5);
 #[derive(clap::Args)]
 pub struct UpArgs {
     /// Scenario TOML file.
-    #[arg(value_name = "SCENARIO.toml", conflicts_with = "preset", required_unless_present = "preset")]
+    #[arg(
+        value_name = "SCENARIO.toml",
+        conflicts_with_all = ["preset", "scenario_flag"],
+        required_unless_present_any = ["preset", "scenario_flag"]
+    )]
     scenario: Option<PathBuf>,
+    /// The scenario as every service takes it: a TOML file or `preset:NAME`.
+    #[arg(
+        long = "scenario",
+        id = "scenario_flag",
+        value_name = "FILE|preset:NAME",
+        conflicts_with = "preset"
+    )]
+    scenario_flag: Option<String>,
     /// A shipped preset instead of a file: paper-fit or paper-printed.
     #[arg(long)]
     preset: Option<String>,
@@ -115,6 +127,7 @@ impl UpArgs {
     pub fn for_bench(preset: &str, fleet: &str, mode: &str, ticks: u64) -> Self {
         Self {
             scenario: None,
+            scenario_flag: None,
             preset: Some(preset.to_owned()),
             fleet: fleet.to_owned(),
             method: "stable-tracking".to_owned(),
@@ -654,10 +667,11 @@ impl LocalFleet {
     /// port, the record and log folders), starts the plant of `args` and waits until its
     /// liveliness token is there. The controllers follow with [`LocalFleet::controllers`].
     pub async fn plant(args: &UpArgs) -> Result<(Self, flotilla_core::sim::SimConfig, String)> {
-        let scenario_arg = match (&args.scenario, &args.preset) {
-            (Some(path), _) => path.display().to_string(),
-            (None, Some(name)) => format!("preset:{name}"),
-            (None, None) => bail!("give a scenario file or --preset NAME"),
+        let scenario_arg = match (&args.scenario, &args.scenario_flag, &args.preset) {
+            (Some(path), _, _) => path.display().to_string(),
+            (None, Some(given), _) => given.clone(),
+            (None, None, Some(name)) => format!("preset:{name}"),
+            (None, None, None) => bail!("give a scenario file, --scenario FILE|preset:NAME or --preset NAME"),
         };
         let method = match args.method.as_str() {
             "stable-tracking" => Method::StableTracking,
