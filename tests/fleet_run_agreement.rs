@@ -223,15 +223,7 @@ async fn a_recorder_given_another_scenario_is_refused_and_a_copy_of_the_fleets_i
     let copy = workspace_root().join("scenarios/paper-fit.toml");
     let args = recorder_args(&fleet, &out, &["--scenario", copy.to_str().unwrap(), "--method", "ekf"]);
     fleet.spawn("recorder", "flotilla-recorder", &args);
-    let started = Instant::now();
-    while !alive(&status(&session, &keys).await).contains(&"recorder/recorder".to_owned()) {
-        assert!(
-            started.elapsed() < Duration::from_secs(30) && fleet.is_running("recorder"),
-            "the recorder did not join\n{}",
-            fleet.logs()
-        );
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    wait_for_recorder(&mut fleet, &session, &keys).await;
     fleet.terminate("recorder");
     assert!(fleet.wait("recorder", Duration::from_secs(30)), "recorder failed\n{}", fleet.logs());
     assert_eq!(mcap_files(&out).len(), 1, "{}", fleet.logs());
@@ -317,12 +309,23 @@ async fn forged_answers_are_refused_and_a_stand_in_for_the_plant_is_believed() {
     .unwrap();
     let _run = declare_queryable(&session, &keys, &description).await.unwrap();
     fleet.spawn("recorder", "flotilla-recorder", &args);
+    wait_for_recorder(&mut fleet, &session, &keys).await;
+    fleet.terminate("recorder");
+    assert!(fleet.wait("recorder", Duration::from_secs(30)), "recorder failed\n{}", fleet.logs());
+    let files = mcap_files(&out);
+    assert_eq!(files.len(), 1, "{files:?}");
+    let name = files[0].file_name().unwrap().to_string_lossy().into_owned();
+    assert!(name.starts_with(&format!("{}-paper-fit-ekf-level0-run0-", fleet.name)), "{name}");
+}
+
+/// Waits (30 s at most) for the recorder's liveliness token: it has joined the fleet.
+async fn wait_for_recorder(fleet: &mut Fleet, session: &zenoh::Session, keys: &FleetKeys) {
     let token = keys.alive(flotilla_fleet::keys::Role::Recorder, "recorder");
     let started = Instant::now();
     loop {
         let replies = session.liveliness().get(&token).await.unwrap();
         if replies.recv_async().await.is_ok() {
-            break;
+            return;
         }
         assert!(
             started.elapsed() < Duration::from_secs(30) && fleet.is_running("recorder"),
@@ -331,10 +334,4 @@ async fn forged_answers_are_refused_and_a_stand_in_for_the_plant_is_believed() {
         );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    fleet.terminate("recorder");
-    assert!(fleet.wait("recorder", Duration::from_secs(30)), "recorder failed\n{}", fleet.logs());
-    let files = mcap_files(&out);
-    assert_eq!(files.len(), 1, "{files:?}");
-    let name = files[0].file_name().unwrap().to_string_lossy().into_owned();
-    assert!(name.starts_with(&format!("{}-paper-fit-ekf-level0-run0-", fleet.name)), "{name}");
 }

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use flotilla_core::sim::{Method, SimConfig};
-use flotilla_scenario::{Scenario, presets};
+use flotilla_scenario::Scenario;
 
 use crate::keys::FleetKeys;
 
@@ -173,24 +173,7 @@ fn parse_method(s: &str) -> Result<Method, String> {
 impl RunArgs {
     /// The scenario and the simulation configuration of the chosen method and level.
     pub fn load(&self) -> Result<(Scenario, SimConfig)> {
-        let scenario = match self.scenario.strip_prefix("preset:") {
-            Some(name) => presets::load(name).with_context(|| {
-                format!("unknown preset `{name}`; presets: {}", presets::names().join(", "))
-            })??,
-            None => {
-                let path = std::path::Path::new(&self.scenario);
-                match flotilla_scenario::load(path) {
-                    Ok(s) => s,
-                    Err(e) => match preset_meant(path) {
-                        Some(name) => bail!(
-                            "{e}; `{name}` is the name of a shipped preset: give --scenario preset:{name} \
-                             (flotilla up: --preset {name})"
-                        ),
-                        None => return Err(e.into()),
-                    },
-                }
-            }
-        };
+        let scenario = crate::run_info::ScenarioSource::read(&self.scenario)?.scenario;
         let levels = scenario.noise.levels.get_ref().len();
         if self.level >= levels {
             bail!("--level {} is out of range: the scenario has {levels} noise level(s)", self.level);
@@ -198,16 +181,6 @@ impl RunArgs {
         let config = scenario.sim_config(self.method, self.level)?;
         Ok((scenario, config))
     }
-}
-
-/// The preset a missing scenario file most likely meant: `paper-fit`, `paper-fit.toml` or
-/// `scenarios/paper-fit.toml` given where no such file is.
-fn preset_meant(path: &std::path::Path) -> Option<&'static str> {
-    if path.exists() {
-        return None;
-    }
-    let stem = path.file_stem()?.to_str()?;
-    presets::names().into_iter().find(|n| *n == stem)
 }
 
 /// Zenoh's error text without the `at <file>.rs:<line>.` it appends (a place inside the

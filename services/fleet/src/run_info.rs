@@ -60,13 +60,10 @@ impl ScenarioSource {
                 let len = match std::fs::metadata(path) {
                     Ok(m) => m.len(),
                     Err(e) => {
-                        let preset = path
-                            .file_stem()
-                            .and_then(|s| s.to_str())
-                            .and_then(|stem| presets::names().into_iter().find(|n| *n == stem));
-                        return Err(match preset {
+                        return Err(match preset_meant(path) {
                             Some(name) => anyhow::anyhow!(
-                                "{arg}: cannot read: {e}; `{name}` is the name of a shipped preset: give --scenario preset:{name}"
+                                "{arg}: cannot read: {e}; `{name}` is the name of a shipped preset: give \
+                                 --scenario preset:{name} (flotilla up: --preset {name})"
                             ),
                             None => anyhow::anyhow!("{arg}: cannot read: {e}"),
                         });
@@ -90,6 +87,16 @@ impl ScenarioSource {
     pub fn sha256(&self) -> String {
         sha256_hex(self.text.as_bytes())
     }
+}
+
+/// The preset a missing scenario file most likely meant: `paper-fit`, `paper-fit.toml` or
+/// `scenarios/paper-fit.toml` given where no such file is.
+fn preset_meant(path: &std::path::Path) -> Option<&'static str> {
+    if path.exists() {
+        return None;
+    }
+    let stem = path.file_stem()?.to_str()?;
+    presets::names().into_iter().find(|n| *n == stem)
 }
 
 /// `lockstep` or `real-time`.
