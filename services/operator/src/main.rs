@@ -4,6 +4,7 @@
 
 mod bench;
 mod client;
+mod pki;
 mod up;
 
 use std::io::Write as _;
@@ -67,6 +68,11 @@ enum Command {
     /// The echo side of `bench`'s round trip (started by `bench`).
     #[command(hide = true)]
     BenchPong(bench::PongArgs),
+    /// Make and maintain the fleet's PKI: a CA, one key and certificate per identity.
+    Pki {
+        #[command(subcommand)]
+        action: pki::PkiAction,
+    },
     /// Send the leader a velocity (when it runs with --source teleop).
     Teleop {
         /// Linear velocity, m/s.
@@ -108,6 +114,7 @@ fn main() -> ExitCode {
             Command::Bench(args) => bench::run(args).await,
             Command::BenchPong(args) => bench::pong(args).await,
             Command::BenchRecord(args) => bench::record_throughput(args).await,
+            Command::Pki { action } => pki::run(action),
             Command::Teleop { v, omega, leader, common } => client::teleop(&common, &leader, v, omega).await,
         }
     });
