@@ -22,6 +22,9 @@ pub struct Fleet {
     pub run_args: Vec<String>,
     dir: tempfile::TempDir,
     children: BTreeMap<String, Child>,
+    /// The fleet's PKI folder: every link mutual TLS with access control. `None`: the
+    /// fleet runs `--insecure` (plain TCP), as the tests of other things do.
+    pki: Option<PathBuf>,
 }
 
 impl Fleet {
@@ -35,7 +38,25 @@ impl Fleet {
             run_args: run_args.iter().map(|s| (*s).to_owned()).collect(),
             dir: tempfile::tempdir().unwrap_or_else(|e| panic!("tempdir: {e}")),
             children: BTreeMap::new(),
+            pki: None,
         }
+    }
+
+    /// A fleet like [`Fleet::new`], secured: `flotilla pki init` makes its PKI (for
+    /// `scenario`), and every peer speaks mutual TLS under the fleet's access control.
+    #[must_use]
+    pub fn secure(name: &str, scenario: &str, run_args: &[&str]) -> Self {
+        let mut fleet = Self::new(name, scenario, run_args);
+        let pki = fleet.dir().join("pki");
+        make_pki(&fleet.name, scenario, &pki);
+        fleet.pki = Some(pki);
+        fleet
+    }
+
+    /// The PKI folder of a secured fleet.
+    #[must_use]
+    pub fn pki(&self) -> Option<&Path> {
+        self.pki.as_deref()
     }
 
     /// A folder for the test's files.
@@ -47,7 +68,17 @@ impl Fleet {
     /// The endpoint peers connect to.
     #[must_use]
     pub fn endpoint(&self) -> String {
-        format!("tcp/127.0.0.1:{}", self.port)
+        let scheme = if self.pki.is_some() { "tls" } else { "tcp" };
+        format!("{scheme}/127.0.0.1:{}", self.port)
+    }
+
+    /// The security arguments of every peer: `--pki DIR`, or `--insecure`.
+    #[must_use]
+    pub fn security(&self) -> Vec<String> {
+        match &self.pki {
+            Some(dir) => vec!["--pki".to_owned(), dir.display().to_string()],
+            None => vec!["--insecure".to_owned()],
+        }
     }
 
     /// Starts `program` with `args` under `label` (its log is `<label>.log`).
@@ -74,6 +105,7 @@ impl Fleet {
             vec!["--fleet".to_owned(), self.name.clone(), "--scenario".to_owned(), self.scenario.clone()];
         a.push(if listen { "--listen".to_owned() } else { "--connect".to_owned() });
         a.push(self.endpoint());
+        a.extend(self.security());
         a.extend(self.run_args.iter().cloned());
         a
     }
@@ -111,13 +143,14 @@ impl Fleet {
 
     /// Starts the live analysis peer (label `analysis`).
     pub fn analysis(&mut self) {
-        let args = vec![
+        let mut args = vec![
             "serve".to_owned(),
             "--fleet".to_owned(),
             self.name.clone(),
             "--connect".to_owned(),
             self.endpoint(),
         ];
+        args.extend(self.security());
         self.spawn("analysis", "flotilla-analysis", &args);
     }
 
@@ -258,7 +291,40 @@ impl Finish {
     }
 }
 
-/// A Zenoh client session for tests, connected to the fleet's plant.
+/// Makes fleet `fleet`'s PKI for `scenario` in `dir` with the real `flotilla pki init`.
+///
+/// # Panics
+/// When it fails, with its output.
+pub fn make_pki(fleet: &str, scenario: &str, dir: &Path) {
+    let out = crate::run_with_timeout(
+        Command::new(binary("flotilla"))
+            .args(["pki", "init", "--fleet", fleet, "--scenario", scenario, "--out"])
+            .arg(dir),
+        Duration::from_secs(60),
+    );
+    assert!(out.status.success(), "flotilla pki init failed: {}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// A session to a secured fleet as `who` (`ROLE/ID`), with that identity's certificate from the
+/// PKI folder `pki` (which may be another fleet's), the way every service opens one.
+pub async fn session_as(fleet: &Fleet, pki: &Path, who: &str) -> zenoh::Session {
+    let common = flotilla_fleet::CommonArgs {
+        fleet: fleet.name.clone(),
+        zenoh_config: None,
+        connect: vec![fleet.endpoint()],
+        listen: vec![],
+        multicast_scouting: false,
+        lease_ms: 1000,
+        zenoh_mode: flotilla_fleet::args::ZenohMode::Peer,
+        pki: Some(pki.to_path_buf()),
+        insecure: false,
+    };
+    let identity: flotilla_fleet::security::Identity = who.parse().unwrap_or_else(|e| panic!("{who}: {e}"));
+    common.open(&identity).await.unwrap_or_else(|e| panic!("session as {who}: {e:#}"))
+}
+
+/// A Zenoh client session for tests, connected to the fleet's plant (plain TCP: for
+/// fleets run `--insecure`).
 pub async fn client(fleet: &Fleet) -> zenoh::Session {
     let mut config = zenoh::Config::default();
     let set = |c: &mut zenoh::Config, k: &str, v: String| {

@@ -149,7 +149,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
                             "--start-timeout must be within 1..=86400 seconds, got {start_timeout}"
                         );
                     }
-                    Ok((common.keys()?, common.zenoh_config()?))
+                    Ok((
+                        common.keys()?,
+                        common.zenoh_config(&flotilla_fleet::security::Identity::analysis())?,
+                    ))
                 },
                 |(keys, config)| async move {
                     let session = flotilla_fleet::args::open(config).await?;

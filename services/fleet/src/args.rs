@@ -10,6 +10,7 @@ use flotilla_core::sim::{Method, SimConfig};
 use flotilla_scenario::Scenario;
 
 use crate::keys::FleetKeys;
+use crate::security::Identity;
 
 /// Zenoh and fleet options shared by every service.
 #[derive(Debug, Clone, clap::Args)]
@@ -37,6 +38,14 @@ pub struct CommonArgs {
     /// that reaches it through one peer's published port, e.g. the host of a compose fleet).
     #[arg(long = "zenoh-mode", env = "FLOTILLA_ZENOH_MODE", default_value = "peer", value_enum)]
     pub zenoh_mode: ZenohMode,
+    /// The fleet's PKI folder (`flotilla pki init`): its CA, this peer's certificate and
+    /// key, and the fleet's access-control policy. Every link is then mutual TLS.
+    #[arg(long, env = "FLOTILLA_PKI", value_name = "DIR")]
+    pub pki: Option<PathBuf>,
+    /// Plain TCP without authentication or access control: any process that reaches a
+    /// port joins the fleet with every right. For development only.
+    #[arg(long, env = "FLOTILLA_INSECURE", conflicts_with = "pki")]
+    pub insecure: bool,
 }
 
 /// How a process joins the Zenoh network.
@@ -49,17 +58,25 @@ pub enum ZenohMode {
     Client,
 }
 
-fn check_endpoint(endpoint: &str) -> Result<()> {
+fn check_endpoint(endpoint: &str, secure: bool) -> Result<()> {
+    let shape = if secure { "tls/HOST:PORT" } else { "tcp/HOST:PORT" };
     let Some((proto, address)) = endpoint.split_once('/') else {
-        bail!("endpoint `{endpoint}` must look like tcp/HOST:PORT");
+        bail!("endpoint `{endpoint}` must look like {shape}");
     };
     if proto.is_empty() || address.is_empty() || !address.contains(':') {
-        bail!("endpoint `{endpoint}` must look like tcp/HOST:PORT");
+        bail!("endpoint `{endpoint}` must look like {shape}");
     }
-    if proto != "tcp" {
-        bail!("endpoint `{endpoint}`: this build speaks tcp only");
+    match (proto, secure) {
+        ("tls", true) | ("tcp", false) => Ok(()),
+        ("tcp", true) => bail!(
+            "endpoint `{endpoint}` is plain TCP: the fleet speaks mutual TLS (tls/{address}); plain TCP only \
+             with --insecure"
+        ),
+        ("tls", false) => {
+            bail!("endpoint `{endpoint}` is TLS, but --insecure speaks plain TCP (tcp/{address})")
+        }
+        _ => bail!("endpoint `{endpoint}`: this build speaks {shape} only"),
     }
-    Ok(())
 }
 
 /// True when an endpoint's host is a loopback address.
@@ -75,11 +92,27 @@ impl CommonArgs {
         FleetKeys::new(&self.fleet).map_err(anyhow::Error::msg).context("--fleet")
     }
 
-    /// The Zenoh configuration these options describe, checked.
-    pub fn zenoh_config(&self) -> Result<zenoh::Config> {
+    /// The Zenoh configuration these options describe for a peer of identity `who`,
+    /// checked: mutual TLS with `who`'s certificate and the fleet's access-control policy
+    /// from `--pki`, or plain TCP with `--insecure`.
+    pub fn zenoh_config(&self, who: &Identity) -> Result<zenoh::Config> {
         self.keys()?;
+        let local = local_pki_dir(&self.fleet);
+        let pki = match (&self.pki, self.insecure) {
+            (Some(dir), false) => Some(Pki::open(dir, &self.fleet, who)?),
+            (None, true) => None,
+            (Some(_), true) => bail!("--pki and --insecure exclude each other"),
+            // The PKI a running `flotilla up` of this fleet made for its run.
+            (None, false) if local.is_dir() => Some(Pki::open(&local, &self.fleet, who)?),
+            (None, false) => bail!(
+                "no --pki: give the fleet's PKI folder (made by `flotilla pki init`; `flotilla up` makes one in \
+                 {} for its run), or --insecure for plain TCP without authentication (development only)",
+                local.display()
+            ),
+        };
+        let secure = pki.is_some();
         for e in self.connect.iter().chain(&self.listen) {
-            check_endpoint(e)?;
+            check_endpoint(e, secure)?;
         }
         if !(100..=600_000).contains(&self.lease_ms) {
             bail!("--lease-ms must be between 100 and 600000, got {}", self.lease_ms);
@@ -122,6 +155,7 @@ impl CommonArgs {
         if !self.connect.is_empty() {
             set(&mut config, "connect/endpoints", serde_json::to_string(&self.connect)?)?;
         }
+        let scheme = if secure { "tls" } else { "tcp" };
         if !self.listen.is_empty() {
             set(&mut config, "listen/endpoints", serde_json::to_string(&self.listen)?)?;
         } else if self.zenoh_mode == ZenohMode::Peer
@@ -131,7 +165,33 @@ impl CommonArgs {
             // A peer that only talks to loopback listens on loopback only: peers tell each
             // other their listening locators (gossip) and connect to them, and zenoh's
             // default (every interface) would send that traffic off the loopback.
-            set(&mut config, "listen/endpoints", "[\"tcp/127.0.0.1:0\"]".into())?;
+            set(&mut config, "listen/endpoints", format!("[\"{scheme}/127.0.0.1:0\"]"))?;
+        } else if self.zenoh_mode == ZenohMode::Peer {
+            // Nothing listens on every interface unless asked (zenoh's default would, in
+            // plain TCP even in a TLS fleet): give --listen where peers must reach this one.
+            set(&mut config, "listen/endpoints", "[]".into())?;
+        }
+        match &pki {
+            Some(pki) => {
+                for (key, file) in [
+                    ("root_ca_certificate", &pki.ca),
+                    ("listen_certificate", &pki.certificate),
+                    ("listen_private_key", &pki.key),
+                    ("connect_certificate", &pki.certificate),
+                    ("connect_private_key", &pki.key),
+                ] {
+                    set(&mut config, &format!("transport/link/tls/{key}"), serde_json::to_string(file)?)?;
+                }
+                set(&mut config, "transport/link/tls/enable_mtls", "true".into())?;
+                // Peers dial the addresses gossip gives them, not host names: who is at the
+                // other end is proven by the fleet's CA and named by the common name.
+                set(&mut config, "transport/link/tls/verify_name_on_connect", "false".into())?;
+                set(&mut config, "access_control", pki.policy.clone())?;
+            }
+            None => tracing::warn!(
+                "--insecure: plain TCP without authentication or access control; any process that reaches \
+                 a port of this fleet joins it with every right"
+            ),
         }
         set(&mut config, "scouting/multicast/enabled", self.multicast_scouting.to_string())?;
         set(&mut config, "transport/link/tx/lease", self.lease_ms.to_string())?;
@@ -139,9 +199,54 @@ impl CommonArgs {
         Ok(config)
     }
 
-    /// Opens the Zenoh session.
-    pub async fn open(&self) -> Result<zenoh::Session> {
-        open(self.zenoh_config()?).await
+    /// Opens the Zenoh session as `who`.
+    pub async fn open(&self, who: &Identity) -> Result<zenoh::Session> {
+        open(self.zenoh_config(who)?).await
+    }
+}
+
+/// Where `flotilla up` puts the throwaway PKI of a local fleet's run, and where every
+/// command of that fleet looks when given neither `--pki` nor `--insecure`.
+#[must_use]
+pub fn local_pki_dir(fleet: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("flotilla-{fleet}-pki"))
+}
+
+/// The files of one identity in a fleet's PKI folder, checked to be there.
+struct Pki {
+    ca: String,
+    certificate: String,
+    key: String,
+    /// The access-control block, as JSON text.
+    policy: String,
+}
+
+impl Pki {
+    fn open(dir: &std::path::Path, fleet: &str, who: &Identity) -> Result<Self> {
+        let layout = crate::security::Layout::new(dir);
+        let file = |path: PathBuf, what: &str| -> Result<String> {
+            std::fs::metadata(&path)
+                .map_err(|e| anyhow::anyhow!("--pki {}: {what} {}: {e}", dir.display(), path.display()))?;
+            Ok(path.display().to_string())
+        };
+        let ca = file(layout.ca_certificate(), "the fleet's CA certificate")?;
+        let certificate = file(layout.certificate(who), &format!("the certificate of {who}"))?;
+        let key = file(layout.private_key(who), &format!("the key of {who}"))?;
+        let policy_path = layout.access_control();
+        let policy = std::fs::read_to_string(&policy_path).map_err(|e| {
+            anyhow::anyhow!(
+                "--pki {}: the fleet's access-control policy {}: {e} (made by `flotilla pki init`)",
+                dir.display(),
+                policy_path.display()
+            )
+        })?;
+        let value: serde_json::Value = serde_json::from_str(&policy)
+            .map_err(|e| anyhow::anyhow!("--pki {}: {}: {e}", dir.display(), policy_path.display()))?;
+        let fleet_cn = crate::security::common_name(fleet, &Identity::plant());
+        if !policy.contains(&fleet_cn) {
+            bail!("--pki {}: its policy is not fleet `{fleet}`'s (no {fleet_cn} in it)", dir.display());
+        }
+        Ok(Self { ca, certificate, key, policy: value.to_string() })
     }
 }
 
@@ -326,31 +431,44 @@ mod tests {
             multicast_scouting: false,
             lease_ms: 1000,
             zenoh_mode: ZenohMode::Peer,
+            pki: None,
+            insecure: true,
         }
+    }
+
+    fn who() -> Identity {
+        Identity::operator()
     }
 
     #[test]
     fn endpoints_are_checked_before_opening() {
-        assert!(args(&["tcp/127.0.0.1:7447"]).zenoh_config().is_ok());
-        let err = args(&["127.0.0.1:7447"]).zenoh_config().unwrap_err().to_string();
+        assert!(args(&["tcp/127.0.0.1:7447"]).zenoh_config(&who()).is_ok());
+        let err = args(&["127.0.0.1:7447"]).zenoh_config(&who()).unwrap_err().to_string();
         assert!(err.contains("must look like tcp/HOST:PORT"), "{err}");
-        let err = args(&["udp/127.0.0.1:7447"]).zenoh_config().unwrap_err().to_string();
-        assert!(err.contains("tcp only"), "{err}");
+        let err = args(&["udp/127.0.0.1:7447"]).zenoh_config(&who()).unwrap_err().to_string();
+        assert!(err.contains("speaks tcp/HOST:PORT only"), "{err}");
+        let err = args(&["tls/127.0.0.1:7447"]).zenoh_config(&who()).unwrap_err().to_string();
+        assert!(err.contains("--insecure speaks plain TCP"), "{err}");
+        let mut a = args(&["tcp/127.0.0.1:7447"]);
+        a.insecure = false;
+        a.fleet = format!("no-pki-{}", std::process::id());
+        let err = a.zenoh_config(&who()).unwrap_err().to_string();
+        assert!(err.contains("no --pki") && err.contains("--insecure"), "{err}");
         let mut a = args(&[]);
         a.fleet = "bad/name".into();
-        assert!(a.zenoh_config().is_err());
+        assert!(a.zenoh_config(&who()).is_err());
     }
 
     #[test]
     fn clients_connect_and_do_not_listen() {
         let mut a = args(&["tcp/127.0.0.1:7447"]);
         a.zenoh_mode = ZenohMode::Client;
-        assert!(a.zenoh_config().is_ok());
+        assert!(a.zenoh_config(&who()).is_ok());
         a.listen = vec!["tcp/127.0.0.1:0".into()];
-        assert!(a.zenoh_config().unwrap_err().to_string().contains("clients do not listen"));
+        assert!(a.zenoh_config(&who()).unwrap_err().to_string().contains("clients do not listen"));
         let mut a = args(&[]);
         a.zenoh_mode = ZenohMode::Client;
-        assert!(a.zenoh_config().unwrap_err().to_string().contains("needs --connect"));
+        assert!(a.zenoh_config(&who()).unwrap_err().to_string().contains("needs --connect"));
     }
 
     #[test]
@@ -369,14 +487,14 @@ mod tests {
     fn a_missing_zenoh_config_is_named_once_without_zenoh_paths() {
         let mut a = args(&[]);
         a.zenoh_config = Some("/nonexistent/zenoh.json5".into());
-        let err = error_text(&a.zenoh_config().unwrap_err());
+        let err = error_text(&a.zenoh_config(&who()).unwrap_err());
         assert!(err.starts_with("--zenoh-config /nonexistent/zenoh.json5: No such file"), "{err}");
         assert!(!err.contains(".rs:"), "{err}");
         let dir = tempfile::tempdir().unwrap();
         let bad = dir.path().join("bad.json5");
         std::fs::write(&bad, "{ mode: ").unwrap();
         a.zenoh_config = Some(bad);
-        let err = error_text(&a.zenoh_config().unwrap_err());
+        let err = error_text(&a.zenoh_config(&who()).unwrap_err());
         assert!(err.contains("bad.json5") && !err.contains(".rs:"), "{err}");
     }
 

@@ -63,7 +63,7 @@ async fn recv(sub: &Subscriber, what: &str) -> Result<zenoh::sample::Sample> {
 /// Fetches the formation of `epoch` from the plant, retrying while its queryable is not
 /// yet reachable, for at most [`FETCH_DEADLINE`].
 async fn fetch_formation(session: &Session, keys: &FleetKeys, epoch: u64) -> Result<FormationSettings> {
-    let selector = format!("{}?format=protobuf;epoch={epoch}", keys.formation());
+    let selector = format!("{}?format=protobuf;epoch={epoch}", keys.formation_current());
     let mut last_error = String::from("no reply");
     let deadline = Instant::now() + FETCH_DEADLINE;
     let mut attempt: u64 = 0;

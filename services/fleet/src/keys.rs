@@ -9,6 +9,7 @@
 //! | `robot/<id>/estimate` | `Estimate` | EKF follower, every tick |
 //! | `clock` | `Clock` | plant, after every robot's state of a tick |
 //! | `formation` | queryable: `Formation` (get, set) | plant |
+//! | `formation/current` | queryable: the same, read only (what followers ask) | plant |
 //! | `robot/<id>/formation` | queryable: one follower's `FollowerSpec` (get, set) | plant |
 //! | `control/{status,stop,resume}` | queryable: JSON | plant |
 //! | `run` | queryable: JSON, the run the plant plays (fleet, scenario name, source, TOML text and its SHA-256, method, noise level, run index, clock mode, total ticks, dt, seed; see [`crate::run_info`]) | plant |
@@ -156,6 +157,12 @@ impl FleetKeys {
     #[must_use]
     pub fn formation(&self) -> String {
         format!("{}/formation", self.root)
+    }
+
+    /// `formation/current`: the formation, read only (what followers ask for).
+    #[must_use]
+    pub fn formation_current(&self) -> String {
+        format!("{}/formation/current", self.root)
     }
 
     /// `control`.

@@ -23,6 +23,7 @@ pub mod plant;
 pub mod presence;
 pub mod recorder;
 pub mod run_info;
+pub mod security;
 pub mod tick;
 pub mod wire;
 

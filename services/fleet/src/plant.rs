@@ -729,12 +729,26 @@ async fn answer(
     let encoding = query.encoding().map(ToString::to_string);
     match rest {
         "/formation" => {
-            formation_query(query, None, &params, payload.as_deref(), encoding.as_deref(), shared).await
+            formation_query(query, None, &params, payload.as_deref(), encoding.as_deref(), shared, false)
+                .await
+        }
+        // The same, read only: what the fleet's peers may ask (changes are the operator's
+        // right, and the access control tells the two apart by key).
+        "/formation/current" => {
+            formation_query(query, None, &params, payload.as_deref(), encoding.as_deref(), shared, true).await
         }
         _ if rest.starts_with("/robot/") && rest.ends_with("/formation") => {
             let robot = rest.trim_start_matches("/robot/").trim_end_matches("/formation");
-            formation_query(query, Some(robot), &params, payload.as_deref(), encoding.as_deref(), shared)
-                .await;
+            formation_query(
+                query,
+                Some(robot),
+                &params,
+                payload.as_deref(),
+                encoding.as_deref(),
+                shared,
+                false,
+            )
+            .await;
         }
         "/control/status" => {
             let status = {
@@ -837,6 +851,7 @@ async fn formation_query(
     payload: Option<&[u8]>,
     encoding: Option<&str>,
     shared: &Mutex<Shared>,
+    read_only: bool,
 ) {
     // `epoch=N` reads a past formation exactly (followers use it); it is not a change.
     let all = params.iter().map(|(k, v)| (k.as_str(), v.as_str()));
@@ -845,6 +860,10 @@ async fn formation_query(
             Ok(r) => r,
             Err(e) => return reply_error(query, &e.to_string()).await,
         };
+    if read_only && matches!(request, Request::Change(_)) {
+        return reply_error(query, "formation/current is read only: change the formation on `formation`")
+            .await;
+    }
     let outcome = {
         let mut s = lock(shared);
         if let Some(id) = robot

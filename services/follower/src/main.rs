@@ -35,7 +35,6 @@ fn main() -> ExitCode {
     service_main(
         || {
             let keys = args.common.keys()?;
-            let zenoh_config = args.common.zenoh_config()?;
             let (scenario, config) = args.run.load()?;
             let ids: Vec<String> = if args.all {
                 config.formation.followers().iter().map(|s| s.id.to_string()).collect()
@@ -50,6 +49,12 @@ fn main() -> ExitCode {
             if !(args.brake_time.is_finite() && args.brake_time >= 0.0) {
                 bail!("--brake-time must be finite and non-negative");
             }
+            // One process hosting several followers speaks as the all-followers identity.
+            let who = match ids.as_slice() {
+                [one] => flotilla_fleet::security::Identity::follower(one)?,
+                _ => flotilla_fleet::security::Identity::followers(),
+            };
+            let zenoh_config = args.common.zenoh_config(&who)?;
             let options = FollowerOptions { ids, brake_ticks: (args.brake_time / config.dt).round() as u64 };
             Ok((zenoh_config, keys, config, SeedTree::new(scenario.seed), options))
         },

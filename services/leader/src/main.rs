@@ -37,8 +37,10 @@ fn main() -> ExitCode {
     service_main(
         || {
             let keys = args.common.keys()?;
-            let zenoh_config = args.common.zenoh_config()?;
             let (_, config) = args.run.load()?;
+            let zenoh_config = args.common.zenoh_config(&flotilla_fleet::security::Identity::leader(
+                config.formation.leader().as_str(),
+            )?)?;
             let source = match (args.source.as_str(), &args.path) {
                 ("teleop", _) => LeaderSource::Teleop,
                 ("path", Some(file)) => {

@@ -52,12 +52,14 @@ fn loopback(port: u16, listen: bool) -> CommonArgs {
         multicast_scouting: false,
         lease_ms: 1000,
         zenoh_mode: flotilla_fleet::args::ZenohMode::Peer,
+        pki: None,
+        insecure: true,
     }
 }
 
 /// Echoes every sample of `flotilla/<fleet>/bench/ping` on `…/bench/pong`.
 pub async fn pong(args: PongArgs) -> Result<()> {
-    let session = args.common.open().await?;
+    let session = args.common.open(&flotilla_fleet::security::Identity::operator()).await?;
     let root = args.common.keys()?.root().to_owned();
     let publisher =
         session.declare_publisher(format!("{root}/bench/pong")).await.map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -76,10 +78,10 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 async fn round_trips(count: usize) -> Result<Vec<f64>> {
     let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
     let me = loopback(port, true);
-    let session = me.open().await?;
+    let session = me.open(&flotilla_fleet::security::Identity::operator()).await?;
     let exe = std::env::current_exe()?;
     let mut echo = crate::up::supervised(&exe)
-        .args(["bench-pong", "--fleet", "bench", "--connect", &format!("tcp/127.0.0.1:{port}")])
+        .args(["bench-pong", "--insecure", "--fleet", "bench", "--connect", &format!("tcp/127.0.0.1:{port}")])
         .kill_on_drop(true)
         .spawn()
         .context("cannot start the echo process")?;
@@ -226,7 +228,7 @@ pub struct RecordBenchArgs {
 pub async fn record_throughput(args: RecordBenchArgs) -> Result<()> {
     let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
     let me = loopback(port, true);
-    let session = me.open().await?;
+    let session = me.open(&flotilla_fleet::security::Identity::operator()).await?;
     let dir = std::env::temp_dir().join(format!("flotilla-bench-record-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let exe = std::env::current_exe()?;

@@ -75,7 +75,10 @@ async fn session(common: &CommonArgs) -> Result<FleetLink> {
     }
     let endpoints =
         if common.connect.is_empty() { "multicast scouting".to_owned() } else { common.connect.join(", ") };
-    let session = common.open().await.with_context(|| format!("cannot reach {endpoints}"))?;
+    let session = common
+        .open(&flotilla_fleet::security::Identity::operator())
+        .await
+        .with_context(|| format!("cannot reach {endpoints}"))?;
     Ok(FleetLink { session, fleet: common.fleet.clone(), endpoints })
 }
 

@@ -82,15 +82,15 @@ pub fn run(action: PkiAction) -> Result<()> {
     match action {
         PkiAction::Init(args) => {
             let scenario = flotilla_fleet::run_info::ScenarioSource::read(&args.scenario)?.scenario;
-            let identities =
-                flotilla_pki::identities(&scenario).with_context(|| format!("scenario {}", args.scenario))?;
             let options = Options {
                 days: args.days,
                 ca_days: args.ca_days,
                 force: args.force,
                 ..Options::new(not_before)
             };
-            let manifest = flotilla_pki::init(&args.fleet, &identities, &args.out, &options)?;
+            // The certificates and the access-control policy they are given, together.
+            let manifest =
+                flotilla_fleet::security::make_fleet_pki(&args.fleet, &scenario, &args.out, &options)?;
             println!(
                 "fleet `{}`: a CA and {} identities in {}",
                 manifest.fleet,
@@ -102,6 +102,22 @@ pub fn run(action: PkiAction) -> Result<()> {
         PkiAction::Reissue(args) => {
             let options = Options { days: args.days, add: args.add, ..Options::new(not_before) };
             let entry = flotilla_pki::reissue(&args.dir, &args.identity, &options)?;
+            if args.add {
+                // A new identity has rights: the policy every peer loads is made again.
+                let manifest = Manifest::load(&args.dir)?;
+                let ids = flotilla_fleet::security::FleetIdentities {
+                    fleet: manifest.fleet.clone(),
+                    identities: manifest.identities().collect(),
+                };
+                let path = flotilla_fleet::security::write_policy(&args.dir, &ids).with_context(|| {
+                    format!("cannot write the access-control policy in {}", args.dir.display())
+                })?;
+                println!(
+                    "{}: the access-control policy now gives {} its rights",
+                    path.display(),
+                    args.identity
+                );
+            }
             println!(
                 "{}: new key {} and certificate {} (serial {}), valid until {}",
                 args.identity,

@@ -119,6 +119,15 @@ pub struct UpArgs {
     /// Run without a recorder.
     #[arg(long)]
     no_record: bool,
+    /// The fleet's PKI folder (`flotilla pki init`). Default: a throwaway PKI made for the
+    /// run (in the temp dir, where the other commands of this fleet find it), removed at the
+    /// end.
+    #[arg(long, value_name = "DIR", conflicts_with = "insecure")]
+    pki: Option<PathBuf>,
+    /// Plain TCP without authentication or access control: any process that reaches the
+    /// port joins the fleet with every right. For development only.
+    #[arg(long, env = "FLOTILLA_INSECURE")]
+    insecure: bool,
 }
 
 impl UpArgs {
@@ -140,6 +149,8 @@ impl UpArgs {
             log_dir: None,
             record_dir: PathBuf::from("recordings"),
             no_record: true,
+            pki: None,
+            insecure: true,
         }
     }
 }
@@ -641,6 +652,72 @@ pub struct LocalFleet {
     follower_ids: Vec<String>,
     one_process: bool,
     record_dir: Option<PathBuf>,
+    /// The PKI made for this run alone, removed with the fleet (after its peers stopped).
+    _throwaway_pki: Option<Throwaway>,
+}
+
+/// A folder made for one run, removed when dropped.
+struct Throwaway(PathBuf);
+
+impl Drop for Throwaway {
+    fn drop(&mut self) {
+        if let Err(e) = std::fs::remove_dir_all(&self.0) {
+            debug!(dir = %self.0.display(), error = %e, "cannot remove the run's PKI");
+        }
+    }
+}
+
+/// How the run's links are secured: a PKI folder to use (and whether `up` made it for
+/// this run only), or plain TCP.
+enum Security {
+    Pki { dir: PathBuf, throwaway: bool },
+    Insecure,
+}
+
+impl Security {
+    /// The security of `args`: `--insecure`, `--pki DIR`, or a throwaway PKI made now for
+    /// `scenario` where the fleet's other commands look for it.
+    fn prepare(args: &UpArgs, scenario: &flotilla_scenario::Scenario) -> Result<Self> {
+        if args.insecure {
+            return Ok(Self::Insecure);
+        }
+        if let Some(dir) = &args.pki {
+            return Ok(Self::Pki { dir: dir.clone(), throwaway: false });
+        }
+        let dir = flotilla_fleet::args::local_pki_dir(&args.fleet);
+        // A PKI left by an earlier run of this fleet that ended without cleaning up (its
+        // port was free, so no `up` of it runs): replaced.
+        if dir.exists() {
+            std::fs::remove_dir_all(&dir)
+                .with_context(|| format!("cannot remove the old PKI {}", dir.display()))?;
+        }
+        let not_before = std::time::SystemTime::now()
+            .checked_sub(Duration::from_secs(3600))
+            .unwrap_or(std::time::SystemTime::UNIX_EPOCH);
+        flotilla_fleet::security::make_fleet_pki(
+            &args.fleet,
+            scenario,
+            &dir,
+            &flotilla_pki::Options::new(not_before),
+        )
+        .with_context(|| format!("cannot make the run's PKI in {}", dir.display()))?;
+        Ok(Self::Pki { dir, throwaway: true })
+    }
+
+    fn scheme(&self) -> &'static str {
+        match self {
+            Self::Pki { .. } => "tls",
+            Self::Insecure => "tcp",
+        }
+    }
+
+    /// What every peer is given: `--pki DIR` or `--insecure`.
+    fn args(&self) -> Vec<String> {
+        match self {
+            Self::Pki { dir, .. } => vec!["--pki".to_owned(), dir.display().to_string()],
+            Self::Insecure => vec!["--insecure".to_owned()],
+        }
+    }
 }
 
 /// Checks that the plant can listen on `port` of 127.0.0.1, and picks a free one for 0.
@@ -688,7 +765,8 @@ impl LocalFleet {
             recorder: if args.no_record { None } else { Some(sibling("flotilla-recorder")?) },
         };
         let port = check_port(args.port)?;
-        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let security = Security::prepare(args, &scenario)?;
+        let endpoint = format!("{}/127.0.0.1:{port}", security.scheme());
         let record_dir = (!args.no_record).then(|| args.record_dir.clone());
         if let Some(dir) = &record_dir {
             check_record_dir(dir)?;
@@ -709,6 +787,7 @@ impl LocalFleet {
             args.level.to_string(),
         ]);
         common.extend(["--run".to_owned(), args.run.to_string()]);
+        common.extend(security.args());
         let mut plant_args = common.clone();
         plant_args.extend(["--listen".to_owned(), endpoint.clone(), "--mode".to_owned(), args.mode.clone()]);
         if let Some(t) = args.ticks {
@@ -727,6 +806,15 @@ impl LocalFleet {
             multicast_scouting: false,
             lease_ms: 1000,
             zenoh_mode: flotilla_fleet::args::ZenohMode::Peer,
+            pki: match &security {
+                Security::Pki { dir, .. } => Some(dir.clone()),
+                Security::Insecure => None,
+            },
+            insecure: matches!(security, Security::Insecure),
+        };
+        let throwaway_pki = match &security {
+            Security::Pki { dir, throwaway: true } => Some(Throwaway(dir.clone())),
+            _ => None,
         };
         let follower_ids = config.formation.followers().iter().map(|s| s.id.to_string()).collect();
 
@@ -734,7 +822,9 @@ impl LocalFleet {
         crew.spawn(&binaries.plant, &plant_args, "plant", "the plant", Part::Plant, &logs)?;
         // The plant may not listen yet: the session connects when it does (it retries).
         let opened = match crew.plant() {
-            Some(plant) => until_plant(plant, PLANT_START, watcher.open()).await,
+            Some(plant) => {
+                until_plant(plant, PLANT_START, watcher.open(&flotilla_pki::Identity::operator())).await
+            }
             None => Err(anyhow!("the plant did not start")),
         };
         let session = match opened {
@@ -755,6 +845,7 @@ impl LocalFleet {
             follower_ids,
             one_process: args.one_process,
             record_dir,
+            _throwaway_pki: throwaway_pki,
         };
         // "Up" means the plant's liveliness token is there, not merely a process started.
         let alive = match fleet.crew.plant() {

@@ -68,7 +68,7 @@ fn main() -> ExitCode {
     service_main(
         || {
             let keys = args.common.keys()?;
-            let zenoh_config = args.common.zenoh_config()?;
+            let zenoh_config = args.common.zenoh_config(&flotilla_fleet::security::Identity::plant())?;
             let (scenario, config) = args.run.load()?;
             // The text the run description carries: read once more, and it must still be
             // the scenario loaded.

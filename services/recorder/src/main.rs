@@ -151,10 +151,13 @@ fn origin(matches: Option<&ArgMatches>, id: &str, env: &str) -> String {
 /// for).
 fn prepare(args: &RecordArgs, matches: Option<&ArgMatches>) -> Result<Prepared> {
     let keys = args.common.keys()?;
-    let zenoh_config = args.common.zenoh_config()?;
     if !flotilla_core::formation::is_valid_robot_id(&args.id) {
         bail!("--id `{}`: use 1-64 characters from [A-Za-z0-9_-]", args.id);
     }
+    let zenoh_config = args.common.zenoh_config(&flotilla_fleet::security::Identity::new(
+        flotilla_fleet::security::Role::Recorder,
+        &args.id,
+    )?)?;
     if args.start_timeout == 0 || args.start_timeout > 86_400 {
         bail!("--start-timeout must be within 1..=86400 seconds, got {}", args.start_timeout);
     }
