@@ -23,6 +23,7 @@ x-follower-env: &follower-env
   FLOTILLA_FLEET: ${FLOTILLA_FLEET:-demo}
   FLOTILLA_CONNECT: tcp/plant:7447
   FLOTILLA_LISTEN: tcp/0.0.0.0:7447
+  FLOTILLA_INSECURE: "true"
   RUST_LOG: ${RUST_LOG:-info,zenoh=warn}
 
 x-health: &health

@@ -27,6 +27,9 @@ x-peer: &peer
     FLOTILLA_SCENARIO: ${FLOTILLA_SCENARIO:-preset:paper-fit}
     FLOTILLA_CONNECT: tcp/plant:7447
     FLOTILLA_LISTEN: tcp/0.0.0.0:7447
+    # Plain TCP for now: the compose fleet is not yet given a PKI (issue 11 in progress;
+    # `flotilla up` runs secured). Each peer logs a warning saying so.
+    FLOTILLA_INSECURE: "true"
     RUST_LOG: ${RUST_LOG:-info,zenoh=warn}
 
 x-health: &health
@@ -47,6 +50,7 @@ services:
       FLOTILLA_FLEET: ${FLOTILLA_FLEET:-demo}
       FLOTILLA_SCENARIO: ${FLOTILLA_SCENARIO:-preset:paper-fit}
       FLOTILLA_LISTEN: tcp/0.0.0.0:7447
+      FLOTILLA_INSECURE: "true"
       RUST_LOG: ${RUST_LOG:-info,zenoh=warn}
     ports:
       - "127.0.0.1:${FLOTILLA_PORT:-7447}:7447"

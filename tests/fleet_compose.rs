@@ -147,6 +147,7 @@ async fn compose_fleet_end_to_end() {
             Command::new(flotilla).args([
                 "formation",
                 "get",
+                "--insecure",
                 "--zenoh-mode",
                 "client",
                 "-e",

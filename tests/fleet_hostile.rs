@@ -234,6 +234,7 @@ fn a_recorder_that_cannot_write_says_so_before_it_joins() {
                 "nowhere",
                 "--connect",
                 "tcp/127.0.0.1:9",
+                "--insecure",
             ])
             .arg("--out")
             .arg(file.join("recordings")),

@@ -69,6 +69,7 @@ async fn leader_follows_a_path_and_stops_at_its_end() {
             "path",
             "--path",
             "/nonexistent.csv",
+            "--insecure",
         ]),
         Duration::from_secs(30),
     );
@@ -103,6 +104,7 @@ async fn leader_obeys_teleop() {
                 &name,
                 "--connect",
                 &endpoint,
+                "--insecure",
             ]),
             Duration::from_secs(60),
         )

@@ -31,6 +31,7 @@ fn recorder_args(fleet: &Fleet, out: &std::path::Path, extra: &[&str]) -> Vec<St
         "--out".to_owned(),
         out.display().to_string(),
     ];
+    args.extend(fleet.security());
     args.extend(extra.iter().map(|s| (*s).to_owned()));
     args
 }
@@ -236,7 +237,17 @@ fn a_recorder_without_a_plant_gives_up_naming_the_fleet() {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let mut command = Command::new(binary("flotilla-recorder"));
     command
-        .args(["record", "--fleet", &fleet, "--connect", &endpoint, "--start-timeout", "2", "--out"])
+        .args([
+            "record",
+            "--insecure",
+            "--fleet",
+            &fleet,
+            "--connect",
+            &endpoint,
+            "--start-timeout",
+            "2",
+            "--out",
+        ])
         .arg(dir.path().join("recordings"))
         .env("RUST_LOG", "info,zenoh=warn");
     let started = Instant::now();

@@ -39,7 +39,8 @@ fn wait_status(
 #[test]
 fn up_then_talk_to_the_running_fleet() {
     let port = free_port().to_string();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    // `up` secures its fleet with a PKI of its own, which the commands find by the fleet's name.
+    let endpoint = format!("tls/127.0.0.1:{port}");
     let fleet = format!("cli-{}", std::process::id());
     let logs = tempfile::tempdir().unwrap();
     let up = Command::new(binary("flotilla"))
@@ -95,7 +96,8 @@ fn up_then_talk_to_the_running_fleet() {
 #[test]
 fn real_time_fleet_keeps_formation() {
     let port = free_port().to_string();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    // `up` secures its fleet with a PKI of its own, which the commands find by the fleet's name.
+    let endpoint = format!("tls/127.0.0.1:{port}");
     let fleet = format!("rt-{}", std::process::id());
     let logs = tempfile::tempdir().unwrap();
     let up = Command::new(binary("flotilla"))
@@ -156,7 +158,10 @@ fn bad_configuration_exits_2_before_any_session() {
         ("flotilla-analysis", &["serve", "--fleet", "no/slash"], "fleet name `no/slash` is invalid"),
     ];
     for (program, args, expected) in cases {
-        let o = run_with_timeout(Command::new(binary(program)).args(args), Duration::from_secs(30));
+        let o = run_with_timeout(
+            Command::new(binary(program)).args(args).env("FLOTILLA_INSECURE", "true"),
+            Duration::from_secs(30),
+        );
         assert_eq!(o.status.code(), Some(2), "{program} {args:?}: {}", text(&o.stderr));
         assert!(text(&o.stderr).contains(expected), "{program} {args:?}: {}", text(&o.stderr));
     }

@@ -15,7 +15,11 @@ use flotilla_e2e::{binary, free_port, run_with_timeout, wait_until};
 /// Runs `program` with `args`; its output and how long it took.
 fn timed(program: &str, args: &[&str]) -> (Output, Duration) {
     let start = Instant::now();
-    let out = run_with_timeout(Command::new(binary(program)).args(args), Duration::from_secs(60));
+    // The fleets here run `--insecure` (tests/fleet_security.rs is about security).
+    let out = run_with_timeout(
+        Command::new(binary(program)).args(args).env("FLOTILLA_INSECURE", "true"),
+        Duration::from_secs(60),
+    );
     (out, start.elapsed())
 }
 

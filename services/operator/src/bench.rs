@@ -250,7 +250,7 @@ pub async fn record_throughput(args: RecordBenchArgs) -> Result<()> {
     )?;
     let _run = flotilla_fleet::run_info::declare_queryable(&session, &keys, &description).await?;
     let recorder = crate::up::supervised(&recorder_bin)
-        .args(["record", "--fleet", "bench", "--scenario", "preset:paper-fit", "--connect"])
+        .args(["record", "--insecure", "--fleet", "bench", "--scenario", "preset:paper-fit", "--connect"])
         .arg(format!("tcp/127.0.0.1:{port}"))
         .arg("--out")
         .arg(&dir)

@@ -765,8 +765,6 @@ impl LocalFleet {
             recorder: if args.no_record { None } else { Some(sibling("flotilla-recorder")?) },
         };
         let port = check_port(args.port)?;
-        let security = Security::prepare(args, &scenario)?;
-        let endpoint = format!("{}/127.0.0.1:{port}", security.scheme());
         let record_dir = (!args.no_record).then(|| args.record_dir.clone());
         if let Some(dir) = &record_dir {
             check_record_dir(dir)?;
@@ -777,6 +775,13 @@ impl LocalFleet {
         };
         std::fs::create_dir_all(&logs)
             .with_context(|| format!("cannot create the log folder {}", logs.display()))?;
+        // Last of the checks, as it writes: the PKI (made now, unless given or insecure).
+        let security = Security::prepare(args, &scenario)?;
+        let throwaway_pki = match &security {
+            Security::Pki { dir, throwaway: true } => Some(Throwaway(dir.clone())),
+            _ => None,
+        };
+        let endpoint = format!("{}/127.0.0.1:{port}", security.scheme());
 
         let mut common =
             vec!["--fleet".to_owned(), args.fleet.clone(), "--scenario".to_owned(), scenario_arg];
@@ -811,10 +816,6 @@ impl LocalFleet {
                 Security::Insecure => None,
             },
             insecure: matches!(security, Security::Insecure),
-        };
-        let throwaway_pki = match &security {
-            Security::Pki { dir, throwaway: true } => Some(Throwaway(dir.clone())),
-            _ => None,
         };
         let follower_ids = config.formation.followers().iter().map(|s| s.id.to_string()).collect();
 

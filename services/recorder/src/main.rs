@@ -154,10 +154,15 @@ fn prepare(args: &RecordArgs, matches: Option<&ArgMatches>) -> Result<Prepared> 
     if !flotilla_core::formation::is_valid_robot_id(&args.id) {
         bail!("--id `{}`: use 1-64 characters from [A-Za-z0-9_-]", args.id);
     }
-    let zenoh_config = args.common.zenoh_config(&flotilla_fleet::security::Identity::new(
-        flotilla_fleet::security::Role::Recorder,
-        &args.id,
-    )?)?;
+    // A secured fleet has one recorder identity, and its token is `alive/recorder/recorder`.
+    if !args.common.insecure && args.id != "recorder" {
+        bail!(
+            "--id {}: a secured fleet's recorder speaks as recorder/recorder and declares that token; keep \
+             the default id (or run --insecure)",
+            args.id
+        );
+    }
+    let zenoh_config = args.common.zenoh_config(&flotilla_fleet::security::Identity::recorder())?;
     if args.start_timeout == 0 || args.start_timeout > 86_400 {
         bail!("--start-timeout must be within 1..=86400 seconds, got {}", args.start_timeout);
     }
