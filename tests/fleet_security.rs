@@ -17,7 +17,7 @@ use flotilla_fleet::wire::MessagePublisher;
 use flotilla_proto::{Stamp, Stamped, v1};
 
 /// Every refusal this file tries, counted in its summary line.
-const REFUSALS: usize = 7;
+const REFUSALS: usize = 8;
 
 async fn ask(session: &zenoh::Session, selector: &str) -> Option<String> {
     let replies = session.get(selector).timeout(Duration::from_secs(2)).await.unwrap();
@@ -186,10 +186,28 @@ async fn a_secured_fleet_lets_each_identity_do_only_its_job() {
     );
     drop(recorder);
 
-    // The operator does what the operator does.
-    let reply = ask(&operator, &set).await.unwrap();
-    assert!(reply.contains("epoch"), "{reply}");
+    // A stock Python client: a follower's certificate gets nothing, the operator's changes
+    // the formation (epoch 1), as a client through the plant's port.
+    let python = |who: &str| {
+        let out = flotilla_e2e::run_with_timeout(
+            std::process::Command::new("python3")
+                .arg(flotilla_e2e::workspace_root().join("tests/python/tls_operator.py"))
+                .args([&fleet.endpoint(), &fleet.name, pki.to_str().unwrap(), who]),
+            Duration::from_secs(120),
+        );
+        assert!(out.status.success(), "python: {}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stdout).trim().to_owned()
+    };
+    assert_eq!(python("follower-f1"), "[]", "a stock client with a follower's certificate set the formation");
+    refused += 1;
+    let reply = python("operator-operator");
+    assert!(reply.contains("epoch") && !reply.contains("refused"), "{reply}");
     assert_eq!(status(&operator, &keys).await["formation_epoch"], 1);
+
+    // The operator does what the operator does.
+    let reply = ask(&operator, &format!("{}?shape=column;spacing=0.3", keys.formation())).await.unwrap();
+    assert!(reply.contains("epoch"), "{reply}");
+    assert_eq!(status(&operator, &keys).await["formation_epoch"], 2);
     let reply = ask(&operator, &format!("{}/control/stop", keys.root())).await.unwrap();
     assert!(reply.contains("\"paused\":true"), "{reply}");
     assert!(fleet.is_running("plant") && fleet.is_running("f1"), "{}", fleet.logs());

@@ -193,6 +193,34 @@ pub fn rights(ids: &FleetIdentities) -> Vec<Rights> {
         .collect()
 }
 
+/// The rights as a Markdown table (the README's), one row per identity: its common name
+/// and what it may send, keys relative to `flotilla/<fleet>/`.
+#[must_use]
+pub fn rights_table(ids: &FleetIdentities) -> String {
+    let cell = |keys: &[String]| {
+        if keys.is_empty() {
+            "—".to_owned()
+        } else {
+            keys.iter().map(|k| format!("`{k}`")).collect::<Vec<_>>().join(", ")
+        }
+    };
+    let mut out = String::from(
+        "| identity | common name | put | query | answer (queryable, reply) | liveliness token |\n|---|---|---|---|---|---|\n",
+    );
+    for r in rights(ids) {
+        out.push_str(&format!(
+            "| `{}` | `{}` | {} | {} | {} | {} |\n",
+            r.identity,
+            common_name(&ids.fleet, &r.identity),
+            cell(&r.put),
+            cell(&r.query),
+            cell(&r.answer),
+            cell(&r.token)
+        ));
+    }
+    out
+}
+
 fn strings(s: &[&str]) -> Vec<String> {
     s.iter().map(|s| (*s).to_owned()).collect()
 }
@@ -294,6 +322,20 @@ mod tests {
             fleet: "demo".into(),
             identities: flotilla_pki::fleet_identities("leader", ["f1", "f2"]).unwrap(),
         }
+    }
+
+    /// The README's rights table is the generated one, for the paper's fleet `demo`.
+    #[test]
+    fn the_readme_tells_the_rights_the_policy_gives() {
+        let scenario = flotilla_scenario::presets::load("paper-fit").unwrap().unwrap();
+        let ids = FleetIdentities {
+            fleet: "demo".into(),
+            identities: flotilla_pki::identities(&scenario).unwrap(),
+        };
+        let readme =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../README.md")).unwrap();
+        let table = rights_table(&ids);
+        assert!(readme.contains(&table), "README.md must hold the generated rights table:\n{table}");
     }
 
     #[test]

@@ -1,0 +1,40 @@
+"""A stock Zenoh client (eclipse-zenoh, nothing of Flotilla's) as a secured fleet's operator:
+mutual TLS with the operator's certificate from the fleet's PKI folder, as a client through
+the plant's port. Changes the formation and prints the reply's JSON; with a follower's
+certificate instead (argument 4), prints what came back (nothing: the policy refuses).
+
+usage: tls_operator.py ENDPOINT FLEET PKI_DIR [IDENTITY_FILE_STEM]"""
+
+import json
+import sys
+
+import zenoh
+
+
+def main():
+    endpoint, fleet, pki = sys.argv[1:4]
+    who = sys.argv[4] if len(sys.argv) > 4 else "operator-operator"
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("transport/link/tls", json.dumps({
+        "root_ca_certificate": f"{pki}/ca.crt",
+        "connect_certificate": f"{pki}/{who}.crt",
+        "connect_private_key": f"{pki}/{who}.key",
+        "enable_mtls": True,
+        "verify_name_on_connect": False,
+    }))
+    session = zenoh.open(conf)
+    replies = []
+    for _ in range(20):
+        replies = list(session.get(f"flotilla/{fleet}/formation?shape=wedge;spacing=0.4", timeout=2.0))
+        if replies:
+            break
+    out = [r.ok.payload.to_string() if r.ok else "refused: " + r.err.payload.to_string() for r in replies]
+    print(json.dumps(out))
+    session.close()
+
+
+if __name__ == "__main__":
+    main()
