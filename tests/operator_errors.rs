@@ -49,8 +49,10 @@ fn a_command_with_nothing_on_the_endpoint_fails_at_once_naming_it() {
     assert!(took < Duration::from_secs(6), "took {took:?}: {e}");
     assert!(e.contains(&format!("nothing answers on {endpoint}")), "{e}");
     assert!(!e.contains("flotilla status"), "pointing to status, which fails the same way: {e}");
-    // Zenoh's own warnings (it retries the endpoint) are not the operator's business.
-    assert!(!e.contains("zenoh") && !e.contains(" WARN "), "{e}");
+    // Zenoh's own warnings (it retries the endpoint) are not the operator's business; ours,
+    // that the command runs --insecure, is.
+    let warnings: Vec<&str> = e.lines().filter(|l| l.contains(" WARN ")).collect();
+    assert!(!e.contains("zenoh") && warnings.iter().all(|l| l.contains("--insecure")), "{e}");
 }
 
 #[test]

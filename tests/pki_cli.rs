@@ -244,14 +244,17 @@ fn an_unknown_identity_is_refused_and_a_new_robot_needs_add() {
         assert!(stderr(&o).contains(reason), "{identity}: {}", stderr(&o));
     }
 
-    // A new robot, with --add: two new files, the others untouched.
+    // A new robot, with --add: two new files, the policy giving it its rights, the others
+    // untouched.
     ok(&["pki", "reissue", "--dir", d, "--identity", "follower/f4", "--add"]);
     let after = snapshot(dir);
     for (name, bytes) in &before {
-        if name != "fleet.json" {
+        if name != "fleet.json" && name != "access-control.json" {
             assert_eq!(&after[name], bytes, "{name}");
         }
     }
+    let policy = String::from_utf8_lossy(&after["access-control.json"]).into_owned();
+    assert!(policy.contains("follower.f4.demo.flotilla") && policy.contains("robot/f4/cmd"), "{policy}");
     assert_eq!(after.len(), before.len() + 2);
     assert_eq!(mode(&dir.join("follower-f4.key")), 0o600);
     assert!(ok(&["pki", "list", "--dir", d]).contains("follower.f4.demo.flotilla"));

@@ -7,6 +7,8 @@
 //!    separate processes), and the tick period as a multiple of the round trip.
 //! 3. Real time at the scenario's rate (100 Hz for `dt = 0.01`): state-published →
 //!    command-received latency and state-published → command-applied delay, p50 and p99.
+//! 4. What security costs: 2 and 3 again with every link mutual TLS under the fleet's access
+//!    control (a throwaway PKI, as `flotilla up` makes), against plain TCP in the same run.
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -120,12 +122,12 @@ async fn round_trips(count: usize) -> Result<Vec<f64>> {
     Ok(rtts)
 }
 
-fn up_args(preset: &str, fleet: &str, mode: &str, ticks: u64) -> UpArgs {
-    UpArgs::for_bench(preset, fleet, mode, ticks)
+fn up_args(preset: &str, fleet: &str, mode: &str, ticks: u64, secure: bool) -> UpArgs {
+    UpArgs::for_bench(preset, fleet, mode, ticks, secure)
 }
 
-async fn lockstep_ticks_per_second(preset: &str, ticks: u64) -> Result<(f64, u64)> {
-    let args = up_args(preset, "bench-lockstep", "lockstep", ticks);
+async fn lockstep_ticks_per_second(preset: &str, ticks: u64, secure: bool) -> Result<(f64, u64)> {
+    let args = up_args(preset, "bench-lockstep", "lockstep", ticks, secure);
     let (mut fleet, _, _) = LocalFleet::plant(&args).await?;
     let session = fleet.session().clone();
     let keys = FleetKeys::new("bench-lockstep").map_err(anyhow::Error::msg)?;
@@ -153,11 +155,11 @@ async fn lockstep_ticks_per_second(preset: &str, ticks: u64) -> Result<(f64, u64
     Ok((n as f64 / to.1.duration_since(from.1).as_secs_f64(), n))
 }
 
-async fn real_time_delays(preset: &str, seconds: u64) -> Result<serde_json::Value> {
+async fn real_time_delays(preset: &str, seconds: u64, secure: bool) -> Result<serde_json::Value> {
     let dt = flotilla_scenario::presets::load(preset).context("unknown preset")??.dt.get();
     // One more second than measured, so the status is read while the fleet still runs.
     let ticks = ((seconds + 1) as f64 / dt).round() as u64;
-    let args = up_args(preset, "bench-rt", "real-time", ticks);
+    let args = up_args(preset, "bench-rt", "real-time", ticks, secure);
     let (mut fleet, _, _) = LocalFleet::plant(&args).await?;
     let session = fleet.session().clone();
     fleet.controllers()?;
@@ -183,10 +185,14 @@ async fn real_time_delays(preset: &str, seconds: u64) -> Result<serde_json::Valu
 pub async fn run(args: BenchArgs) -> Result<()> {
     eprintln!("zenoh round trip, {} pings…", args.pings);
     let rtt = round_trips(args.pings).await?;
-    eprintln!("lockstep, {} ticks…", args.ticks);
-    let (tps, n) = lockstep_ticks_per_second(&args.preset, args.ticks).await?;
-    eprintln!("real time, {} s…", args.real_time_seconds);
-    let status = real_time_delays(&args.preset, args.real_time_seconds).await?;
+    eprintln!("lockstep, {} ticks, plain TCP…", args.ticks);
+    let (tps, n) = lockstep_ticks_per_second(&args.preset, args.ticks, false).await?;
+    eprintln!("lockstep, {} ticks, mutual TLS…", args.ticks);
+    let (tls_tps, _) = lockstep_ticks_per_second(&args.preset, args.ticks, true).await?;
+    eprintln!("real time, {} s, plain TCP…", args.real_time_seconds);
+    let status = real_time_delays(&args.preset, args.real_time_seconds, false).await?;
+    eprintln!("real time, {} s, mutual TLS…", args.real_time_seconds);
+    let tls_status = real_time_delays(&args.preset, args.real_time_seconds, true).await?;
     let p50 = percentile(&rtt, 50.0);
     let period_us = 1e6 / tps;
     println!("| measurement | value |");
@@ -210,6 +216,20 @@ pub async fn run(args: BenchArgs) -> Result<()> {
         f("delay_p50_us"),
         f("delay_p99_us")
     );
+    println!("| lockstep ticks per second, mutual TLS + access control | {tls_tps:.0} |");
+    println!("| lockstep ticks per second, mutual TLS / plain TCP | {:.2} |", tls_tps / tps);
+    let g =
+        |k: &str| tls_status[k].as_u64().map_or("-".to_owned(), |v| format!("{:.2} ms", v as f64 / 1000.0));
+    println!(
+        "| real time, mutual TLS, state → command received, p50 / p99 | {} / {} |",
+        g("latency_p50_us"),
+        g("latency_p99_us")
+    );
+    let ratio = |k: &str| match (tls_status[k].as_u64(), status[k].as_u64()) {
+        (Some(a), Some(b)) if b > 0 => format!("{:.2}", a as f64 / b as f64),
+        _ => "-".to_owned(),
+    };
+    println!("| real time latency p50, mutual TLS / plain TCP | {} |", ratio("latency_p50_us"));
     Ok(())
 }
 

@@ -133,7 +133,7 @@ pub struct UpArgs {
 impl UpArgs {
     /// Options for a benchmark fleet: a preset, any free port, logs in the temp dir.
     #[must_use]
-    pub fn for_bench(preset: &str, fleet: &str, mode: &str, ticks: u64) -> Self {
+    pub fn for_bench(preset: &str, fleet: &str, mode: &str, ticks: u64, secure: bool) -> Self {
         Self {
             scenario: None,
             scenario_flag: None,
@@ -150,7 +150,7 @@ impl UpArgs {
             record_dir: PathBuf::from("recordings"),
             no_record: true,
             pki: None,
-            insecure: true,
+            insecure: !secure,
         }
     }
 }
