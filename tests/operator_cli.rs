@@ -84,7 +84,10 @@ fn up_then_talk_to_the_running_fleet() {
         let line =
             stdout.lines().find(|l| l.starts_with(id)).unwrap_or_else(|| panic!("{id} missing: {stdout}"));
         let samples: u64 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
-        assert_eq!(samples, 3000, "{line}");
+        // `up` watches the run as a client of the plant; a follower's first samples can
+        // leave before the plant has told it about that subscriber (the recording, gated by
+        // the recorder's acknowledgements, holds every one: tests/fleet_record.rs).
+        assert!((2990..=3000).contains(&samples), "{line}");
     }
     // `up` recorded the run by default: one complete file.
     let files: Vec<_> =
@@ -109,8 +112,12 @@ fn real_time_fleet_keeps_formation() {
         .spawn()
         .unwrap();
     let common = ["--fleet", fleet.as_str(), "--connect", endpoint.as_str()];
-    let s = wait_status(&common, "real-time delays measured", |s| {
-        s["tick"].as_u64().unwrap() > 300 && s["delay_p50_us"].is_u64()
+    // In real time the clock does not wait for the controllers: on a loaded machine one may
+    // join some ticks late (its robot held meanwhile). Judge the fleet once all are in.
+    let s = wait_status(&common, "real-time delays measured with every controller in", |s| {
+        s["tick"].as_u64().unwrap() > 300
+            && s["delay_p50_us"].is_u64()
+            && s["stopped"].as_array().is_some_and(Vec::is_empty)
     });
     assert_eq!(s["mode"], "real-time");
     // What a loaded 2-core machine can keep: a command reaches the plant within a few

@@ -186,7 +186,12 @@ impl CommonArgs {
                 // Peers dial the addresses gossip gives them, not host names: who is at the
                 // other end is proven by the fleet's CA and named by the common name.
                 set(&mut config, "transport/link/tls/verify_name_on_connect", "false".into())?;
-                set(&mut config, "access_control", pki.policy.clone())?;
+                // Every peer of the fleet enforces the policy on what it receives. An
+                // operator's tool serves no one: it takes what the peer it reaches forwards
+                // (whose own check let it in), so a client of the plant sees the fleet.
+                if who.role() != crate::security::Role::Operator {
+                    set(&mut config, "access_control", pki.policy.clone())?;
+                }
             }
             None => tracing::warn!(
                 "--insecure: plain TCP without authentication or access control; any process that reaches \

@@ -340,10 +340,33 @@ pub async fn record_throughput(args: RecordBenchArgs) -> Result<()> {
         leader_absent: false,
         controllers: 0,
     };
-    clock.put(&v1::Clock::from(last)).await?;
-    let out = tokio::time::timeout(Duration::from_secs(600), recorder.wait_with_output())
-        .await
-        .context("the recorder did not finish")??;
+    // The clock before it, as a plant sends one every tick: a recorder believes a first
+    // clock only when a state of its tick or the next clock vouches for it, and on a loaded
+    // machine the clock can overtake the states still queued for the recorder.
+    let before_last = ClockTick {
+        tick: last.tick.saturating_sub(1),
+        sequence: last.sequence,
+        sim_time: Duration::from_millis(last.tick.saturating_sub(1) * 10),
+        finished: false,
+        ..last
+    };
+    let last = v1::Clock::from(ClockTick { sequence: clock.take_sequence(), ..last });
+    clock.put(&v1::Clock::from(before_last)).await?;
+    // A clock put before the recorder's subscriber has met this new publisher reaches no
+    // one (on a loaded machine that takes longer than the pause above): say it again until
+    // the recorder has finished; it believes the first that arrives.
+    clock.put(&last).await?;
+    let repeat = tokio::spawn(async move {
+        loop {
+            tokio::time::sleep(Duration::from_millis(500)).await;
+            if clock.put(&last).await.is_err() {
+                return;
+            }
+        }
+    });
+    let out = tokio::time::timeout(Duration::from_secs(600), recorder.wait_with_output()).await;
+    repeat.abort();
+    let out = out.context("the recorder did not finish")??;
     let elapsed = started.elapsed();
     let report = String::from_utf8_lossy(&out.stdout).into_owned();
     let size = std::fs::metadata(dir.join("bench.mcap")).map(|m| m.len()).unwrap_or(0);

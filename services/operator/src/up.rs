@@ -810,7 +810,10 @@ impl LocalFleet {
             listen: vec![],
             multicast_scouting: false,
             lease_ms: 1000,
-            zenoh_mode: flotilla_fleet::args::ZenohMode::Peer,
+            // A client of the plant: the plant forwards it every sample of the run, whatever
+            // links the other peers have made yet (a peer would see a follower's samples only
+            // once it has its own link to that follower).
+            zenoh_mode: flotilla_fleet::args::ZenohMode::Client,
             pki: match &security {
                 Security::Pki { dir, .. } => Some(dir.clone()),
                 Security::Insecure => None,
@@ -824,7 +827,18 @@ impl LocalFleet {
         // The plant may not listen yet: the session connects when it does (it retries).
         let opened = match crew.plant() {
             Some(plant) => {
-                until_plant(plant, PLANT_START, watcher.open(&flotilla_pki::Identity::operator())).await
+                // A client's session opens only once the plant listens: ask again until it
+                // does (or the plant exits, or the start times out).
+                let open = async {
+                    loop {
+                        match watcher.open(&flotilla_pki::Identity::operator()).await {
+                            Ok(session) => break Ok::<_, anyhow::Error>(session),
+                            Err(e) => debug!("the plant does not listen yet: {e:#}"),
+                        }
+                        tokio::time::sleep(Duration::from_millis(100)).await;
+                    }
+                };
+                until_plant(plant, PLANT_START, open).await
             }
             None => Err(anyhow!("the plant did not start")),
         };
