@@ -283,13 +283,19 @@ fn parse_method(s: &str) -> Result<Method, String> {
 impl RunArgs {
     /// The scenario and the simulation configuration of the chosen method and level.
     pub fn load(&self) -> Result<(Scenario, SimConfig)> {
-        let scenario = crate::run_info::ScenarioSource::read(&self.scenario)?.scenario;
-        let levels = scenario.noise.levels.get_ref().len();
+        let (source, config) = self.load_source()?;
+        Ok((source.scenario, config))
+    }
+
+    /// [`RunArgs::load`], keeping the scenario's text (what the plant describes its run with).
+    pub fn load_source(&self) -> Result<(crate::run_info::ScenarioSource, SimConfig)> {
+        let source = crate::run_info::ScenarioSource::read(&self.scenario)?;
+        let levels = source.scenario.noise.levels.get_ref().len();
         if self.level >= levels {
             bail!("--level {} is out of range: the scenario has {levels} noise level(s)", self.level);
         }
-        let config = scenario.sim_config(self.method, self.level)?;
-        Ok((scenario, config))
+        let config = source.scenario.sim_config(self.method, self.level)?;
+        Ok((source, config))
     }
 }
 

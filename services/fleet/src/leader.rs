@@ -40,7 +40,13 @@ struct TeleopJson {
     omega: f64,
 }
 
+/// The largest teleop payload read: a velocity is a few dozen bytes.
+const TELEOP_MAX_BYTES: usize = 4096;
+
 fn parse_teleop(bytes: &[u8]) -> Result<Velocity> {
+    if bytes.len() > TELEOP_MAX_BYTES {
+        bail!("{} bytes; a teleop command is at most {TELEOP_MAX_BYTES}", bytes.len());
+    }
     let v = if bytes.first() == Some(&b'{') {
         let t: TeleopJson = serde_json::from_slice(bytes)?;
         Velocity::new(t.v, t.omega)
@@ -232,6 +238,10 @@ mod tests {
         }
         let nan = flotilla_proto::encode(&v1::Velocity2D { v: f64::NAN, omega: 0.0 });
         assert!(parse_teleop(&nan).is_err());
+        let mut huge = br#"{"v": 0.1, "omega": 0.0"#.to_vec();
+        huge.resize(TELEOP_MAX_BYTES, b' ');
+        huge.push(b'}');
+        assert!(parse_teleop(&huge).unwrap_err().to_string().contains("at most 4096"));
     }
 
     #[test]

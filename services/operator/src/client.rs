@@ -64,6 +64,10 @@ struct FleetLink {
     endpoints: String,
 }
 
+/// The most names (fleets, leaders) taken from a liveliness answer: anyone on the network
+/// may answer, with as many tokens as it likes.
+const NAMES_KEPT: usize = 32;
+
 /// How long an operator command waits for the fleet before it says why nothing answered.
 const ANSWER_WITHIN: Duration = Duration::from_secs(2);
 
@@ -112,6 +116,8 @@ impl FleetLink {
             while let Ok(reply) = replies.recv_async().await {
                 if let Ok(sample) = reply.result()
                     && let Some(fleet) = sample.key_expr().as_str().split('/').nth(1)
+                    && flotilla_core::formation::is_valid_robot_id(fleet)
+                    && fleets.len() < NAMES_KEPT
                 {
                     fleets.insert(fleet.to_owned());
                 }
@@ -128,6 +134,8 @@ impl FleetLink {
             while let Ok(reply) = replies.recv_async().await {
                 if let Ok(sample) = reply.result()
                     && let Some(id) = sample.key_expr().as_str().rsplit('/').next()
+                    && flotilla_core::formation::is_valid_robot_id(id)
+                    && ids.len() < NAMES_KEPT
                 {
                     ids.insert(id.to_owned());
                 }

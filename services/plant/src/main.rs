@@ -11,7 +11,7 @@ use clap::Parser;
 use flotilla_core::formation::FormationLimits;
 use flotilla_core::rng::SeedTree;
 use flotilla_fleet::plant::{self, PlantOptions};
-use flotilla_fleet::run_info::{RunDescription, ScenarioSource};
+use flotilla_fleet::run_info::RunDescription;
 use flotilla_fleet::{CommonArgs, RunArgs, args::service_main};
 use flotilla_proto::ClockMode;
 
@@ -69,13 +69,8 @@ fn main() -> ExitCode {
         || {
             let keys = args.common.keys()?;
             let zenoh_config = args.common.zenoh_config(&flotilla_fleet::security::Identity::plant())?;
-            let (scenario, config) = args.run.load()?;
-            // The text the run description carries: read once more, and it must still be
-            // the scenario loaded.
-            let source = ScenarioSource::read(&args.run.scenario)?;
-            if source.scenario != scenario {
-                bail!("--scenario {}: the file changed while it was read", args.run.scenario);
-            }
+            // Read once: the text the run description carries is the scenario played.
+            let (source, config) = args.run.load_source()?;
             if !(args.min_distance.is_finite()
                 && args.max_distance.is_finite()
                 && 0.0 <= args.min_distance
@@ -117,7 +112,7 @@ fn main() -> ExitCode {
                 limits: FormationLimits { min_distance: args.min_distance, max_distance: args.max_distance },
                 start_timeout: Duration::from_secs(args.start_timeout),
             };
-            Ok((zenoh_config, keys, config, SeedTree::new(scenario.seed), description, options))
+            Ok((zenoh_config, keys, config, SeedTree::new(source.scenario.seed), description, options))
         },
         |(zenoh_config, keys, config, seeds, description, options)| async move {
             let session = flotilla_fleet::args::open(zenoh_config).await?;
