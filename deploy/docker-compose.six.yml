@@ -21,9 +21,9 @@ x-follower: &follower
 x-follower-env: &follower-env
   <<: *six
   FLOTILLA_FLEET: ${FLOTILLA_FLEET:-demo}
-  FLOTILLA_CONNECT: tcp/plant:7447
-  FLOTILLA_LISTEN: tcp/0.0.0.0:7447
-  FLOTILLA_INSECURE: "true"
+  FLOTILLA_CONNECT: tls/plant:7447
+  FLOTILLA_LISTEN: tls/0.0.0.0:7447
+  FLOTILLA_PKI: /pki
   RUST_LOG: ${RUST_LOG:-info,zenoh=warn}
 
 x-health: &health
@@ -33,6 +33,14 @@ x-health: &health
   start_period: 10s
 
 services:
+  # The PKI service issues f4-f6 too (an existing PKI is kept; only they are added) and
+  # hands them their bundles.
+  pki:
+    environment: *six
+    volumes:
+      - pki-follower-f4:/pki/bundles/follower-f4
+      - pki-follower-f5:/pki/bundles/follower-f5
+      - pki-follower-f6:/pki/bundles/follower-f6
   plant: { environment: *six }
   leader: { environment: *six }
   follower-f1: { environment: *six }
@@ -45,24 +53,35 @@ services:
     hostname: follower-f4
     command: [flotilla-follower, --id, f4]
     environment: *follower-env
+    volumes:
+      - pki-follower-f4:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, follower/f4, -e, tcp/127.0.0.1:7447]
+      test: [CMD, flotilla, health, follower/f4, -e, tls/127.0.0.1:7447]
 
   follower-f5:
     <<: *follower
     hostname: follower-f5
     command: [flotilla-follower, --id, f5]
     environment: *follower-env
+    volumes:
+      - pki-follower-f5:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, follower/f5, -e, tcp/127.0.0.1:7447]
+      test: [CMD, flotilla, health, follower/f5, -e, tls/127.0.0.1:7447]
 
   follower-f6:
     <<: *follower
     hostname: follower-f6
     command: [flotilla-follower, --id, f6]
     environment: *follower-env
+    volumes:
+      - pki-follower-f6:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, follower/f6, -e, tcp/127.0.0.1:7447]
+      test: [CMD, flotilla, health, follower/f6, -e, tls/127.0.0.1:7447]
+
+volumes:
+  pki-follower-f4:
+  pki-follower-f5:
+  pki-follower-f6:

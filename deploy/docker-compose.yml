@@ -4,18 +4,28 @@
 #   scripts/build-images.sh
 #   docker-compose -f deploy/docker-compose.yml up -d      # or: docker compose …
 #
+# Security. Every link is mutual TLS with certificates of the fleet's own CA, and every
+# peer enforces the fleet's access-control policy (README: "Security"). The one-shot `pki`
+# service makes them on the first `up` (`flotilla pki init --keep`: later `up`s keep them)
+# into the volume `pki`, which only it mounts, and gives each service a volume with its
+# own bundle only: the CA's certificate, its certificate and key, the policy. The
+# operator's bundle goes to the host folder FLOTILLA_OPERATOR_PKI (default deploy/pki;
+# make it first, `mkdir -p deploy/pki`, so that its files are yours and not root's).
+#
 # Topology. Docker networks carry no multicast, so every endpoint is explicit: the plant
-# listens on tcp/0.0.0.0:7447; every other peer connects to tcp/plant:7447 and listens on
-# its own tcp/0.0.0.0:7447, and Zenoh's gossip (through the plant) connects the peers to
-# each other, so samples go peer to peer. The plant's port is published on the host's
-# loopback (FLOTILLA_PORT, default 7447): host tools join as Zenoh *clients* through it,
-#   flotilla formation set --shape line --spacing 0.3 --zenoh-mode client -e tcp/127.0.0.1:7447
-# or any stock Zenoh client in client mode (Python: eclipse-zenoh).
+# listens on tls/0.0.0.0:7447 (the container's own interfaces: the fleet's network only);
+# every other peer connects to tls/plant:7447 and listens on its own port 7447, and
+# Zenoh's gossip (through the plant) connects the peers to each other, so samples go peer
+# to peer. The plant's port is published on the host's loopback only (FLOTILLA_PORT,
+# default 7447): host tools join as Zenoh *clients* through it, with the operator's bundle,
+#   flotilla formation set --shape line --spacing 0.3 --pki deploy/pki \
+#       --zenoh-mode client -e tls/127.0.0.1:7447
+# or any stock Zenoh client in client mode with the same TLS files (README: Python).
 #
 # Settings (environment or deploy/.env): FLOTILLA_IMAGE, FLOTILLA_FLEET, FLOTILLA_SCENARIO
 # (a preset, or a file under /etc/flotilla/scenarios), FLOTILLA_PORT, FLOTILLA_RECORD_DIR
-# (host folder of the MCAP files, default deploy/recordings), RUST_LOG.
-# More followers: deploy/docker-compose.six.yml (README: "More followers").
+# (host folder of the MCAP files, default deploy/recordings), FLOTILLA_OPERATOR_PKI,
+# RUST_LOG. More followers: deploy/docker-compose.six.yml (README: "More followers").
 
 x-peer: &peer
   image: ${FLOTILLA_IMAGE:-flotilla:local}
@@ -25,11 +35,10 @@ x-peer: &peer
   environment:
     FLOTILLA_FLEET: ${FLOTILLA_FLEET:-demo}
     FLOTILLA_SCENARIO: ${FLOTILLA_SCENARIO:-preset:paper-fit}
-    FLOTILLA_CONNECT: tcp/plant:7447
-    FLOTILLA_LISTEN: tcp/0.0.0.0:7447
-    # Plain TCP for now: the compose fleet is not yet given a PKI (issue 11 in progress;
-    # `flotilla up` runs secured). Each peer logs a warning saying so.
-    FLOTILLA_INSECURE: "true"
+    FLOTILLA_CONNECT: tls/plant:7447
+    FLOTILLA_LISTEN: tls/0.0.0.0:7447
+    # This service's own bundle, from its own volume (read-only).
+    FLOTILLA_PKI: /pki
     RUST_LOG: ${RUST_LOG:-info,zenoh=warn}
 
 x-health: &health
@@ -39,6 +48,26 @@ x-health: &health
   start_period: 10s
 
 services:
+  # Makes the fleet's PKI once and hands out the bundles; exits 0. No network: it needs none.
+  pki:
+    image: ${FLOTILLA_IMAGE:-flotilla:local}
+    network_mode: none
+    restart: "no"
+    command: [flotilla, pki, init, --keep, --out, /pki/fleet, --bundles, /pki/bundles]
+    environment:
+      FLOTILLA_FLEET: ${FLOTILLA_FLEET:-demo}
+      FLOTILLA_SCENARIO: ${FLOTILLA_SCENARIO:-preset:paper-fit}
+    volumes:
+      - pki:/pki/fleet
+      - pki-plant:/pki/bundles/plant-plant
+      - pki-leader:/pki/bundles/leader-leader
+      - pki-follower-f1:/pki/bundles/follower-f1
+      - pki-follower-f2:/pki/bundles/follower-f2
+      - pki-follower-f3:/pki/bundles/follower-f3
+      - pki-recorder:/pki/bundles/recorder-recorder
+      - pki-analysis:/pki/bundles/analysis-analysis
+      - ${FLOTILLA_OPERATOR_PKI:-./pki}:/pki/bundles/operator-operator
+
   plant:
     <<: *peer
     hostname: plant
@@ -49,14 +78,18 @@ services:
     environment:
       FLOTILLA_FLEET: ${FLOTILLA_FLEET:-demo}
       FLOTILLA_SCENARIO: ${FLOTILLA_SCENARIO:-preset:paper-fit}
-      FLOTILLA_LISTEN: tcp/0.0.0.0:7447
-      FLOTILLA_INSECURE: "true"
+      FLOTILLA_LISTEN: tls/0.0.0.0:7447
+      FLOTILLA_PKI: /pki
       RUST_LOG: ${RUST_LOG:-info,zenoh=warn}
+    depends_on:
+      pki: { condition: service_completed_successfully }
+    volumes:
+      - pki-plant:/pki:ro
     ports:
       - "127.0.0.1:${FLOTILLA_PORT:-7447}:7447"
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, plant/plant, -e, tcp/127.0.0.1:7447]
+      test: [CMD, flotilla, health, plant/plant, -e, tls/127.0.0.1:7447]
 
   leader:
     <<: *peer
@@ -64,9 +97,11 @@ services:
     command: [flotilla-leader]
     depends_on:
       plant: { condition: service_healthy }
+    volumes:
+      - pki-leader:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, leader/leader, -e, tcp/127.0.0.1:7447]
+      test: [CMD, flotilla, health, leader/leader, -e, tls/127.0.0.1:7447]
 
   follower-f1:
     <<: *peer
@@ -74,9 +109,11 @@ services:
     command: [flotilla-follower, --id, f1]
     depends_on:
       plant: { condition: service_healthy }
+    volumes:
+      - pki-follower-f1:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, follower/f1, -e, tcp/127.0.0.1:7447]
+      test: [CMD, flotilla, health, follower/f1, -e, tls/127.0.0.1:7447]
 
   follower-f2:
     <<: *peer
@@ -84,9 +121,11 @@ services:
     command: [flotilla-follower, --id, f2]
     depends_on:
       plant: { condition: service_healthy }
+    volumes:
+      - pki-follower-f2:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, follower/f2, -e, tcp/127.0.0.1:7447]
+      test: [CMD, flotilla, health, follower/f2, -e, tls/127.0.0.1:7447]
 
   follower-f3:
     <<: *peer
@@ -94,9 +133,11 @@ services:
     command: [flotilla-follower, --id, f3]
     depends_on:
       plant: { condition: service_healthy }
+    volumes:
+      - pki-follower-f3:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, follower/f3, -e, tcp/127.0.0.1:7447]
+      test: [CMD, flotilla, health, follower/f3, -e, tls/127.0.0.1:7447]
 
   recorder:
     <<: *peer
@@ -108,9 +149,10 @@ services:
     stop_grace_period: 30s
     volumes:
       - ${FLOTILLA_RECORD_DIR:-./recordings}:/recordings
+      - pki-recorder:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, recorder/recorder, -e, tcp/127.0.0.1:7447]
+      test: [CMD, flotilla, health, recorder/recorder, -e, tls/127.0.0.1:7447]
 
   analysis:
     <<: *peer
@@ -118,10 +160,22 @@ services:
     command: [flotilla-analysis, serve]
     depends_on:
       plant: { condition: service_healthy }
+    volumes:
+      - pki-analysis:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, analysis/analysis, -e, tcp/127.0.0.1:7447]
+      test: [CMD, flotilla, health, analysis/analysis, -e, tls/127.0.0.1:7447]
 
 networks:
   fleet:
     driver: bridge
+
+volumes:
+  pki:
+  pki-plant:
+  pki-leader:
+  pki-follower-f1:
+  pki-follower-f2:
+  pki-follower-f3:
+  pki-recorder:
+  pki-analysis:

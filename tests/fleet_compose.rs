@@ -4,13 +4,20 @@
 //!
 //! 1. Build the image, bring the fleet up in real time, wait until the formation has formed
 //!    and every container is healthy (healthchecks ask for the peer's liveliness token).
-//! 2. Change the formation from the host with the stock Python Zenoh client (and read it
+//!    The fleet is secured: its `pki` service made the PKI and handed each container its
+//!    own bundle, and the host its operator's; every host client below speaks mutual TLS.
+//! 2. Refusals, through the published port: a plain-TCP client and a certificate of
+//!    another CA reach nothing; a follower's certificate (copied out of its container)
+//!    cannot set the formation, stop the clock, publish another robot's command, publish a
+//!    clock or declare a token not its own; the fleet keeps ticking through all of it, and
+//!    (checked at the end) the recording holds none of it.
+//! 3. Change the formation from the host with the stock Python Zenoh client (and read it
 //!    with the operator CLI as a Zenoh client); the followers reach the new shape.
-//! 3. `docker kill` a follower: the plant stops its robot; start it again: it rejoins and
+//! 4. `docker kill` a follower: the plant stops its robot; start it again: it rejoins and
 //!    converges. Crash another follower's process: its restart policy brings it back.
-//! 4. Cut a follower off the network: its robot brakes to a stop while the rest of the
+//! 5. Cut a follower off the network: its robot brakes to a stop while the rest of the
 //!    fleet carries on; reconnect it: it recovers.
-//! 5. `compose down`: the MCAP file on the host is complete, the Python reader opens it and
+//! 6. `compose down`: the MCAP file on the host is complete, the Python reader opens it and
 //!    `flotilla-analysis report` lists the run's events.
 //!
 //! Everything is taken down (containers, network, image) whether the test passes or not.
@@ -21,8 +28,16 @@ use std::process::Command;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use flotilla_e2e::compose::{ComposeFleet, Observed, client, docker, observe};
+use flotilla_e2e::compose::{ComposeFleet, Observed, client, client_as, docker, observe};
+use flotilla_e2e::refusals::{
+    FORGED_TICK, alive, ask, refused_commands, stale_command, status, strangers_reach_nothing,
+};
 use flotilla_e2e::{binary, run_with_timeout, workspace_root};
+use flotilla_fleet::FleetKeys;
+use flotilla_fleet::args::ZenohMode;
+use flotilla_fleet::keys::Role;
+use flotilla_fleet::wire::MessagePublisher;
+use flotilla_proto::v1;
 
 const FOLLOWERS: [&str; 3] = ["f1", "f2", "f3"];
 /// Tracking error (m) under which a follower counts as in formation.
@@ -85,11 +100,81 @@ async fn blocking<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> 
     tokio::task::spawn_blocking(f).await.unwrap()
 }
 
+/// Step 2: every refusal tried against the compose fleet from the host; returns how many.
+async fn refusals(fleet: &ComposeFleet, operator: &zenoh::Session) -> usize {
+    let keys = FleetKeys::new(&fleet.fleet).unwrap();
+    let before = status(operator, &fleet.fleet).await;
+    let mut refused = 0;
+
+    // A plain-TCP client on the published TLS port, and the operator's certificate of
+    // another CA (a PKI made on the host for the same fleet name).
+    let other = tempfile::tempdir().unwrap();
+    let made = run_with_timeout(
+        Command::new(workspace_root().join("target/release/flotilla"))
+            .args(["pki", "init", "--fleet", &fleet.fleet, "--scenario", "preset:paper-fit", "--out"])
+            .arg(other.path().join("pki")),
+        Duration::from_secs(60),
+    );
+    assert!(made.status.success(), "pki init: {}", String::from_utf8_lossy(&made.stderr));
+    refused += strangers_reach_nothing(
+        &fleet.fleet,
+        &fleet.endpoint(),
+        ZenohMode::Client,
+        &other.path().join("pki"),
+    )
+    .await;
+
+    // Follower f1's own bundle, as a stolen robot's would be: what a follower may not do.
+    let f1_pki = tempfile::tempdir().unwrap();
+    fleet.copy_bundle("follower-f1", f1_pki.path());
+    let names: Vec<String> = std::fs::read_dir(f1_pki.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        !names.iter().any(|n| n.starts_with("ca.key") || (n.ends_with(".key") && n != "follower-f1.key")),
+        "a follower's container holds keys not its own: {names:?}"
+    );
+    let f1 = client_as(fleet, f1_pki.path(), "follower/f1").await;
+    let set = format!("{}?shape=line;spacing=0.3", keys.formation());
+    assert_eq!(ask(&f1, &set).await, None, "a follower set the formation");
+    refused += 1;
+    assert_eq!(
+        ask(&f1, &format!("{}/control/stop", keys.root())).await,
+        None,
+        "a follower stopped the clock"
+    );
+    refused += 1;
+    let mut forged = MessagePublisher::<v1::VelocityCommand>::declare(&f1, keys.cmd("f2")).await.unwrap();
+    let clock = MessagePublisher::<v1::Clock>::declare(&f1, keys.clock()).await.unwrap();
+    let far = v1::Clock { tick: FORGED_TICK, ..Default::default() };
+    let token = f1.liveliness().declare_token(keys.alive(Role::Follower, "f9")).await.unwrap();
+    for _ in 0..20 {
+        stale_command(&mut forged, "f2").await;
+        clock.put(&far).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    refused += 3;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let after = status(operator, &fleet.fleet).await;
+    assert_eq!(
+        refused_commands(&after),
+        refused_commands(&before),
+        "a forged f2 command reached the plant: {after}"
+    );
+    assert_eq!(after["paused"], false, "{after}");
+    assert_eq!(after["formation_epoch"], before["formation_epoch"], "{after}");
+    assert!(!alive(&after).contains(&"follower/f9".to_owned()), "f1 declared f9's token: {after}");
+    assert!(after["tick"].as_u64() > before["tick"].as_u64(), "the fleet stopped ticking: {after}");
+    drop(token);
+    refused
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn compose_fleet_end_to_end() {
     let started = Instant::now();
     let mut fleet = blocking(|| ComposeFleet::up("e2e")).await;
-    let session = client(&fleet.endpoint()).await;
+    let session = client(&fleet).await;
     let (observed, _subscribers) = observe(&session, &fleet.fleet).await;
 
     // 1. The fleet forms, and every container reports healthy.
@@ -119,19 +204,28 @@ async fn compose_fleet_end_to_end() {
     assert_eq!(live, FOLLOWERS, "{rms}");
     eprintln!("formed and healthy after {:.1} s", started.elapsed().as_secs_f64());
 
-    // 2. A stock Zenoh client on the host changes the formation (bad requests refused, then
+    // 2. Refusals through the published port; the fleet ticks on through all of them.
+    let refused = refusals(&fleet, &session).await;
+    eprintln!(
+        "{refused} refusals tried in compose, each refused, after {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+
+    // 3. A stock Zenoh client on the host changes the formation (bad requests refused, then
     //    f2's distance and bearing, then a line abreast); the followers reach the new shape.
     let endpoint = fleet.endpoint();
     let name = fleet.fleet.clone();
-    let out = blocking(move || {
-        run_with_timeout(
-            Command::new("python3")
-                .arg(workspace_root().join("tests/python/formation_client.py"))
-                .args(["--client", &endpoint, &name]),
-            Duration::from_secs(120),
-        )
-    })
-    .await;
+    let operator_pki = fleet.operator_pki();
+    let out =
+        blocking(move || {
+            run_with_timeout(
+                Command::new("python3")
+                    .arg(workspace_root().join("tests/python/formation_client.py"))
+                    .args(["--client", "--pki", operator_pki.to_str().unwrap(), &endpoint, &name]),
+                Duration::from_secs(120),
+            )
+        })
+        .await;
     assert!(
         out.status.success(),
         "python client failed:\n{}{}\n{}",
@@ -139,7 +233,7 @@ async fn compose_fleet_end_to_end() {
         String::from_utf8_lossy(&out.stderr),
         fleet.logs()
     );
-    let (endpoint, name) = (fleet.endpoint(), fleet.fleet.clone());
+    let (endpoint, name, operator_pki) = (fleet.endpoint(), fleet.fleet.clone(), fleet.operator_pki());
     let cli = blocking(move || {
         // The release CLI, the one the image carries.
         let flotilla = workspace_root().join("target/release/flotilla");
@@ -147,7 +241,8 @@ async fn compose_fleet_end_to_end() {
             Command::new(flotilla).args([
                 "formation",
                 "get",
-                "--insecure",
+                "--pki",
+                operator_pki.to_str().unwrap(),
                 "--zenoh-mode",
                 "client",
                 "-e",
@@ -177,7 +272,7 @@ async fn compose_fleet_end_to_end() {
     assert!(observed.lock().unwrap().saw("formation-changed", ""), "no formation-changed event");
     eprintln!("new shape reached after {:.1} s", started.elapsed().as_secs_f64());
 
-    // 3. Kill a follower's container: the plant stops its robot; start it: it rejoins.
+    // 4. Kill a follower's container: the plant stops its robot; start it: it rejoins.
     let mark = observed.lock().unwrap().events.len();
     let f2 = fleet.container("follower-f2");
     assert!(docker(&["kill", &f2]).status.success());
@@ -218,7 +313,7 @@ async fn compose_fleet_end_to_end() {
         .await;
     eprintln!("kill, restart and crash handled after {:.1} s", started.elapsed().as_secs_f64());
 
-    // 4. Cut f3 off the network: it brakes to a stop rather than driving blind, and the rest
+    // 5. Cut f3 off the network: it brakes to a stop rather than driving blind, and the rest
     //    of the fleet carries on; reconnect it: it recovers.
     let mark = observed.lock().unwrap().events.len();
     let f3 = fleet.container("follower-f3");
@@ -259,7 +354,7 @@ async fn compose_fleet_end_to_end() {
     eprintln!("network cut handled after {:.1} s", started.elapsed().as_secs_f64());
     drop(session);
 
-    // 5. Down: the recorder finishes its file on SIGTERM; it needs no recovery.
+    // 6. Down: the recorder finishes its file on SIGTERM; it needs no recovery.
     let out = blocking(move || {
         let out = fleet.down();
         (fleet, out)
@@ -287,6 +382,10 @@ async fn compose_fleet_end_to_end() {
     let read: serde_json::Value = serde_json::from_str(&read).unwrap();
     for topic in ["/robot/f3/state", "/robot/f1/error", "/events", "/log", "/tf", "/scene"] {
         assert!(read["messages"][topic].as_u64().unwrap_or(0) > 0, "{topic} missing: {read}");
+    }
+    // Nothing refused in step 2 is in the file as data: no forged clock, no token's peer.
+    for (topic, last) in read["last_tick"].as_object().unwrap() {
+        assert!(last.as_u64().unwrap() < FORGED_TICK, "{topic} holds the forged clock's tick: {read}");
     }
     // Every sample from the first tick: the plant's clock starts only once the recorder
     // (and every controller) is live.
@@ -319,6 +418,7 @@ async fn compose_fleet_end_to_end() {
     ] {
         assert!(events.iter().any(|e| e == expected), "`{expected}` not in the report's events: {events:?}");
     }
+    assert!(!events.iter().any(|e| e.ends_with(" f9")), "the forged token made an event: {events:?}");
     let changes = events.iter().filter(|e| e.starts_with("formation-changed")).count();
     assert_eq!(changes, 2, "{events:?}");
     assert!(report["groups"][0]["overall"]["samples"].as_u64().unwrap() > 1000, "{}", report["groups"]);

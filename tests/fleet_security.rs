@@ -11,49 +11,18 @@
 use std::time::Duration;
 
 use flotilla_e2e::fleet::{Fleet, make_pki, session_as};
+use flotilla_e2e::refusals::{
+    FORGED_TICK, alive, ask, refused_commands as refusals, stale_command as command_for, status,
+    strangers_reach_nothing,
+};
 use flotilla_fleet::FleetKeys;
+use flotilla_fleet::args::ZenohMode;
 use flotilla_fleet::keys::Role;
 use flotilla_fleet::wire::MessagePublisher;
-use flotilla_proto::{Stamp, Stamped, v1};
+use flotilla_proto::v1;
 
 /// Every refusal this file tries, counted in its summary line.
 const REFUSALS: usize = 8;
-
-async fn ask(session: &zenoh::Session, selector: &str) -> Option<String> {
-    let replies = session.get(selector).timeout(Duration::from_secs(2)).await.unwrap();
-    let reply = replies.recv_async().await.ok()?;
-    Some(match reply.result() {
-        Ok(s) => s.payload().try_to_string().unwrap().into_owned(),
-        Err(e) => format!("ERR: {}", e.payload().try_to_string().unwrap()),
-    })
-}
-
-/// The plant's status, as the operator reads it (retrying while the session learns the
-/// queryable).
-async fn status(operator: &zenoh::Session, keys: &FleetKeys) -> serde_json::Value {
-    for _ in 0..100 {
-        if let Some(text) = ask(operator, &format!("{}/control/status", keys.root())).await {
-            return serde_json::from_str(&text).unwrap();
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    panic!("the operator got no status");
-}
-
-fn alive(s: &serde_json::Value) -> Vec<String> {
-    s["alive"].as_array().unwrap().iter().map(|v| v.as_str().unwrap().to_owned()).collect()
-}
-
-fn refusals(s: &serde_json::Value) -> u64 {
-    ["future", "stale", "duplicate", "malformed"].iter().map(|k| s["refused"][k].as_u64().unwrap()).sum()
-}
-
-/// A command for robot `robot` on tick 0 (long past: a plant that let it in counts it stale).
-async fn command_for(publisher: &mut MessagePublisher<v1::VelocityCommand>, robot: &str) {
-    let stamp = Stamp::new(robot.into(), 0, publisher.take_sequence(), Duration::ZERO);
-    let cmd = v1::VelocityCommand::from(Stamped::new(stamp, flotilla_core::pose::Velocity::new(0.1, 0.0)));
-    publisher.put(&cmd).await.unwrap();
-}
 
 /// Counts the followers' logs' complaints about clocks (a forged one that got in would be
 /// refused there: it jumps far ahead).
@@ -74,12 +43,12 @@ async fn a_secured_fleet_lets_each_identity_do_only_its_job() {
     let operator = session_as(&fleet, &pki, "operator/operator").await;
     let mut refused = 0;
     for _ in 0..400 {
-        if status(&operator, &keys).await["tick"].as_u64().unwrap() > 50 {
+        if status(&operator, &fleet.name).await["tick"].as_u64().unwrap() > 50 {
             break;
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    let before = status(&operator, &keys).await;
+    let before = status(&operator, &fleet.name).await;
     assert!(
         before["tick"].as_u64().unwrap() > 50,
         "the secured fleet does not run: {before}\n{}",
@@ -102,7 +71,7 @@ async fn a_secured_fleet_lets_each_identity_do_only_its_job() {
     let mut forged = MessagePublisher::<v1::VelocityCommand>::declare(&f1, keys.cmd("f2")).await.unwrap();
     let clock = MessagePublisher::<v1::Clock>::declare(&f1, keys.clock()).await.unwrap();
     // A clock far ahead: a follower that received it would refuse it, and say so.
-    let far = v1::Clock { tick: 10_000_000, ..Default::default() };
+    let far = v1::Clock { tick: FORGED_TICK, ..Default::default() };
     let complaints = clock_complaints(&fleet);
     let token = f1.liveliness().declare_token(keys.alive(Role::Recorder, "recorder")).await.unwrap();
     for _ in 0..20 {
@@ -112,7 +81,7 @@ async fn a_secured_fleet_lets_each_identity_do_only_its_job() {
     }
     refused += 3;
     tokio::time::sleep(Duration::from_millis(500)).await;
-    let after = status(&operator, &keys).await;
+    let after = status(&operator, &fleet.name).await;
     assert_eq!(refusals(&after), 0, "a forged f2 command reached the plant: {after}");
     assert_eq!(clock_complaints(&fleet), complaints, "a forged clock reached a follower\n{}", fleet.logs());
     assert_eq!(after["paused"], false, "{after}");
@@ -125,37 +94,9 @@ async fn a_secured_fleet_lets_each_identity_do_only_its_job() {
     drop(token);
 
     // A plain-TCP client and a certificate of another CA reach nothing.
-    let plain = flotilla_fleet::CommonArgs {
-        fleet: fleet.name.clone(),
-        zenoh_config: None,
-        connect: vec![fleet.endpoint().replace("tls/", "tcp/")],
-        listen: vec![],
-        multicast_scouting: false,
-        lease_ms: 1000,
-        zenoh_mode: flotilla_fleet::args::ZenohMode::Peer,
-        pki: None,
-        insecure: true,
-    };
-    if let Ok(plain) = plain.open(&flotilla_fleet::security::Identity::operator()).await {
-        assert_eq!(ask(&plain, &format!("{}/control/status", keys.root())).await, None, "plain TCP got in");
-    }
-    refused += 1;
     let other = fleet.dir().join("other-ca");
     make_pki(&fleet.name, "preset:paper-fit", &other);
-    let stranger = flotilla_fleet::CommonArgs {
-        pki: Some(other),
-        insecure: false,
-        connect: vec![fleet.endpoint()],
-        ..plain.clone()
-    };
-    if let Ok(stranger) = stranger.open(&flotilla_fleet::security::Identity::operator()).await {
-        assert_eq!(
-            ask(&stranger, &format!("{}/control/status", keys.root())).await,
-            None,
-            "another CA got in"
-        );
-    }
-    refused += 1;
+    refused += strangers_reach_nothing(&fleet.name, &fleet.endpoint(), ZenohMode::Peer, &other).await;
 
     // Each refusal above could have failed: the identities with the right get through.
     let f2 = session_as(&fleet, &pki, "follower/f2").await;
@@ -167,7 +108,7 @@ async fn a_secured_fleet_lets_each_identity_do_only_its_job() {
     for _ in 0..200 {
         command_for(&mut own, "f2").await;
         plant_clock.put(&far).await.unwrap();
-        let s = status(&operator, &keys).await;
+        let s = status(&operator, &fleet.name).await;
         if refusals(&s) > 0
             && alive(&s).contains(&"recorder/recorder".to_owned())
             && clock_complaints(&fleet) > complaints
@@ -176,7 +117,7 @@ async fn a_secured_fleet_lets_each_identity_do_only_its_job() {
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    let s = status(&operator, &keys).await;
+    let s = status(&operator, &fleet.name).await;
     assert!(refusals(&s) > 0, "f2's own stale command was not even seen: {s}");
     assert!(alive(&s).contains(&"recorder/recorder".to_owned()), "the recorder's own token: {s}");
     assert!(
@@ -202,12 +143,12 @@ async fn a_secured_fleet_lets_each_identity_do_only_its_job() {
     refused += 1;
     let reply = python("operator-operator");
     assert!(reply.contains("epoch") && !reply.contains("refused"), "{reply}");
-    assert_eq!(status(&operator, &keys).await["formation_epoch"], 1);
+    assert_eq!(status(&operator, &fleet.name).await["formation_epoch"], 1);
 
     // The operator does what the operator does.
     let reply = ask(&operator, &format!("{}?shape=column;spacing=0.3", keys.formation())).await.unwrap();
     assert!(reply.contains("epoch"), "{reply}");
-    assert_eq!(status(&operator, &keys).await["formation_epoch"], 2);
+    assert_eq!(status(&operator, &fleet.name).await["formation_epoch"], 2);
     let reply = ask(&operator, &format!("{}/control/stop", keys.root())).await.unwrap();
     assert!(reply.contains("\"paused\":true"), "{reply}");
     assert!(fleet.is_running("plant") && fleet.is_running("f1"), "{}", fleet.logs());

@@ -1,8 +1,10 @@
 //! `flotilla pki` as an operator runs it: `init` makes the paper fleet's CA, keys and
 //! certificates with private keys mode 0600; `list` shows them; `reissue` rewrites one
 //! identity's files and no other; an existing CA is not replaced without `--force`; an
-//! identity the fleet does not have is refused unless `--add`; each failure exits non-zero
-//! with one clear line.
+//! identity the fleet does not have is refused unless `--add`; `init --keep` changes nothing
+//! when run again and adds only what a larger scenario adds; `--bundles` and `bundle` copy
+//! out one identity's files and no other key; each failure exits non-zero with one clear
+//! line.
 
 #![allow(clippy::unwrap_used)] // test: a panic is the failure report
 
@@ -315,4 +317,120 @@ fn bad_requests_fail_with_one_clear_line() {
         line,
         format!("error: cannot use the folder {}: Not a directory (os error 20)", under.display())
     );
+}
+
+#[test]
+fn init_keep_is_idempotent_adds_what_the_scenario_adds_and_writes_bundles() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("pki");
+    let bundles = tmp.path().join("bundles");
+    let keep = ["--keep", "--bundles", bundles.to_str().unwrap()];
+    let first = stdout(&init(&dir, &keep));
+    assert!(first.contains("a CA and 9 identities"), "{first}");
+    let made = snapshot(&dir);
+    // Again, as a restarted one-shot service: nothing changes, the bundles are the same.
+    let bundle_f1 = snapshot(&bundles.join("follower-f1"));
+    let again = stdout(&init(&dir, &keep));
+    assert!(again.contains("kept as it was"), "{again}");
+    assert_eq!(snapshot(&dir), made, "--keep changed the PKI");
+    assert_eq!(snapshot(&bundles.join("follower-f1")), bundle_f1);
+    // Each bundle: the CA's certificate, its own pair, the policy; no other key.
+    for identity in PAPER {
+        let files: Vec<String> = snapshot(&bundles.join(stem(identity))).into_keys().collect();
+        let own = stem(identity);
+        let mut expected = vec![
+            "access-control.json".to_owned(),
+            "ca.crt".to_owned(),
+            format!("{own}.crt"),
+            format!("{own}.key"),
+        ];
+        expected.sort();
+        assert_eq!(files, expected, "{identity}");
+        assert_eq!(mode(&bundles.join(&own).join(format!("{own}.key"))), 0o600);
+    }
+    // A scenario with more followers: only they are issued, the rest byte for byte as it was.
+    let six = flotilla_e2e::workspace_root().join("scenarios/fleet-six.toml");
+    let out = ok(&[
+        "pki",
+        "init",
+        "--fleet",
+        "demo",
+        "--scenario",
+        six.to_str().unwrap(),
+        "--out",
+        dir.to_str().unwrap(),
+        "--keep",
+    ]);
+    assert!(out.contains("issued follower/f4, follower/f5, follower/f6"), "{out}");
+    let now = snapshot(&dir);
+    for (name, bytes) in &made {
+        if name != "fleet.json" && name != "access-control.json" {
+            assert_eq!(now.get(name), Some(bytes), "{name} changed");
+        }
+    }
+    let policy = String::from_utf8_lossy(&now["access-control.json"]).into_owned();
+    assert!(policy.contains("follower.f6.demo.flotilla"), "the policy lacks f6");
+    // Another fleet's PKI is not kept as this one's.
+    let err = fails(&[
+        "pki",
+        "init",
+        "--fleet",
+        "other",
+        "--scenario",
+        "preset:paper-fit",
+        "--out",
+        dir.to_str().unwrap(),
+        "--keep",
+    ]);
+    assert!(err.contains("fleet `demo`'s PKI, not fleet `other`'s"), "{err}");
+    let both = flotilla(&[
+        "pki",
+        "init",
+        "--fleet",
+        "demo",
+        "--scenario",
+        "preset:paper-fit",
+        "--out",
+        "x",
+        "--keep",
+        "--force",
+    ]);
+    assert_eq!(both.status.code(), Some(2), "{}", stderr(&both));
+    assert!(stderr(&both).contains("cannot be used with"), "{}", stderr(&both));
+}
+
+#[test]
+fn bundle_copies_one_identity_and_refuses_an_unknown_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("pki");
+    assert!(init(&dir, &[]).status.success());
+    let out = tmp.path().join("f2");
+    let said = ok(&[
+        "pki",
+        "bundle",
+        "--dir",
+        dir.to_str().unwrap(),
+        "--identity",
+        "follower/f2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        said.contains("follower/f2: ca.crt, follower-f2.crt, follower-f2.key, access-control.json"),
+        "{said}"
+    );
+    let files = snapshot(&out);
+    assert_eq!(files.len(), 4, "{:?}", files.keys());
+    assert_eq!(files["follower-f2.key"], std::fs::read(dir.join("follower-f2.key")).unwrap());
+    let err = fails(&[
+        "pki",
+        "bundle",
+        "--dir",
+        dir.to_str().unwrap(),
+        "--identity",
+        "follower/f7",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(err.contains("follower/f7"), "{err}");
 }

@@ -1,10 +1,11 @@
 """A stock Zenoh client (the eclipse-zenoh package, nothing of Flotilla's installed)
 reading and changing a running fleet's formation through key expressions.
 
-Usage: formation_client.py [--client] ENDPOINT FLEET
+Usage: formation_client.py [--client] [--pki DIR] ENDPOINT FLEET
 
 --client joins as a Zenoh client (as a host tool reaches a compose fleet through its
-published port); otherwise as a peer listening on loopback only.
+published port); otherwise as a peer listening on loopback only. --pki DIR speaks mutual
+TLS with the operator's files from DIR (a PKI folder or the operator's bundle).
 
 Exits non-zero with a message on the first check that fails; on success prints one JSON
 line with the tick from which the final formation applies.
@@ -42,9 +43,15 @@ def check(condition, message):
 def main():
     args = sys.argv[1:]
     client = "--client" in args
-    endpoint, fleet = [a for a in args if a != "--client"]
+    args = [a for a in args if a != "--client"]
+    pki = None
+    if "--pki" in args:
+        i = args.index("--pki")
+        pki = args[i + 1]
+        del args[i:i + 2]
+    endpoint, fleet = args
     root = f"flotilla/{fleet}"
-    session = open_session(endpoint, client)
+    session = open_session(endpoint, client, pki=pki)
 
     ok, text = get(session, f"{root}/formation")
     check(ok, f"read failed: {text}")

@@ -8,8 +8,9 @@ Prints one JSON object:
   {"messages": {topic: count}, "metadata": {name: {key: value}}, "attachments": [name],
    "errors": [message], "rms": {robot: {"x": m, "y": m, "theta_deg": deg}},
    "log_time": {"first": ns, "last": ns} (null for a file without messages),
-   "first_tick": {topic: tick}}
-where "first_tick" is the smallest `tick` field of each topic whose messages have one, and "rms" is the RMS of each follower's error posture (x_e, y_e, theta_e of
+   "first_tick": {topic: tick}, "last_tick": {topic: tick}}
+where "first_tick" and "last_tick" are the smallest and largest `tick` field of each topic
+whose messages have one, and "rms" is the RMS of each follower's error posture (x_e, y_e, theta_e of
 flotilla.v1.TrackingErrorSample.error) over the file's /robot/<id>/error messages.
 
 Exits 1 (with the reason on stderr) if the file is not a complete MCAP file (a recording
@@ -41,7 +42,8 @@ def main(argv):
         return 2
     path = argv[1]
     result = {"messages": {}, "metadata": {}, "attachments": [], "errors": [], "rms": {},
-              "log_time": None, "first_tick": {}}
+              "log_time": None, "first_tick": {},
+              "last_tick": {}}
     try:
         stream = open(path, "rb")
     except OSError as e:
@@ -98,6 +100,8 @@ def main(argv):
                 if isinstance(tick, int):
                     first = result["first_tick"].get(topic)
                     result["first_tick"][topic] = tick if first is None else min(first, tick)
+                    last = result["last_tick"].get(topic)
+                    result["last_tick"][topic] = tick if last is None else max(last, tick)
                 parts = topic.split("/")
                 if len(parts) == 4 and parts[1] == "robot" and parts[3] == "error":
                     e = decoded.error

@@ -8,24 +8,13 @@ usage: tls_operator.py ENDPOINT FLEET PKI_DIR [IDENTITY_FILE_STEM]"""
 import json
 import sys
 
-import zenoh
+from fleet_session import open_session
 
 
 def main():
     endpoint, fleet, pki = sys.argv[1:4]
     who = sys.argv[4] if len(sys.argv) > 4 else "operator-operator"
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("transport/link/tls", json.dumps({
-        "root_ca_certificate": f"{pki}/ca.crt",
-        "connect_certificate": f"{pki}/{who}.crt",
-        "connect_private_key": f"{pki}/{who}.key",
-        "enable_mtls": True,
-        "verify_name_on_connect": False,
-    }))
-    session = zenoh.open(conf)
+    session = open_session(endpoint, client=True, pki=pki, who=who)
     replies = []
     for _ in range(20):
         replies = list(session.get(f"flotilla/{fleet}/formation?shape=wedge;spacing=0.4", timeout=2.0))

@@ -1,7 +1,8 @@
 //! A docker-compose fleet for the end-to-end tests: builds the image from the release
 //! binaries with `scripts/build-images.sh`, brings `deploy/docker-compose.yml` up under a
 //! project name of its own, and always takes everything down again (containers, network,
-//! image) when dropped, whether the test passed or not.
+//! volumes, image) when dropped, whether the test passed or not. The fleet is secured as a
+//! user's is: its `pki` service hands the operator's bundle to a host folder of the test's.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -46,6 +47,7 @@ pub struct ComposeFleet {
     /// The plant's port published on the host's loopback.
     pub port: u16,
     record_dir: tempfile::TempDir,
+    operator_pki: tempfile::TempDir,
     down: bool,
 }
 
@@ -79,6 +81,7 @@ impl ComposeFleet {
             fleet: fleet.to_owned(),
             port: free_port(),
             record_dir: tempfile::tempdir().unwrap(),
+            operator_pki: tempfile::tempdir().unwrap(),
             down: false,
         };
         let out = this.compose(&["up", "-d", "--no-build"]);
@@ -99,7 +102,8 @@ impl ComposeFleet {
             .env("FLOTILLA_IMAGE", &self.image)
             .env("FLOTILLA_FLEET", &self.fleet)
             .env("FLOTILLA_PORT", self.port.to_string())
-            .env("FLOTILLA_RECORD_DIR", self.record_dir.path());
+            .env("FLOTILLA_RECORD_DIR", self.record_dir.path())
+            .env("FLOTILLA_OPERATOR_PKI", self.operator_pki.path());
         run_with_timeout(&mut command, Duration::from_secs(180))
     }
 
@@ -132,7 +136,23 @@ impl ComposeFleet {
     /// The endpoint host tools connect to.
     #[must_use]
     pub fn endpoint(&self) -> String {
-        format!("tcp/127.0.0.1:{}", self.port)
+        format!("tls/127.0.0.1:{}", self.port)
+    }
+
+    /// The operator's bundle on the host (the `pki` service's output): `--pki` of host tools.
+    #[must_use]
+    pub fn operator_pki(&self) -> PathBuf {
+        self.operator_pki.path().to_path_buf()
+    }
+
+    /// Copies a service's own bundle (its `/pki`) out of its container into `out`.
+    ///
+    /// # Panics
+    /// When `docker cp` fails.
+    pub fn copy_bundle(&self, service: &str, out: &std::path::Path) {
+        let from = format!("{}:/pki/.", self.container(service));
+        let copied = docker(&["cp", &from, out.to_str().unwrap()]);
+        assert!(copied.status.success(), "docker cp {from}: {}", text(&copied));
     }
 
     /// Where the recorder writes, on the host.
@@ -147,10 +167,11 @@ impl ComposeFleet {
         text(&self.compose(&["logs", "--no-color", "--tail", "60"]))
     }
 
-    /// `compose down`: every container gets SIGTERM and its grace period.
+    /// `compose down`: every container gets SIGTERM and its grace period; the PKI's volumes
+    /// go too (the recordings are on the host).
     pub fn down(&mut self) -> Output {
         self.down = true;
-        self.compose(&["down", "--remove-orphans", "--timeout", "30"])
+        self.compose(&["down", "--remove-orphans", "--volumes", "--timeout", "30"])
     }
 }
 
@@ -247,14 +268,15 @@ pub async fn observe(
     (observed, vec![states, errors, events])
 }
 
-/// A Zenoh client session through the fleet's published port.
-pub async fn client(endpoint: &str) -> zenoh::Session {
-    let mut config = zenoh::Config::default();
-    let set = |c: &mut zenoh::Config, k: &str, v: String| {
-        c.insert_json5(k, &v).unwrap_or_else(|e| panic!("{k}: {e}"))
-    };
-    set(&mut config, "mode", "\"client\"".into());
-    set(&mut config, "connect/endpoints", format!("[\"{endpoint}\"]"));
-    set(&mut config, "scouting/multicast/enabled", "false".into());
-    zenoh::open(config).await.unwrap_or_else(|e| panic!("zenoh open: {e}"))
+/// A Zenoh client session through the fleet's published port, as `who` with its files
+/// from `pki` (the operator's bundle, or a bundle copied out of a container).
+pub async fn client_as(fleet: &ComposeFleet, pki: &std::path::Path, who: &str) -> zenoh::Session {
+    let mode = flotilla_fleet::args::ZenohMode::Client;
+    crate::fleet::open_as(&crate::fleet::common_args(&fleet.fleet, &fleet.endpoint(), mode, Some(pki)), who)
+        .await
+}
+
+/// The operator's Zenoh client session through the fleet's published port.
+pub async fn client(fleet: &ComposeFleet) -> zenoh::Session {
+    client_as(fleet, &fleet.operator_pki(), "operator/operator").await
 }

@@ -305,22 +305,43 @@ pub fn make_pki(fleet: &str, scenario: &str, dir: &Path) {
     assert!(out.status.success(), "flotilla pki init failed: {}", String::from_utf8_lossy(&out.stderr));
 }
 
-/// A session to a secured fleet as `who` (`ROLE/ID`), with that identity's certificate from the
-/// PKI folder `pki` (which may be another fleet's), the way every service opens one.
-pub async fn session_as(fleet: &Fleet, pki: &Path, who: &str) -> zenoh::Session {
-    let common = flotilla_fleet::CommonArgs {
-        fleet: fleet.name.clone(),
+/// The connection options a service would be given to reach `endpoint` of fleet `fleet` as
+/// a Zenoh `mode` node: with the PKI folder (or bundle) `pki`, or `--insecure` without one.
+#[must_use]
+pub fn common_args(
+    fleet: &str,
+    endpoint: &str,
+    mode: flotilla_fleet::args::ZenohMode,
+    pki: Option<&Path>,
+) -> flotilla_fleet::CommonArgs {
+    flotilla_fleet::CommonArgs {
+        fleet: fleet.to_owned(),
         zenoh_config: None,
-        connect: vec![fleet.endpoint()],
+        connect: vec![endpoint.to_owned()],
         listen: vec![],
         multicast_scouting: false,
         lease_ms: 1000,
-        zenoh_mode: flotilla_fleet::args::ZenohMode::Peer,
-        pki: Some(pki.to_path_buf()),
-        insecure: false,
-    };
+        zenoh_mode: mode,
+        pki: pki.map(Path::to_path_buf),
+        insecure: pki.is_none(),
+    }
+}
+
+/// Opens a session as `who` (`ROLE/ID`) with `common`, the way every service opens one.
+///
+/// # Panics
+/// When `who` is no identity or the session does not open.
+pub async fn open_as(common: &flotilla_fleet::CommonArgs, who: &str) -> zenoh::Session {
     let identity: flotilla_fleet::security::Identity = who.parse().unwrap_or_else(|e| panic!("{who}: {e}"));
     common.open(&identity).await.unwrap_or_else(|e| panic!("session as {who}: {e:#}"))
+}
+
+/// A session to a secured fleet as `who` (`ROLE/ID`), with that identity's certificate from the
+/// PKI folder `pki` (which may be another fleet's), the way every service opens one.
+pub async fn session_as(fleet: &Fleet, pki: &Path, who: &str) -> zenoh::Session {
+    let common =
+        common_args(&fleet.name, &fleet.endpoint(), flotilla_fleet::args::ZenohMode::Peer, Some(pki));
+    open_as(&common, who).await
 }
 
 /// A Zenoh client session for tests, connected to the fleet's plant (plain TCP: for

@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 pub mod compose;
 pub mod fleet;
 pub mod recording;
+pub mod refusals;
 
 /// The workspace root.
 #[must_use]

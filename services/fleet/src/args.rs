@@ -187,9 +187,10 @@ impl CommonArgs {
                 // other end is proven by the fleet's CA and named by the common name.
                 set(&mut config, "transport/link/tls/verify_name_on_connect", "false".into())?;
                 // Every peer of the fleet enforces the policy on what it receives. An
-                // operator's tool serves no one: it takes what the peer it reaches forwards
-                // (whose own check let it in), so a client of the plant sees the fleet.
-                if who.role() != crate::security::Role::Operator {
+                // operator's tool, and any Zenoh client, serves no one: it takes what the
+                // peer it reaches forwards (whose own check let it in), so a client of the
+                // plant sees the fleet.
+                if who.role() != crate::security::Role::Operator && self.zenoh_mode == ZenohMode::Peer {
                     set(&mut config, "access_control", pki.policy.clone())?;
                 }
             }

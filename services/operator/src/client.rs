@@ -6,6 +6,7 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use clap::Subcommand;
 use flotilla_fleet::CommonArgs;
+use flotilla_fleet::security::Identity;
 
 /// Formation commands.
 #[derive(Subcommand)]
@@ -71,18 +72,23 @@ const NAMES_KEPT: usize = 32;
 /// How long an operator command waits for the fleet before it says why nothing answered.
 const ANSWER_WITHIN: Duration = Duration::from_secs(2);
 
-/// Opens a session; with no endpoint given, connects to a local `flotilla up` fleet.
+/// Opens a session as the operator; with no endpoint given, connects to a local `flotilla
+/// up` fleet.
 async fn session(common: &CommonArgs) -> Result<FleetLink> {
+    session_as(common, &Identity::operator()).await
+}
+
+/// Opens a session as `who`.
+async fn session_as(common: &CommonArgs, who: &Identity) -> Result<FleetLink> {
     let mut common = common.clone();
     if common.connect.is_empty() && common.listen.is_empty() && !common.multicast_scouting {
-        common.connect.push(format!("tcp/127.0.0.1:{}", crate::up::DEFAULT_PORT));
+        // A local fleet speaks as `flotilla up` runs it: TLS, unless told --insecure.
+        let scheme = if common.insecure { "tcp" } else { "tls" };
+        common.connect.push(format!("{scheme}/127.0.0.1:{}", crate::up::DEFAULT_PORT));
     }
     let endpoints =
         if common.connect.is_empty() { "multicast scouting".to_owned() } else { common.connect.join(", ") };
-    let session = common
-        .open(&flotilla_fleet::security::Identity::operator())
-        .await
-        .with_context(|| format!("cannot reach {endpoints}"))?;
+    let session = common.open(who).await.with_context(|| format!("cannot reach {endpoints}"))?;
     Ok(FleetLink { session, fleet: common.fleet.clone(), endpoints })
 }
 
@@ -307,8 +313,14 @@ pub async fn teleop(common: &CommonArgs, leader: &str, v: f64, omega: f64) -> Re
 
 /// `flotilla health ROLE/ID`: succeeds when that peer's liveliness token is present. As a
 /// container healthcheck it asks the container's own peer, as a Zenoh client (a peer would
-/// join the whole fleet's mesh for one question).
-pub async fn health(common: &CommonArgs, peer: &str, timeout: Duration) -> Result<()> {
+/// join the whole fleet's mesh for one question), with the certificate of `who` (by
+/// default the peer's own: a container holds only its own bundle).
+pub async fn health(
+    common: &CommonArgs,
+    peer: &str,
+    who: Option<&Identity>,
+    timeout: Duration,
+) -> Result<()> {
     let keys = common.keys()?;
     let (role, id) = peer.split_once('/').context("the peer must look like ROLE/ID, e.g. follower/f1")?;
     let role = flotilla_fleet::keys::Role::parse(role).with_context(|| {
@@ -318,7 +330,17 @@ pub async fn health(common: &CommonArgs, peer: &str, timeout: Duration) -> Resul
     let mut common = common.clone();
     common.zenoh_mode = flotilla_fleet::args::ZenohMode::Client;
     common.listen.clear();
-    let session = session(&common).await?.session;
+    let own;
+    let who = match who {
+        Some(who) => who,
+        None => {
+            own = peer.parse::<Identity>().with_context(|| {
+                format!("{peer} is no identity of the fleet's PKI to ask with: give --as ROLE/ID")
+            })?;
+            &own
+        }
+    };
+    let session = session_as(&common, who).await?.session;
     let deadline = tokio::time::Instant::now() + timeout;
     loop {
         let replies = session

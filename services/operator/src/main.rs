@@ -48,6 +48,10 @@ enum Command {
         /// How long to keep asking, seconds.
         #[arg(long, default_value_t = 2.0)]
         timeout: f64,
+        /// The identity to ask with, as ROLE/ID (its certificate from --pki). Default: the
+        /// peer's own, which is all its container holds.
+        #[arg(long = "as", value_name = "ROLE/ID", value_parser = pki::parse_identity)]
+        who: Option<flotilla_fleet::security::Identity>,
         #[command(flatten)]
         common: CommonArgs,
     },
@@ -104,10 +108,10 @@ fn main() -> ExitCode {
             Command::Up(args) => up::run(args).await,
             Command::Formation { action } => client::formation(action).await,
             Command::Status { common } => client::control(&common, "status").await,
-            Command::Health { peer, timeout, common } => {
+            Command::Health { peer, timeout, who, common } => {
                 let timeout = std::time::Duration::try_from_secs_f64(timeout)
                     .map_err(|_| anyhow::anyhow!("--timeout must be a non-negative number of seconds"))?;
-                client::health(&common, &peer, timeout).await
+                client::health(&common, &peer, who.as_ref(), timeout).await
             }
             Command::Stop { common } => client::control(&common, "stop").await,
             Command::Resume { common } => client::control(&common, "resume").await,

@@ -4,8 +4,9 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, SystemTime};
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::Subcommand;
+use flotilla_fleet::security::ACCESS_CONTROL_FILE;
 use flotilla_pki::{DEFAULT_CA_DAYS, DEFAULT_DAYS, Identity, Manifest, Options};
 
 /// Certificates start this long before the command runs, so that a peer whose clock is a
@@ -23,6 +24,20 @@ pub enum PkiAction {
     /// other file as it was; with --add, issue an identity the fleet does not have yet (a
     /// new robot).
     Reissue(ReissueArgs),
+    /// Copy one identity's files (the CA's certificate, its certificate and key, the fleet's
+    /// policy) into a folder of its own: what one robot, container or operator machine
+    /// should hold, rather than the whole folder with the CA's key.
+    Bundle {
+        /// The PKI folder.
+        #[arg(long, value_name = "DIR")]
+        dir: PathBuf,
+        /// The identity, as ROLE/ID.
+        #[arg(long, value_name = "ROLE/ID", value_parser = parse_identity)]
+        identity: Identity,
+        /// The bundle's folder (created mode 0700 if missing; its owner owns the copies).
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+    },
     /// List a PKI folder's CA and identities: common names and expiry (from its fleet.json).
     List {
         /// The PKI folder.
@@ -44,8 +59,16 @@ pub struct InitArgs {
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
     /// Replace a PKI already in the folder: a new CA, and new certificates for every identity.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "keep")]
     force: bool,
+    /// Keep a PKI already in the folder (the same fleet's): its CA and certificates stay,
+    /// and only identities of the scenario it lacks (or whose files are gone) are issued.
+    /// Running it again changes nothing: what a one-shot init service needs.
+    #[arg(long)]
+    keep: bool,
+    /// Also write every identity's bundle (`flotilla pki bundle`) into BUNDLES/<role>-<id>/.
+    #[arg(long, value_name = "BUNDLES")]
+    bundles: Option<PathBuf>,
     /// Validity of each identity's certificate, days (never past the CA's).
     #[arg(long, default_value_t = DEFAULT_DAYS, value_name = "N")]
     days: u32,
@@ -72,7 +95,8 @@ pub struct ReissueArgs {
     days: u32,
 }
 
-fn parse_identity(text: &str) -> Result<Identity, String> {
+/// Parses ROLE/ID for clap.
+pub(crate) fn parse_identity(text: &str) -> Result<Identity, String> {
     text.parse().map_err(|e: flotilla_pki::PkiError| e.to_string())
 }
 
@@ -80,38 +104,13 @@ fn parse_identity(text: &str) -> Result<Identity, String> {
 pub fn run(action: PkiAction) -> Result<()> {
     let not_before = SystemTime::now().checked_sub(BACKDATE).unwrap_or(SystemTime::UNIX_EPOCH);
     match action {
-        PkiAction::Init(args) => {
-            let scenario = flotilla_fleet::run_info::ScenarioSource::read(&args.scenario)?.scenario;
-            let options = Options {
-                days: args.days,
-                ca_days: args.ca_days,
-                force: args.force,
-                ..Options::new(not_before)
-            };
-            // The certificates and the access-control policy they are given, together.
-            let manifest =
-                flotilla_fleet::security::make_fleet_pki(&args.fleet, &scenario, &args.out, &options)?;
-            println!(
-                "fleet `{}`: a CA and {} identities in {}",
-                manifest.fleet,
-                manifest.identities.len(),
-                args.out.display()
-            );
-            print_table(&manifest, &args.out);
-        }
+        PkiAction::Init(args) => init(&args, not_before)?,
         PkiAction::Reissue(args) => {
             let options = Options { days: args.days, add: args.add, ..Options::new(not_before) };
             let entry = flotilla_pki::reissue(&args.dir, &args.identity, &options)?;
             if args.add {
                 // A new identity has rights: the policy every peer loads is made again.
-                let manifest = Manifest::load(&args.dir)?;
-                let ids = flotilla_fleet::security::FleetIdentities {
-                    fleet: manifest.fleet.clone(),
-                    identities: manifest.identities().collect(),
-                };
-                let path = flotilla_fleet::security::write_policy(&args.dir, &ids).with_context(|| {
-                    format!("cannot write the access-control policy in {}", args.dir.display())
-                })?;
+                let path = rewrite_policy(&args.dir)?;
                 println!(
                     "{}: the access-control policy now gives {} its rights",
                     path.display(),
@@ -127,6 +126,10 @@ pub fn run(action: PkiAction) -> Result<()> {
                 entry.not_after
             );
         }
+        PkiAction::Bundle { dir, identity, out } => {
+            let made = flotilla_pki::bundle(&dir, &identity, &out, &[ACCESS_CONTROL_FILE])?;
+            println!("{identity}: {} in {}", made.files.join(", "), made.dir.display());
+        }
         PkiAction::List { dir } => {
             let manifest = Manifest::load(&dir)?;
             println!("fleet `{}` in {}", manifest.fleet, dir.display());
@@ -134,6 +137,83 @@ pub fn run(action: PkiAction) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// `flotilla pki init`: a new PKI, or with --keep the one there completed; then bundles.
+fn init(args: &InitArgs, not_before: SystemTime) -> Result<()> {
+    let scenario = flotilla_fleet::run_info::ScenarioSource::read(&args.scenario)?.scenario;
+    let options =
+        Options { days: args.days, ca_days: args.ca_days, force: args.force, ..Options::new(not_before) };
+    let kept = args.keep && args.out.join(flotilla_pki::MANIFEST).exists();
+    let manifest = if kept {
+        let manifest = Manifest::load(&args.out)?;
+        if manifest.fleet != args.fleet {
+            bail!(
+                "{} holds fleet `{}`'s PKI, not fleet `{}`'s: give another --out, or --force to replace it",
+                args.out.display(),
+                manifest.fleet,
+                args.fleet
+            );
+        }
+        let wanted = flotilla_pki::identities(&scenario).context("the scenario's identities")?;
+        let mut added = Vec::new();
+        for identity in wanted {
+            let complete = manifest.entry(&identity).is_some()
+                && [identity.certificate_file(), identity.key_file()]
+                    .iter()
+                    .all(|f| args.out.join(f).exists());
+            if !complete {
+                let add = Options { add: true, ..options.clone() };
+                flotilla_pki::reissue(&args.out, &identity, &add)?;
+                added.push(identity.to_string());
+            }
+        }
+        // The policy is written every time: it follows from the manifest, whatever an
+        // earlier version of this command wrote.
+        rewrite_policy(&args.out)?;
+        let manifest = Manifest::load(&args.out)?;
+        if added.is_empty() {
+            println!("fleet `{}`: the PKI in {} is kept as it was", manifest.fleet, args.out.display());
+        } else {
+            println!(
+                "fleet `{}`: the PKI in {} is kept; issued {}",
+                manifest.fleet,
+                args.out.display(),
+                added.join(", ")
+            );
+        }
+        manifest
+    } else {
+        // The certificates and the access-control policy they are given, together.
+        let manifest = flotilla_fleet::security::make_fleet_pki(&args.fleet, &scenario, &args.out, &options)?;
+        println!(
+            "fleet `{}`: a CA and {} identities in {}",
+            manifest.fleet,
+            manifest.identities.len(),
+            args.out.display()
+        );
+        manifest
+    };
+    print_table(&manifest, &args.out);
+    if let Some(bundles) = &args.bundles {
+        for identity in manifest.identities() {
+            let out = bundles.join(identity.file_stem());
+            flotilla_pki::bundle(&args.out, &identity, &out, &[ACCESS_CONTROL_FILE])?;
+        }
+        println!("a bundle per identity in {}/<role>-<id>/", bundles.display());
+    }
+    Ok(())
+}
+
+/// Writes the folder's access-control policy again from its manifest's identities.
+fn rewrite_policy(dir: &Path) -> Result<PathBuf> {
+    let manifest = Manifest::load(dir)?;
+    let ids = flotilla_fleet::security::FleetIdentities {
+        fleet: manifest.fleet.clone(),
+        identities: manifest.identities().collect(),
+    };
+    flotilla_fleet::security::write_policy(dir, &ids)
+        .with_context(|| format!("cannot write the access-control policy in {}", dir.display()))
 }
 
 /// One line per certificate: identity, common name, expiry, and what is wrong with it

@@ -340,7 +340,7 @@ fn exists(path: &Path) -> Result<bool, PkiError> {
 }
 
 /// Creates `dir` mode 0700 (its missing parents with the default mode).
-fn make_private_dir(dir: &Path) -> Result<(), PkiError> {
+pub(crate) fn make_private_dir(dir: &Path) -> Result<(), PkiError> {
     if let Some(parent) = dir.parent().filter(|p| !p.as_os_str().is_empty()) {
         fs::create_dir_all(parent).map_err(|cause| PkiError::Io {
             action: "create the folder",

@@ -78,16 +78,25 @@
 //! touching the others' credentials. Without it, an identity the manifest lacks is refused
 //! (a typo must not mint a credential).
 //!
+//! # Bundles
+//!
+//! [`bundle`] copies one identity's files out of the PKI folder (the CA's certificate, its
+//! own certificate and key, and the fleet's policy) into a folder of its own, laid out the
+//! same way: what a robot, a container or an operator's machine should hold instead of
+//! the whole folder with the CA's key and every other identity's.
+//!
 //! # Crypto backend
 //!
 //! rcgen with `ring`, the backend zenoh's TLS link (rustls with `ring`) already uses; the
 //! certificates are read back with `x509-parser`, which zenoh uses as well.
 
+mod bundle;
 mod error;
 mod identity;
 mod issue;
 mod manifest;
 
+pub use bundle::{Bundle, bundle};
 pub use error::PkiError;
 pub use identity::{
     FOLLOWERS_ID, Identity, PeerName, Role, ca_common_name, common_name, fleet_identities, identities,

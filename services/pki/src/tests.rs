@@ -547,3 +547,46 @@ fn long_names_make_certificates_that_read_back() {
         verify_with_webpki(&der_of(tmp.path(), "ca.crt"), &der, start(), &["localhost"]).unwrap();
     }
 }
+
+#[test]
+fn a_bundle_holds_one_identitys_files_and_no_other_key() {
+    let tmp = tempfile::tempdir().unwrap();
+    let pki = tmp.path().join("pki");
+    init("demo", &paper(), &pki, &options()).unwrap();
+    std::fs::write(pki.join("policy.json"), "{}\n").unwrap();
+    let out = tmp.path().join("bundles/follower-f1");
+    let made = bundle(&pki, &id("follower/f1"), &out, &["policy.json"]).unwrap();
+    assert_eq!(made.files, ["ca.crt", "follower-f1.crt", "follower-f1.key", "policy.json"]);
+    let files = snapshot(&out);
+    assert_eq!(
+        files.keys().collect::<Vec<_>>(),
+        ["ca.crt", "follower-f1.crt", "follower-f1.key", "policy.json"]
+    );
+    for (name, bytes) in &files {
+        assert_eq!(bytes, &std::fs::read(pki.join(name)).unwrap(), "{name} is not a copy");
+    }
+    assert_eq!(mode(&out.join("follower-f1.key")), 0o600);
+    assert_eq!(mode(&out.join("follower-f1.crt")), 0o644);
+    assert_eq!(mode(&out), 0o700);
+    // Made again (a restarted init service): the same files, nothing added.
+    bundle(&pki, &id("follower/f1"), &out, &["policy.json"]).unwrap();
+    assert_eq!(snapshot(&out), files);
+}
+
+#[test]
+fn a_bundle_is_refused_for_an_unknown_identity_a_missing_file_or_the_pki_folder() {
+    let tmp = tempfile::tempdir().unwrap();
+    let pki = tmp.path().join("pki");
+    init("demo", &paper(), &pki, &options()).unwrap();
+    let out = tmp.path().join("b");
+    let err = bundle(&pki, &id("follower/f9"), &out, &[]).unwrap_err().to_string();
+    assert!(err.contains("follower/f9") && err.contains("follower/f1"), "{err}");
+    assert!(!out.exists(), "a refused bundle made its folder");
+    let err = bundle(&pki, &id("follower/f1"), &out, &["policy.json"]).unwrap_err().to_string();
+    assert!(err.contains("policy.json"), "{err}");
+    assert!(!out.exists(), "a bundle missing a file was half made");
+    let err = bundle(&pki, &id("follower/f1"), &pki, &[]).unwrap_err().to_string();
+    assert!(err.contains("the PKI folder itself"), "{err}");
+    let err = bundle(&tmp.path().join("none"), &id("follower/f1"), &out, &[]).unwrap_err().to_string();
+    assert!(err.contains("fleet.json"), "{err}");
+}
