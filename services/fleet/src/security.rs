@@ -251,20 +251,23 @@ pub fn policy(ids: &FleetIdentities) -> Value {
             "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
             "key_exprs": [format!("{root}/**")],
         }),
-        // Every peer answers liveliness queries about the tokens it knows, and anyone may
-        // ask what run the plant plays.
+        // Anyone of the fleet may ask what run the plant plays; only the plant answers
+        // (its own rights). A liveliness query's answers are token declarations, checked
+        // against the answering peer's token rights like any declaration (zenoh 1.10.2,
+        // `access_control.rs`: a reply to an interest is a `DeclareToken`), so no right to
+        // reply on `alive/**` is given: no peer can vouch for a token not its own.
         json!({
-            "id": "liveliness-answers-and-run",
+            "id": "ask-the-run",
             "permission": "allow",
             "flows": ["ingress"],
-            "messages": ["reply", "query"],
-            "key_exprs": [format!("{root}/alive/**"), format!("{root}/run")],
+            "messages": ["query"],
+            "key_exprs": [format!("{root}/run")],
         }),
     ];
     let mut subjects = vec![json!({ "id": "fleet", "cert_common_names": all_cns })];
     let mut policies = vec![json!({
         "id": "fleet",
-        "rules": ["send-anything", "read-the-fleet", "liveliness-answers-and-run"],
+        "rules": ["send-anything", "read-the-fleet", "ask-the-run"],
         "subjects": ["fleet"],
     })];
     for r in rights(ids) {
