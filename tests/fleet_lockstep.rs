@@ -1,7 +1,8 @@
 //! The distributed fleet in lockstep equals the in-process simulation, bit for bit: the
 //! plant, the leader and three EKF followers as separate processes over Zenoh on loopback,
 //! every state and every error sample compared with `FleetSim` of the same scenario, seed,
-//! method, noise level and run.
+//! method, noise level and run; and the same for a generated formation of 100 followers
+//! (`preset:fleet-100`, a tree) hosted by three follower processes.
 
 #![allow(clippy::unwrap_used)] // test: a panic is the failure report
 
@@ -28,8 +29,39 @@ async fn lockstep_run_equals_in_process_simulation() {
     fleet.plant(&["--paused", "--ticks", &TICKS.to_string()]);
     fleet.leader(&[]);
     fleet.followers(&[]);
+    equals_in_process(&mut fleet, "paper-fit", Method::Ekf, 1, 2, TICKS, &["f1", "f2", "f3"]).await;
+}
 
-    let session = client(&fleet).await;
+/// A hundred generated followers in a tree, in three processes of 34, 33 and 33.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_generated_fleet_of_100_in_three_processes_equals_in_process_simulation() {
+    const LARGE_TICKS: u64 = 60;
+    let mut fleet = Fleet::new("lockstep-100", "preset:fleet-100", &["--level", "1"]);
+    fleet.plant(&["--paused", "--ticks", &LARGE_TICKS.to_string()]);
+    fleet.leader(&[]);
+    let ids: Vec<String> = (1..=100).map(|k| format!("f{k}")).collect();
+    let labels = ["followers-1", "followers-2", "followers-3"];
+    for (label, group) in labels.iter().zip([&ids[..34], &ids[34..67], &ids[67..]]) {
+        let mut args = fleet.common(false);
+        args.extend(["--id".to_owned(), group.join(",")]);
+        fleet.spawn(label, "flotilla-follower", &args);
+    }
+    equals_in_process(&mut fleet, "fleet-100", Method::StableTracking, 1, 0, LARGE_TICKS, &labels).await;
+}
+
+/// Subscribes to every state and error sample, starts the clock, waits for the run's end
+/// and compares everything with `FleetSim` of preset `preset`, bit for bit; `labels` are the
+/// follower processes that must exit 0.
+async fn equals_in_process(
+    fleet: &mut Fleet,
+    preset: &str,
+    method: Method,
+    level: usize,
+    run: u64,
+    ticks: u64,
+    labels: &[&str],
+) {
+    let session = client(fleet).await;
     let keys = FleetKeys::new(&fleet.name).unwrap();
     let states: Seen<(u64, RobotState)> = Arc::default();
     let errors: Seen<ErrorPosture> = Arc::default();
@@ -59,19 +91,19 @@ async fn lockstep_run_equals_in_process_simulation() {
     // Subscribed: start the clock.
     let reply = get_text(&session, &format!("{}/control/resume", keys.root()), None).await;
     assert!(reply.contains("\"paused\":false"), "{reply}\n{}", fleet.logs());
-    finished.wait(&fleet, Duration::from_secs(180)).await;
-    for label in ["plant", "leader", "f1", "f2", "f3"] {
+    finished.wait(fleet, Duration::from_secs(180)).await;
+    for label in ["plant", "leader"].iter().chain(labels) {
         assert!(fleet.wait(label, Duration::from_secs(20)), "{label} failed\n{}", fleet.logs());
     }
 
     // The same run in-process.
-    let scenario = flotilla_scenario::presets::load("paper-fit").unwrap().unwrap();
-    let mut config = scenario.sim_config(Method::Ekf, 1).unwrap();
-    config.ticks = TICKS;
+    let scenario = flotilla_scenario::presets::load(preset).unwrap().unwrap();
+    let mut config = scenario.sim_config(method, level).unwrap();
+    config.ticks = ticks;
     let ids: Vec<String> = config.formation.robots().map(ToString::to_string).collect();
     let mut expected_states: Vec<Vec<RobotState>> = Vec::new();
     let mut expected_errors: Vec<Vec<ErrorPosture>> = Vec::new();
-    let mut sim = FleetSim::new(&config, &SeedTree::new(scenario.seed), 2).unwrap();
+    let mut sim = FleetSim::new(&config, &SeedTree::new(scenario.seed), run).unwrap();
     sim.run(&mut |_: u64, s: &[RobotState], f: &[FollowerSample]| {
         expected_states.push(s.to_vec());
         expected_errors.push(f.iter().map(|x| x.error).collect());
@@ -80,8 +112,9 @@ async fn lockstep_run_equals_in_process_simulation() {
 
     let states = states.lock().unwrap();
     let errors = errors.lock().unwrap();
-    assert_eq!(states.len(), (TICKS as usize + 1) * ids.len(), "every state of every tick arrived");
-    assert_eq!(errors.len(), TICKS as usize * 3, "every error sample arrived");
+    let followers = ids.len() - 1;
+    assert_eq!(states.len(), (ticks as usize + 1) * ids.len(), "every state of every tick arrived");
+    assert_eq!(errors.len(), ticks as usize * followers, "every error sample arrived");
     for (k, tick_states) in expected_states.iter().enumerate() {
         for (r, id) in ids.iter().enumerate() {
             let (seq, got) = states[&(k as u64, id.clone())];

@@ -23,6 +23,7 @@ pub mod angle;
 pub mod control;
 pub mod ekf;
 pub mod formation;
+pub mod layout;
 pub mod path;
 pub mod plant;
 pub mod pose;

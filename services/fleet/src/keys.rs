@@ -206,7 +206,13 @@ impl FleetKeys {
     /// of 1–64 characters from `[A-Za-z0-9_-]`).
     #[must_use]
     pub fn alive_of(&self, key: &KeyExpr<'_>) -> Option<(Role, String)> {
-        let rest = key.as_str().strip_prefix(self.root.as_str())?.strip_prefix("/alive/")?;
+        self.alive_of_str(key.as_str())
+    }
+
+    /// [`Self::alive_of`] of a key given as text.
+    #[must_use]
+    pub fn alive_of_str(&self, key: &str) -> Option<(Role, String)> {
+        let rest = key.strip_prefix(self.root.as_str())?.strip_prefix("/alive/")?;
         let (role, id) = rest.split_once('/')?;
         // Only well-formed ids: a token on `alive/recorder/a/b/…` or a megabyte-long id is
         // nobody.

@@ -297,10 +297,15 @@ pub async fn run(
         .declare_subscriber(keys.recorder_ack())
         .await
         .map_err(|e| anyhow::anyhow!("recorder ack subscriber: {e}"))?;
+    // Room for every token a fleet can hold at once: the history (the tokens already
+    // there, for a plant that restarts in a running fleet) is delivered inside the
+    // declaration, before anything takes it out, so a smaller channel would hold the
+    // declaration up for ever.
     let liveliness = session
         .liveliness()
         .declare_subscriber(keys.alive_all())
         .history(true)
+        .with(zenoh::handlers::FifoChannel::new(ids.len() + crate::conductor::MAX_OTHER_PEERS + 64))
         .await
         .map_err(|e| anyhow::anyhow!("liveliness subscriber: {e}"))?;
     let queryable = session
@@ -391,7 +396,7 @@ pub async fn run(
             Action::StartFailed(missing) => {
                 bail!(
                     "{} never came alive within {} s (--start-timeout)",
-                    missing.join(", "),
+                    at_most(&missing, NAMES_SHOWN),
                     options.start_timeout.as_secs()
                 );
             }
@@ -505,7 +510,8 @@ pub async fn run(
                         if until.is_some_and(|u| u > now + Duration::from_secs(2))
                             && last_waiting_log.elapsed() >= Duration::from_secs(5)
                         {
-                            info!(live = ?lock(&shared).live, "waiting for the expected peers");
+                            let live = lock(&shared).live.len();
+                            info!(live, "waiting for the expected peers");
                             last_waiting_log = Instant::now();
                         }
                     }
@@ -921,5 +927,31 @@ async fn formation_query(
                 reply_proto(query, spec).await;
             }
         }
+    }
+}
+
+/// How many names an error message lists before it says how many more there are.
+const NAMES_SHOWN: usize = 10;
+
+/// `names` joined with commas, the first `shown` only, then how many more: a fleet of a
+/// thousand followers that did not start is one line, not a page.
+fn at_most(names: &[String], shown: usize) -> String {
+    let listed = names.iter().take(shown).map(String::as_str).collect::<Vec<_>>().join(", ");
+    match names.len().saturating_sub(shown) {
+        0 => listed,
+        more => format!("{listed} and {more} more"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_long_list_of_names_is_cut_with_a_count() {
+        let names: Vec<String> = (1..=500).map(|k| format!("follower/f{k}")).collect();
+        assert_eq!(at_most(&names[..2], 10), "follower/f1, follower/f2");
+        let cut = at_most(&names, 3);
+        assert_eq!(cut, "follower/f1, follower/f2, follower/f3 and 497 more");
     }
 }

@@ -2,6 +2,7 @@
 //! (a second plant, a follower id started twice, two recorders with one id), so two
 //! processes never answer for one robot or one file.
 
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use thiserror::Error;
@@ -42,6 +43,16 @@ pub enum Identities<'a> {
     These(&'a [&'a str]),
 }
 
+impl Identities<'_> {
+    /// The ids, owned (for a callback that outlives the borrow); `None` for any.
+    fn owned(&self) -> Option<Vec<String>> {
+        match self {
+            Self::Any => None,
+            Self::These(ids) => Some(ids.iter().map(|s| (*s).to_owned()).collect()),
+        }
+    }
+}
+
 /// Fails with [`DuplicatePeer`] when one of `ids` of `role` is already declared live by
 /// another peer of the fleet. Call before declaring one's own tokens. One query covers
 /// every id, so a process hosting a thousand followers looks once.
@@ -53,28 +64,23 @@ pub async fn refuse_duplicate(
 ) -> anyhow::Result<()> {
     let key = keys.alive(role, "*");
     for look in 0..LOOKS {
-        let replies = session
-            .liveliness()
-            .get(&key)
-            .timeout(LOOK_TIMEOUT)
-            .await
-            .map_err(|e| anyhow::anyhow!("liveliness query {key}: {e}"))?;
-        while let Ok(reply) = replies.recv_async().await {
-            let Ok(sample) = reply.result() else { continue };
-            let Some((found_role, id)) = keys.alive_of(sample.key_expr()) else { continue };
-            let ours = match ids {
-                Identities::Any => true,
-                Identities::These(wanted) => wanted.contains(&id.as_str()),
-            };
-            if found_role == role && ours {
-                return Err(DuplicatePeer {
-                    role: role.as_str(),
-                    id,
-                    fleet: keys.root().trim_start_matches("flotilla/").to_owned(),
-                    key: sample.key_expr().to_string(),
-                }
-                .into());
+        let wanted = ids.owned();
+        let keys_seen = keys.clone();
+        let ours = move |token: &str| {
+            keys_seen.alive_of_str(token).is_some_and(|(found_role, id)| {
+                found_role == role && wanted.as_ref().is_none_or(|w| w.contains(&id))
+            })
+        };
+        let duplicate = live_tokens(session, &key, LOOK_TIMEOUT, 1, ours).await?;
+        if let Some(token) = duplicate.into_iter().next() {
+            let id = keys.alive_of_str(&token).map(|(_, id)| id).unwrap_or_default();
+            return Err(DuplicatePeer {
+                role: role.as_str(),
+                id,
+                fleet: keys.root().trim_start_matches("flotilla/").to_owned(),
+                key: token,
             }
+            .into());
         }
         debug!(key, look, "no peer of these identities yet");
         if look + 1 < LOOKS {
@@ -82,4 +88,47 @@ pub async fn refuse_duplicate(
         }
     }
     Ok(())
+}
+
+/// The liveliness tokens matching `key` that the network knows and `keep_if` accepts, at
+/// most `keep` of them (the first to answer), asked once with `timeout`.
+///
+/// Answers are looked at in a callback as they come, never queued: a query is answered at
+/// once from the tokens the session knows, and a thousand of them would fill a reply
+/// channel (zenoh's default holds 256) before the first could be taken out, while zenoh
+/// waited for room inside the query itself; a ring channel loses what it holds when the
+/// query ends. The callback is dropped when the query ends, which ends the wait.
+pub async fn live_tokens(
+    session: &Session,
+    key: &str,
+    timeout: Duration,
+    keep: usize,
+    keep_if: impl Fn(&str) -> bool + Send + Sync + 'static,
+) -> anyhow::Result<Vec<String>> {
+    let found: Arc<Mutex<Vec<String>>> = Arc::default();
+    let (done_tx, done) = tokio::sync::oneshot::channel::<()>();
+    let done_tx = Mutex::new(Some(done_tx));
+    let seen = Arc::clone(&found);
+    session
+        .liveliness()
+        .get(key)
+        .timeout(timeout)
+        .callback(move |reply| {
+            let Ok(sample) = reply.result() else { return };
+            let token = sample.key_expr().as_str();
+            let mut seen = seen.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+            if seen.len() < keep && keep_if(token) && !seen.iter().any(|t| t == token) {
+                seen.push(token.to_owned());
+            }
+            if seen.len() >= keep {
+                // Enough: stop waiting (the query itself runs out on its own).
+                done_tx.lock().unwrap_or_else(std::sync::PoisonError::into_inner).take();
+            }
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("liveliness query {key}: {e}"))?;
+    // Ends when the query does (the callback dropped), at `keep` tokens, or a little after
+    // the query's own timeout.
+    let _ = tokio::time::timeout(timeout + Duration::from_millis(200), done).await;
+    Ok(std::mem::take(&mut *found.lock().unwrap_or_else(std::sync::PoisonError::into_inner)))
 }

@@ -6,6 +6,7 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use clap::Subcommand;
 use flotilla_fleet::CommonArgs;
+use flotilla_fleet::presence::live_tokens;
 use flotilla_fleet::security::Identity;
 
 /// Formation commands.
@@ -69,6 +70,9 @@ struct FleetLink {
 /// may answer, with as many tokens as it likes.
 const NAMES_KEPT: usize = 32;
 
+/// How long a liveliness question (which fleets, which leaders) waits for its answers.
+const LIVELINESS_WAIT: Duration = Duration::from_millis(500);
+
 /// How long an operator command waits for the fleet before it says why nothing answered.
 const ANSWER_WITHIN: Duration = Duration::from_secs(2);
 
@@ -111,42 +115,33 @@ impl FleetLink {
 
     /// The fleets whose plant is alive on the network reached, sorted.
     async fn visible_fleets(&self) -> Vec<String> {
-        let mut fleets = std::collections::BTreeSet::new();
-        if let Ok(replies) = self
-            .session
-            .liveliness()
-            .get("flotilla/*/alive/plant/*")
-            .timeout(Duration::from_millis(500))
-            .await
-        {
-            while let Ok(reply) = replies.recv_async().await {
-                if let Ok(sample) = reply.result()
-                    && let Some(fleet) = sample.key_expr().as_str().split('/').nth(1)
-                    && flotilla_core::formation::is_valid_robot_id(fleet)
-                    && fleets.len() < NAMES_KEPT
-                {
-                    fleets.insert(fleet.to_owned());
-                }
-            }
-        }
+        let fleet_of = |token: &str| token.split('/').nth(1).map(str::to_owned);
+        let valid = move |token: &str| {
+            fleet_of(token).is_some_and(|f| flotilla_core::formation::is_valid_robot_id(&f))
+        };
+        let tokens =
+            live_tokens(&self.session, "flotilla/*/alive/plant/*", LIVELINESS_WAIT, NAMES_KEPT, valid).await;
+        let fleets: std::collections::BTreeSet<String> = tokens
+            .unwrap_or_default()
+            .iter()
+            .filter_map(|t| t.split('/').nth(1).map(str::to_owned))
+            .collect();
         fleets.into_iter().collect()
     }
 
     /// The ids holding a liveliness token of `role` in this fleet, sorted.
     async fn alive(&self, role: &str) -> Vec<String> {
-        let mut ids = std::collections::BTreeSet::new();
         let key = format!("flotilla/{}/alive/{role}/*", self.fleet);
-        if let Ok(replies) = self.session.liveliness().get(&key).timeout(Duration::from_millis(500)).await {
-            while let Ok(reply) = replies.recv_async().await {
-                if let Ok(sample) = reply.result()
-                    && let Some(id) = sample.key_expr().as_str().rsplit('/').next()
-                    && flotilla_core::formation::is_valid_robot_id(id)
-                    && ids.len() < NAMES_KEPT
-                {
-                    ids.insert(id.to_owned());
-                }
-            }
-        }
+        let id_of = |token: &str| token.rsplit('/').next().map(str::to_owned);
+        let valid = move |token: &str| {
+            id_of(token).is_some_and(|id| flotilla_core::formation::is_valid_robot_id(&id))
+        };
+        let tokens = live_tokens(&self.session, &key, LIVELINESS_WAIT, NAMES_KEPT, valid).await;
+        let ids: std::collections::BTreeSet<String> = tokens
+            .unwrap_or_default()
+            .iter()
+            .filter_map(|t| t.rsplit('/').next().map(str::to_owned))
+            .collect();
         ids.into_iter().collect()
     }
 

@@ -107,9 +107,13 @@ pub struct UpArgs {
     /// Port the plant listens on, on 127.0.0.1 (0: any free port).
     #[arg(long, default_value_t = DEFAULT_PORT)]
     port: u16,
-    /// Host every follower in one process instead of one process each.
-    #[arg(long)]
+    /// Host every follower in one process (the same as --follower-processes 1).
+    #[arg(long, conflicts_with = "follower_processes")]
     one_process: bool,
+    /// Spread the followers over K processes, in contiguous groups of the formation's order
+    /// (default: one process per follower up to 32 followers, else one per CPU core).
+    #[arg(long, value_name = "K")]
+    follower_processes: Option<usize>,
     /// Folder for the peers' logs (default: a new folder under the system's temp dir).
     #[arg(long, value_name = "DIR")]
     log_dir: Option<PathBuf>,
@@ -146,6 +150,7 @@ impl UpArgs {
             ticks: Some(ticks),
             port: 0,
             one_process: false,
+            follower_processes: None,
             log_dir: None,
             record_dir: PathBuf::from("recordings"),
             no_record: true,
@@ -649,11 +654,28 @@ pub struct LocalFleet {
     crew: Crew,
     binaries: Binaries,
     peer_args: Vec<String>,
-    follower_ids: Vec<String>,
-    one_process: bool,
+    /// The followers each follower process hosts: one group per process.
+    follower_groups: Vec<Vec<String>>,
     record_dir: Option<PathBuf>,
     /// The PKI made for this run alone, removed with the fleet (after its peers stopped).
     _throwaway_pki: Option<Throwaway>,
+}
+
+/// Up to this many followers, `up` gives each its own process by default.
+const ONE_PROCESS_EACH_UP_TO: usize = 32;
+
+/// `ids` in `processes` contiguous groups whose sizes differ by at most one.
+fn follower_groups(ids: &[String], processes: usize) -> Vec<Vec<String>> {
+    let processes = processes.clamp(1, ids.len().max(1));
+    let (base, extra) = (ids.len() / processes, ids.len() % processes);
+    let mut groups = Vec::with_capacity(processes);
+    let mut start = 0;
+    for i in 0..processes {
+        let size = base + usize::from(i < extra);
+        groups.push(ids[start..start + size].to_vec());
+        start += size;
+    }
+    groups
 }
 
 /// A folder made for one run, removed when dropped.
@@ -820,7 +842,20 @@ impl LocalFleet {
             },
             insecure: matches!(security, Security::Insecure),
         };
-        let follower_ids = config.formation.followers().iter().map(|s| s.id.to_string()).collect();
+        let follower_ids: Vec<String> =
+            config.formation.followers().iter().map(|s| s.id.to_string()).collect();
+        let processes = match (args.one_process, args.follower_processes) {
+            (true, _) => 1,
+            (false, Some(k)) if k == 0 || k > follower_ids.len() => {
+                bail!("--follower-processes {k}: give 1 to {} (the scenario's followers)", follower_ids.len())
+            }
+            (false, Some(k)) => k,
+            (false, None) if follower_ids.len() <= ONE_PROCESS_EACH_UP_TO => follower_ids.len(),
+            (false, None) => {
+                std::thread::available_parallelism().map_or(2, usize::from).min(follower_ids.len())
+            }
+        };
+        let follower_groups = follower_groups(&follower_ids, processes);
 
         let mut crew = Crew::new();
         crew.spawn(&binaries.plant, &plant_args, "plant", "the plant", Part::Plant, &logs)?;
@@ -857,8 +892,7 @@ impl LocalFleet {
             crew,
             binaries,
             peer_args,
-            follower_ids,
-            one_process: args.one_process,
+            follower_groups,
             record_dir,
             _throwaway_pki: throwaway_pki,
         };
@@ -909,17 +943,23 @@ impl LocalFleet {
         }
         let (leader, follower) = (&self.binaries.leader, &self.binaries.follower);
         self.crew.spawn(leader, &self.peer_args, "leader", "the leader", Part::Controller, logs)?;
-        if self.one_process {
+        let processes = self.follower_groups.len();
+        for (i, group) in self.follower_groups.iter().enumerate() {
             let mut a = self.peer_args.clone();
-            a.push("--all".to_owned());
-            let name = "the followers (one process)";
-            self.crew.spawn(follower, &a, "followers", name, Part::Controller, logs)?;
-        } else {
-            for id in &self.follower_ids {
-                let mut a = self.peer_args.clone();
-                a.extend(["--id".to_owned(), id.clone()]);
-                self.crew.spawn(follower, &a, id, &format!("follower {id}"), Part::Controller, logs)?;
+            let (log, name) = match group.as_slice() {
+                [id] => (id.clone(), format!("follower {id}")),
+                _ if processes == 1 => ("followers".to_owned(), "the followers (one process)".to_owned()),
+                [first, .., last] => {
+                    (format!("followers-{}", i + 1), format!("followers {first}…{last} (process {})", i + 1))
+                }
+                [] => continue,
+            };
+            if processes == 1 && group.len() > 1 {
+                a.push("--all".to_owned());
+            } else {
+                a.extend(["--id".to_owned(), group.join(",")]);
             }
+            self.crew.spawn(follower, &a, &log, &name, Part::Controller, logs)?;
         }
         Ok(())
     }
@@ -1098,13 +1138,48 @@ fn print_rms(stats: &Mutex<BTreeMap<String, ErrorStats>>, args: &UpArgs) {
     say!("\nRMS tracking error per follower ({} method, noise level {}):", args.method, args.level);
     say!("{:<10} {:>8} {:>12} {:>12} {:>10}", "follower", "samples", "x (m)", "y (m)", "θ (°)");
     let mut all = ErrorStats::default();
-    for (id, s) in stats.iter() {
+    for s in stats.values() {
+        all.merge(s);
+    }
+    // f2 before f10; a large fleet shows its worst followers, not a thousand lines.
+    let mut rows: Vec<(&String, &ErrorStats)> = stats.iter().collect();
+    rows.sort_by_key(|(id, _)| natural_key(id));
+    let shown = if rows.len() > TABLE_ROWS_ALL_UP_TO {
+        let position_rms = |s: &ErrorStats| {
+            let r = s.rms();
+            r.x.hypot(r.y)
+        };
+        rows.sort_by(|a, b| {
+            position_rms(b.1).total_cmp(&position_rms(a.1)).then(natural_key(a.0).cmp(&natural_key(b.0)))
+        });
+        rows.truncate(TABLE_WORST_ROWS);
+        say!(
+            "({} followers: the {TABLE_WORST_ROWS} with the largest position error; every one: flotilla-analysis report on the recording)",
+            stats.len()
+        );
+        rows
+    } else {
+        rows
+    };
+    for (id, s) in shown {
         let r = s.rms();
         say!("{id:<10} {:>8} {:>12.4e} {:>12.4e} {:>10.4}", s.count(), r.x, r.y, r.theta_deg);
-        all.merge(s);
     }
     let r = all.rms();
     say!("{:<10} {:>8} {:>12.4e} {:>12.4e} {:>10.4}", "all", all.count(), r.x, r.y, r.theta_deg);
+}
+
+/// Up to this many followers, the final table lists every one.
+const TABLE_ROWS_ALL_UP_TO: usize = 20;
+/// Beyond, it lists this many: the worst.
+const TABLE_WORST_ROWS: usize = 10;
+
+/// Orders ids as a person would: `f2` before `f10` (the text before the trailing digits,
+/// then their value).
+fn natural_key(id: &str) -> (&str, u64, &str) {
+    let digits = id.len() - id.bytes().rev().take_while(u8::is_ascii_digit).count();
+    let (stem, number) = id.split_at(digits);
+    (stem, number.parse().unwrap_or(0), id)
 }
 
 #[cfg(test)]
@@ -1113,6 +1188,24 @@ mod tests {
     use std::time::Instant;
 
     use super::*;
+
+    #[test]
+    fn ids_sort_as_a_person_reads_them() {
+        let mut ids = vec!["f10", "f2", "leader", "f1", "g3", "f"];
+        ids.sort_by_key(|id| natural_key(id));
+        assert_eq!(ids, ["f", "f1", "f2", "f10", "g3", "leader"]);
+    }
+
+    #[test]
+    fn followers_are_spread_over_processes_in_contiguous_balanced_groups() {
+        let ids: Vec<String> = (1..=10).map(|k| format!("f{k}")).collect();
+        let sizes = |k| follower_groups(&ids, k).iter().map(Vec::len).collect::<Vec<_>>();
+        assert_eq!(sizes(1), [10]);
+        assert_eq!(sizes(3), [4, 3, 3]);
+        assert_eq!(sizes(10), [1; 10]);
+        assert_eq!(follower_groups(&ids, 3).concat(), ids, "every follower once, in order");
+        assert_eq!(sizes(40), [1; 10], "never an empty process");
+    }
 
     /// A stand-in peer: `sh -c script`, logging into `dir`.
     fn sh(crew: &mut Crew, dir: &Path, label: &str, part: Part, script: &str) {

@@ -6,8 +6,11 @@
 //! rate, latency and noise, and the robots' actuator limits (`[robot]`). Unknown fields are rejected, and every error names the file,
 //! line and field: `paper.toml:12:6: leader.speed: expected a finite number, got nan`.
 //!
-//! [`presets`] holds the shipped scenarios (`paper-printed`, `paper-fit`); [`paper`] the
-//! paper's Table 1 to compare against.
+//! A formation is listed follower by follower, or generated from a shape, a count and a
+//! spacing (`[formation.generate]`, [`flotilla_core::layout`]).
+//!
+//! [`presets`] holds the shipped scenarios (`paper-printed`, `paper-fit`, and the large
+//! fleets `fleet-100` and `fleet-1000`); [`paper`] the paper's Table 1 to compare against.
 
 pub mod paper;
 pub mod presets;
@@ -19,8 +22,9 @@ use std::path::Path;
 pub use flotilla_core::sim::Method;
 pub use flotilla_core::stats::Aggregation;
 pub use schema::{
-    ControllerSection, EkfSection, FollowerEntry, FormationSection, LeaderSection, MeasurementSection,
-    NoiseLevel, NoiseSection, OmegaSection, PoseEntry, RobotSection, Scenario, StartSection,
+    ControllerSection, EkfSection, FollowerEntry, FormationSection, GenerateSection, LeaderSection,
+    MeasurementSection, NoiseLevel, NoiseSection, OmegaSection, PoseEntry, RobotSection, Scenario, ShapeName,
+    StartSection,
 };
 pub use units::{Finite, NonNegative, Positive};
 

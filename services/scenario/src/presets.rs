@@ -5,6 +5,8 @@ use crate::{Scenario, ScenarioError, parse};
 
 /// `(name, TOML text)` of every preset, sorted by name.
 pub const PRESETS: &[(&str, &str)] = &[
+    ("fleet-100", include_str!("../../../scenarios/fleet-100.toml")),
+    ("fleet-1000", include_str!("../../../scenarios/fleet-1000.toml")),
     ("paper-fit", include_str!("../../../scenarios/paper-fit.toml")),
     ("paper-printed", include_str!("../../../scenarios/paper-printed.toml")),
 ];

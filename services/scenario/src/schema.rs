@@ -271,15 +271,98 @@ pub enum MeasurementSection {
     },
 }
 
-/// The formation graph.
+/// The formation graph: the followers listed, or generated (`[formation.generate]`).
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct FormationSection {
     /// The fleet leader's id.
     #[serde(default = "default_leader")]
     pub leader: String,
-    /// The followers.
+    /// The followers, one by one (or give `generate`).
+    #[serde(default)]
     pub followers: Vec<FollowerEntry>,
+    /// The followers generated from a shape, a count and a spacing (or list `followers`).
+    #[serde(default)]
+    pub generate: Option<GenerateSection>,
+}
+
+/// `[formation.generate]`: a formation of any size ([`flotilla_core::layout`]).
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct GenerateSection {
+    /// `line`, `column`, `wedge`, `grid`, `circle` or `tree`.
+    pub shape: ShapeName,
+    /// Number of followers, 1 to 1023.
+    pub count: usize,
+    /// Smallest distance between two robots, metres.
+    pub spacing: Positive,
+    /// Follower ids are `<prefix>1` … `<prefix><count>` (default `f`).
+    #[serde(default = "default_prefix")]
+    pub prefix: String,
+    /// `tree` only: children per robot (default 2).
+    #[serde(default)]
+    pub branching: Option<usize>,
+    /// `grid` only: robots per row (default ⌈√count⌉).
+    #[serde(default)]
+    pub columns: Option<usize>,
+}
+
+/// A generated formation's shape.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ShapeName {
+    /// Line abreast.
+    Line,
+    /// One behind the other.
+    Column,
+    /// A V behind the leader.
+    Wedge,
+    /// Rows behind the leader.
+    Grid,
+    /// A circle through the leader.
+    Circle,
+    /// Followers of followers.
+    Tree,
+}
+
+fn default_prefix() -> String {
+    "f".to_owned()
+}
+
+impl GenerateSection {
+    /// The formation it describes, led by `leader`.
+    pub fn formation_spec(&self, leader: &str) -> Result<FormationSpec, String> {
+        use flotilla_core::layout::{GeneratedShape, generate};
+        let only = |field: &str, given: Option<usize>, shape: &str| match given {
+            Some(_) => Err(format!("generate.{field} applies to shape \"{shape}\" only")),
+            None => Ok(()),
+        };
+        let shape = match self.shape {
+            ShapeName::Tree => {
+                only("columns", self.columns, "grid")?;
+                GeneratedShape::Tree { branching: self.branching.unwrap_or(2) }
+            }
+            ShapeName::Grid => {
+                only("branching", self.branching, "tree")?;
+                if self.columns == Some(0) {
+                    return Err("generate.columns must be at least 1".into());
+                }
+                GeneratedShape::Grid { columns: self.columns.unwrap_or(0) }
+            }
+            other => {
+                only("branching", self.branching, "tree")?;
+                only("columns", self.columns, "grid")?;
+                match other {
+                    ShapeName::Line => GeneratedShape::Line,
+                    ShapeName::Column => GeneratedShape::Column,
+                    ShapeName::Wedge => GeneratedShape::Wedge,
+                    _ => GeneratedShape::Circle,
+                }
+            }
+        };
+        generate(&RobotId::new(leader), shape, self.count, self.spacing.get(), &self.prefix)
+            .map_err(|e| format!("generate: {e}"))
+    }
 }
 
 fn default_leader() -> String {
@@ -330,6 +413,14 @@ impl Scenario {
     pub fn formation_spec(&self) -> Result<FormationSpec, String> {
         let Some(section) = &self.formation else { return Ok(FormationSpec::paper_square()) };
         let section = section.get_ref();
+        match (&section.generate, section.followers.is_empty()) {
+            (Some(_), false) => {
+                return Err("give either `followers` or `[formation.generate]`, not both".into());
+            }
+            (Some(generate), true) => return generate.formation_spec(&section.leader),
+            (None, true) => return Err("list `followers` or give `[formation.generate]`".into()),
+            (None, false) => {}
+        }
         let followers = section
             .followers
             .iter()

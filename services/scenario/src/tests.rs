@@ -3,7 +3,7 @@ use flotilla_core::sim::Localisation;
 
 #[test]
 fn presets_parse_and_build() {
-    for name in presets::names() {
+    for name in presets::names().into_iter().filter(|n| n.starts_with("paper")) {
         let s = presets::load(name).unwrap().unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(s.name, name);
         assert_eq!(s.ticks(), 24_000);
@@ -18,6 +18,54 @@ fn presets_parse_and_build() {
             }
         }
     }
+}
+
+#[test]
+fn the_large_fleet_presets_generate_their_trees() {
+    for (name, count, branching) in [("fleet-100", 100, 2), ("fleet-1000", 1000, 4)] {
+        let s = presets::load(name).unwrap().unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(s.ticks(), 3000, "{name}: 60 s at 50 Hz");
+        let c = s.sim_config(Method::StableTracking, 0).unwrap();
+        let followers = c.formation.followers();
+        assert_eq!(followers.len(), count, "{name}");
+        assert_eq!(followers.iter().filter(|f| f.leader.as_str() == "leader").count(), branching, "{name}");
+        assert!(followers.iter().all(|f| f.distance >= 0.3 - 1e-9), "{name}");
+    }
+}
+
+#[test]
+fn a_generated_formation_is_refused_precisely() {
+    let with = |formation: &str| {
+        let text = presets::text("paper-fit").unwrap();
+        let cut = text.find("[formation]").unwrap();
+        parse(&format!("{}{formation}", &text[..cut]), "t.toml")
+    };
+    let ok =
+        with("[formation]\n[formation.generate]\nshape = \"wedge\"\ncount = 7\nspacing = 0.25\n").unwrap();
+    let f = ok.formation().unwrap();
+    assert_eq!(f.followers().len(), 7);
+    assert_eq!(f.followers()[6].id.as_str(), "f7");
+    let err = |formation: &str| with(formation).unwrap_err().to_string();
+    assert!(
+        err("[formation]\nfollowers = [{ id = \"a\", distance = 0.2, bearing = 0.0 }]\n[formation.generate]\nshape = \"line\"\ncount = 3\nspacing = 0.3\n")
+            .contains("not both")
+    );
+    assert!(err("[formation]\n").contains("list `followers` or give `[formation.generate]`"));
+    assert!(err("[formation.generate]\nshape = \"blob\"\ncount = 3\nspacing = 0.3\n").contains("blob"));
+    assert!(err("[formation.generate]\nshape = \"line\"\ncount = 0\nspacing = 0.3\n").contains("count 0"));
+    assert!(err("[formation.generate]\nshape = \"line\"\ncount = 3\nspacing = -0.3\n").contains("spacing"));
+    assert!(
+        err("[formation.generate]\nshape = \"line\"\ncount = 3\nspacing = 0.3\nbranching = 2\n")
+            .contains("generate.branching applies to shape \"tree\" only")
+    );
+    assert!(
+        err("[formation.generate]\nshape = \"grid\"\ncount = 3\nspacing = 0.3\ncolumns = 0\n")
+            .contains("columns")
+    );
+    assert!(
+        err("[formation.generate]\nshape = \"tree\"\ncount = 3\nspacing = 0.3\nbranching = 0\n")
+            .contains("branching")
+    );
 }
 
 #[test]
@@ -188,7 +236,9 @@ fn preset_actuator_use(runs: u64, ticks: u64) -> (flotilla_core::ActuatorCounts,
     use flotilla_core::sim::{FleetSim, FollowerSample, RobotState};
     let mut total = flotilla_core::ActuatorCounts::default();
     let (mut v_max, mut w_max) = (0.0f64, 0.0f64);
-    for name in presets::names() {
+    // The paper's presets: their Table 1 must not change (the large fleets' long chains
+    // are another question, left to their own runs).
+    for name in presets::names().into_iter().filter(|n| n.starts_with("paper")) {
         let s = presets::load(name).unwrap().unwrap();
         let seeds = SeedTree::new(s.seed);
         for method in &s.methods {
