@@ -83,7 +83,8 @@ pub struct UpArgs {
         conflicts_with = "preset"
     )]
     scenario_flag: Option<String>,
-    /// A shipped preset instead of a file: paper-fit or paper-printed.
+    /// A shipped preset instead of a file: paper-fit, paper-printed, fleet-100 or fleet-1000
+    /// (`flotilla-repro presets` lists them).
     #[arg(long)]
     preset: Option<String>,
     /// Fleet name.
