@@ -24,7 +24,7 @@ fn wait_status(
     condition: impl Fn(&serde_json::Value) -> bool,
 ) -> serde_json::Value {
     for _ in 0..600 {
-        let o = flotilla(&[&["status"], common].concat());
+        let o = flotilla(&[&["status", "--json"], common].concat());
         if o.status.success() {
             let s: serde_json::Value = serde_json::from_str(&text(&o.stdout)).unwrap();
             if condition(&s) {

@@ -69,7 +69,7 @@ fn a_wrong_fleet_name_lists_the_fleets_found() {
         assert!(e.contains(&format!("--fleet {}", fleet.name)), "{command:?}: {e}");
     }
     // The right name works, and `stop` above reached no one: the clock still runs.
-    let (o, _) = timed("flotilla", &["status", "--fleet", &fleet.name, "--connect", &endpoint]);
+    let (o, _) = timed("flotilla", &["status", "--json", "--fleet", &fleet.name, "--connect", &endpoint]);
     assert!(o.status.success(), "{}", stderr(&o));
     let status: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(status["paused"], false, "{status}");

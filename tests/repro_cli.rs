@@ -145,7 +145,8 @@ fn bad_scenario_names_file_line_and_field() {
     let o = repro(&["run", "--preset", "nope"]);
     assert!(
         !o.status.success()
-            && text(&o.stderr).contains("unknown preset `nope`; presets: paper-fit, paper-printed")
+            && text(&o.stderr)
+                .contains("unknown preset `nope`; presets: fleet-100, fleet-1000, paper-fit, paper-printed")
     );
 }
 
@@ -169,10 +170,12 @@ fn every_flag_has_help() {
 #[test]
 fn presets_are_listed_and_printable() {
     let o = repro(&["presets"]);
-    assert_eq!(text(&o.stdout), "paper-fit\npaper-printed\n");
-    let o = repro(&["presets", "paper-printed"]);
-    assert_eq!(
-        text(&o.stdout),
-        std::fs::read_to_string(workspace_root().join("scenarios/paper-printed.toml")).unwrap()
-    );
+    assert_eq!(text(&o.stdout), "fleet-100\nfleet-1000\npaper-fit\npaper-printed\n");
+    for name in ["paper-printed", "fleet-1000"] {
+        let o = repro(&["presets", name]);
+        assert_eq!(
+            text(&o.stdout),
+            std::fs::read_to_string(workspace_root().join(format!("scenarios/{name}.toml"))).unwrap()
+        );
+    }
 }

@@ -60,7 +60,7 @@ pub enum FormationAction {
 
 /// A session to the fleet an operator command names, and where it was looked for, so a
 /// fleet that does not answer can be reported exactly.
-struct FleetLink {
+pub(crate) struct FleetLink {
     session: zenoh::Session,
     fleet: String,
     endpoints: String,
@@ -78,7 +78,7 @@ const ANSWER_WITHIN: Duration = Duration::from_secs(2);
 
 /// Opens a session as the operator; with no endpoint given, connects to a local `flotilla
 /// up` fleet.
-async fn session(common: &CommonArgs) -> Result<FleetLink> {
+pub(crate) async fn session(common: &CommonArgs) -> Result<FleetLink> {
     session_as(common, &Identity::operator()).await
 }
 
@@ -174,7 +174,7 @@ impl FleetLink {
     /// One `get` on `selector` (with `payload`, if any): the reply's text, or the error
     /// reply's text as an error. Retries for [`ANSWER_WITHIN`] (a new session learns the
     /// fleet's queryables within a few hundred milliseconds), then says why nothing came.
-    async fn get(&self, selector: &str, payload: Option<&str>) -> Result<String> {
+    pub(crate) async fn get(&self, selector: &str, payload: Option<&str>) -> Result<String> {
         let deadline = tokio::time::Instant::now() + ANSWER_WITHIN;
         if !self.connected().await {
             bail!(
@@ -215,7 +215,7 @@ impl FleetLink {
     }
 }
 
-fn pretty(text: &str) -> String {
+pub(crate) fn pretty(text: &str) -> String {
     serde_json::from_str::<serde_json::Value>(text)
         .and_then(|v| serde_json::to_string_pretty(&v))
         .unwrap_or_else(|_| text.to_owned())

@@ -5,6 +5,7 @@
 mod bench;
 mod client;
 mod pki;
+mod status;
 mod up;
 
 use std::io::Write as _;
@@ -34,8 +35,12 @@ enum Command {
         #[command(subcommand)]
         action: client::FormationAction,
     },
-    /// Print the plant's status: tick, mode, live peers, stopped robots, delays.
+    /// Print the plant's status: mode, tick and rate, live peers by role, robots stopped and
+    /// why, delays, refusals, actuator limits (one screen at any fleet size).
     Status {
+        /// Print the whole status document as JSON instead.
+        #[arg(long)]
+        json: bool,
         #[command(flatten)]
         common: CommonArgs,
     },
@@ -107,7 +112,7 @@ fn main() -> ExitCode {
         match cli.command {
             Command::Up(args) => up::run(args).await,
             Command::Formation { action } => client::formation(action).await,
-            Command::Status { common } => client::control(&common, "status").await,
+            Command::Status { json, common } => status::run(&common, json).await,
             Command::Health { peer, timeout, who, common } => {
                 let timeout = std::time::Duration::try_from_secs_f64(timeout)
                     .map_err(|_| anyhow::anyhow!("--timeout must be a non-negative number of seconds"))?;

@@ -1,0 +1,238 @@
+//! `flotilla status`: the plant's status as a person reads it — one screen whatever the
+//! fleet's size — or, with `--json`, the whole document.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use serde_json::Value;
+
+/// How many names a line lists before it says how many more there are.
+const NAMES_SHOWN: usize = 8;
+
+/// How long apart the two reads that give the tick rate are.
+const RATE_WINDOW: Duration = Duration::from_millis(500);
+
+/// Prints the fleet's status: a summary, or the JSON document with `json`.
+pub async fn run(common: &flotilla_fleet::CommonArgs, json: bool) -> Result<()> {
+    let keys = common.keys()?;
+    let link = crate::client::session(common).await?;
+    let selector = format!("{}/control/status", keys.root());
+    let first = link.get(&selector, None).await?;
+    if json {
+        println!("{}", crate::client::pretty(&first));
+        return Ok(());
+    }
+    let first: Value = serde_json::from_str(&first).context("the plant's status is not JSON")?;
+    // The rate from two reads (a running clock only).
+    let running = first["paused"] == false && first["finished"] == false;
+    let mut rate = None;
+    let mut latest = first.clone();
+    if running {
+        let started = Instant::now();
+        tokio::time::sleep(RATE_WINDOW).await;
+        if let Ok(text) = link.get(&selector, None).await
+            && let Ok(second) = serde_json::from_str::<Value>(&text)
+        {
+            let ticks =
+                second["tick"].as_u64().unwrap_or(0).saturating_sub(first["tick"].as_u64().unwrap_or(0));
+            rate = Some(ticks as f64 / started.elapsed().as_secs_f64());
+            latest = second;
+        }
+    }
+    print!("{}", summary(&latest, rate));
+    Ok(())
+}
+
+/// The status document as lines a person reads: mode, tick and rate, peers by role,
+/// robots stopped and why, delays, refusals, actuator limits. At most a dozen lines, for
+/// three robots or a thousand.
+#[must_use]
+pub fn summary(s: &Value, rate: Option<f64>) -> String {
+    let mut out = String::new();
+    let text = |v: &Value| v.as_str().unwrap_or("?").to_owned();
+    let number = |v: &Value| v.as_u64().unwrap_or(0);
+    let state = if s["finished"] == true {
+        "finished"
+    } else if s["paused"] == true {
+        "paused"
+    } else {
+        "running"
+    };
+    let total = number(&s["total_ticks"]);
+    let of = if total == 0 { String::new() } else { format!(" of {total}") };
+    let rate = rate.map_or(String::new(), |r| format!(", {r:.1} ticks/s"));
+    let _ = writeln!(
+        out,
+        "fleet `{}`: {}, {state}, tick {}{of}{rate}, formation epoch {}",
+        text(&s["fleet"]),
+        text(&s["mode"]),
+        number(&s["tick"]),
+        number(&s["formation_epoch"])
+    );
+
+    // Peers by role.
+    let alive: Vec<&str> =
+        s["alive"].as_array().map(|a| a.iter().filter_map(Value::as_str).collect()).unwrap_or_default();
+    let mut roles: BTreeMap<&str, Vec<&str>> = BTreeMap::new();
+    for peer in &alive {
+        let (role, id) = peer.split_once('/').unwrap_or((peer, ""));
+        roles.entry(role).or_default().push(id);
+    }
+    let order = ["plant", "leader", "follower", "recorder", "analysis", "operator"];
+    let mut parts = Vec::new();
+    for role in order.iter().copied().chain(roles.keys().copied().filter(|r| !order.contains(r))) {
+        if let Some(ids) = roles.get(role) {
+            parts.push(if ids.len() == 1 && ids[0] == role {
+                role.to_owned()
+            } else {
+                format!("{role} {}", ids.len())
+            });
+        }
+    }
+    let _ = writeln!(
+        out,
+        "peers live ({}): {}",
+        alive.len(),
+        if parts.is_empty() { "none".into() } else { parts.join(", ") }
+    );
+
+    // Robots held still, and why.
+    let stopped: Vec<&str> =
+        s["stopped"].as_array().map(|a| a.iter().filter_map(Value::as_str).collect()).unwrap_or_default();
+    if stopped.is_empty() {
+        let _ = writeln!(out, "robots stopped: none");
+    } else {
+        let why = |id: &str| s["stopped_reasons"][id].as_str().map_or(String::new(), |r| format!(" ({r})"));
+        let listed: Vec<String> =
+            stopped.iter().take(NAMES_SHOWN).map(|id| format!("{id}{}", why(id))).collect();
+        let more = stopped.len().saturating_sub(NAMES_SHOWN);
+        let more = if more > 0 { format!(", and {more} more") } else { String::new() };
+        let _ = writeln!(out, "robots stopped ({}): {}{more}", stopped.len(), listed.join(", "));
+    }
+
+    // Delays (real time only).
+    let ms = |v: &Value| v.as_u64().map_or("-".to_owned(), |us| format!("{:.2} ms", us as f64 / 1000.0));
+    if !s["latency_p50_us"].is_null() || !s["delay_p50_us"].is_null() {
+        let _ = writeln!(
+            out,
+            "state → command: received p50 {}, p99 {}; applied p50 {}, p99 {}",
+            ms(&s["latency_p50_us"]),
+            ms(&s["latency_p99_us"]),
+            ms(&s["delay_p50_us"]),
+            ms(&s["delay_p99_us"])
+        );
+    }
+
+    // Commands refused, by why.
+    let refused: Vec<String> = ["future", "stale", "duplicate", "malformed"]
+        .iter()
+        .filter_map(|k| {
+            let n = number(&s["refused"][k]);
+            (n > 0).then(|| format!("{k} {n}"))
+        })
+        .collect();
+    let _ = writeln!(
+        out,
+        "commands refused: {}",
+        if refused.is_empty() { "none".into() } else { refused.join(", ") }
+    );
+
+    // Actuator limits: the robots most limited first.
+    let mut limited: Vec<(&String, u64, u64)> = s["actuators"]
+        .as_object()
+        .map(|m| m.iter().map(|(id, a)| (id, number(&a["saturated"]), number(&a["refused"]))).collect())
+        .unwrap_or_default();
+    if limited.is_empty() {
+        let _ = writeln!(out, "actuator limits: never reached");
+    } else {
+        limited.sort_by(|a, b| (b.1 + b.2).cmp(&(a.1 + a.2)).then(a.0.cmp(b.0)));
+        let listed: Vec<String> = limited
+            .iter()
+            .take(NAMES_SHOWN)
+            .map(|(id, sat, bad)| {
+                format!(
+                    "{id} {sat} saturated{}",
+                    if *bad > 0 { format!(", {bad} refused") } else { String::new() }
+                )
+            })
+            .collect();
+        let more = limited.len().saturating_sub(NAMES_SHOWN);
+        let more = if more > 0 { format!(", and {more} more") } else { String::new() };
+        let _ =
+            writeln!(out, "actuator limits reached by {} robots: {}{more}", limited.len(), listed.join("; "));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_thousand_robots_fit_on_a_screen() {
+        let followers: Vec<String> = (1..=1000).map(|k| format!("follower/f{k}")).collect();
+        let mut alive = vec!["plant/plant".to_owned(), "leader/leader".to_owned()];
+        alive.extend(followers);
+        alive.push("recorder/recorder".to_owned());
+        let stopped: Vec<String> = (1..=40).map(|k| format!("f{k}")).collect();
+        let reasons: serde_json::Map<String, Value> =
+            stopped.iter().map(|id| (id.clone(), Value::from("command timeout (500 ms)"))).collect();
+        let actuators: serde_json::Map<String, Value> = (1..=30)
+            .map(|k| (format!("f{k}"), serde_json::json!({ "saturated": k, "refused": 0 })))
+            .collect();
+        let s = serde_json::json!({
+            "fleet": "big", "mode": "real-time", "tick": 1234, "total_ticks": 3000,
+            "paused": false, "finished": false, "formation_epoch": 2,
+            "alive": alive, "stopped": stopped, "stopped_reasons": reasons,
+            "actuators": actuators,
+            "refused": { "future": 0, "stale": 5, "duplicate": 0, "malformed": 1 },
+            "latency_p50_us": 1760, "latency_p99_us": 6502, "delay_p50_us": 10126, "delay_p99_us": 12286,
+        });
+        let text = summary(&s, Some(49.8));
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 6, "{text}");
+        assert_eq!(
+            lines[0],
+            "fleet `big`: real-time, running, tick 1234 of 3000, 49.8 ticks/s, formation epoch 2"
+        );
+        assert_eq!(lines[1], "peers live (1003): plant, leader, follower 1000, recorder");
+        assert!(
+            lines[2].starts_with("robots stopped (40): f1 (command timeout (500 ms)), f2"),
+            "{}",
+            lines[2]
+        );
+        assert!(lines[2].ends_with(", and 32 more"), "{}", lines[2]);
+        assert_eq!(
+            lines[3],
+            "state → command: received p50 1.76 ms, p99 6.50 ms; applied p50 10.13 ms, p99 12.29 ms"
+        );
+        assert_eq!(lines[4], "commands refused: stale 5, malformed 1");
+        assert!(
+            lines[5].starts_with("actuator limits reached by 30 robots: f30 30 saturated; f29"),
+            "{}",
+            lines[5]
+        );
+        assert!(lines.iter().all(|l| l.chars().count() < 400), "{text}");
+    }
+
+    #[test]
+    fn a_quiet_lockstep_fleet_says_so() {
+        let s = serde_json::json!({
+            "fleet": "demo", "mode": "lockstep", "tick": 300, "total_ticks": 300,
+            "paused": false, "finished": true, "formation_epoch": 0,
+            "alive": ["plant/plant", "follower/f1"], "stopped": [], "stopped_reasons": {},
+            "actuators": {}, "refused": { "future": 0, "stale": 0, "duplicate": 0, "malformed": 0 },
+            "latency_p50_us": null, "latency_p99_us": null, "delay_p50_us": null, "delay_p99_us": null,
+        });
+        assert_eq!(
+            summary(&s, None),
+            "fleet `demo`: lockstep, finished, tick 300 of 300, formation epoch 0\n\
+             peers live (2): plant, follower 1\n\
+             robots stopped: none\n\
+             commands refused: none\n\
+             actuator limits: never reached\n"
+        );
+    }
+}
