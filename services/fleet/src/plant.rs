@@ -293,6 +293,14 @@ pub async fn run(
         .declare_subscriber(keys.every_robot("cmd"))
         .await
         .map_err(|e| anyhow::anyhow!("cmd subscriber: {e}"))?;
+    // Every key the plant receives or routes for its clients, declared: see
+    // `wire::declare_route`.
+    let mut routes = Vec::new();
+    for id in &ids {
+        for key in [keys.cmd(id), keys.error(id), keys.estimate(id)] {
+            routes.push(crate::wire::declare_route(&session, &key).await?);
+        }
+    }
     let acks = session
         .declare_subscriber(keys.recorder_ack())
         .await

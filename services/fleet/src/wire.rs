@@ -29,8 +29,9 @@ pub struct MessagePublisher<M> {
 impl<M: WireMessage> MessagePublisher<M> {
     /// Declares the publisher on `key`.
     pub async fn declare(session: &Session, key: String) -> Result<Self> {
+        let declared = declare_route(session, &key).await?;
         let publisher = session
-            .declare_publisher(key.clone())
+            .declare_publisher(declared)
             .encoding(encoding_of::<M>())
             .congestion_control(CongestionControl::Block)
             .await
@@ -54,4 +55,19 @@ impl<M: WireMessage> MessagePublisher<M> {
 /// Decodes a sample's payload as `M`.
 pub fn decode_sample<M: WireMessage>(sample: &Sample) -> Result<M, WireError> {
     decode::<M>(&sample.payload().to_bytes())
+}
+
+/// Declares `key` to the routing tables of this session and of the peers it talks to, and
+/// returns it declared.
+///
+/// Zenoh keeps a message's route (which subscribers match its key) only for keys its
+/// tables hold a resource for; a key they do not hold is matched, on every message, against
+/// every resource they know (`Resource::get_matches`). A fleet of a thousand robots has
+/// thousands of per-robot keys, so that matching is most of a large fleet's CPU unless
+/// every key a process sends or receives is declared.
+pub async fn declare_route(session: &Session, key: &str) -> Result<zenoh::key_expr::KeyExpr<'static>> {
+    session
+        .declare_keyexpr(key.to_owned())
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot declare key expression {key}: {e}"))
 }
