@@ -184,6 +184,11 @@ pub async fn serve(
     let label = fleet_run.label();
     let stats = Arc::new(Mutex::new(LiveStats::new(keep_seconds).of_run(label.clone())));
     let s = Arc::clone(&stats);
+    // Every follower's error key, declared: see `flotilla_fleet::wire::declare_route`.
+    let formation = fleet_run.scenario.formation().map_err(|e| anyhow!("the run's formation: {e}"))?;
+    let follower_ids = formation.followers().iter().map(|f| f.id.as_str());
+    let _routes =
+        flotilla_fleet::wire::declare_robot_routes(&session, &keys, follower_ids, &["error"]).await?;
     let _errors = session
         .declare_subscriber(keys.every_robot("error"))
         .callback(move |sample| {

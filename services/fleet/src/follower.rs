@@ -168,12 +168,9 @@ pub async fn run(
     )
     .await?;
     // Every robot's state and measurement key, declared: see `wire::declare_route`.
-    let mut routes = Vec::new();
-    for robot in config.formation.robots() {
-        for key in [keys.state(robot.as_str()), keys.measurement(robot.as_str())] {
-            routes.push(crate::wire::declare_route(&session, &key).await?);
-        }
-    }
+    let robot_ids = config.formation.robots().map(|r| r.as_str());
+    let _routes =
+        crate::wire::declare_robot_routes(&session, &keys, robot_ids, &["state", "measurement"]).await?;
     let states =
         session.declare_subscriber(keys.every_robot("state")).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     let measurements = session

@@ -295,12 +295,9 @@ pub async fn run(
         .map_err(|e| anyhow::anyhow!("cmd subscriber: {e}"))?;
     // Every key the plant receives or routes for its clients, declared: see
     // `wire::declare_route`.
-    let mut routes = Vec::new();
-    for id in &ids {
-        for key in [keys.cmd(id), keys.error(id), keys.estimate(id)] {
-            routes.push(crate::wire::declare_route(&session, &key).await?);
-        }
-    }
+    let robot_ids = ids.iter().map(String::as_str);
+    let _routes =
+        crate::wire::declare_robot_routes(&session, &keys, robot_ids, &["cmd", "error", "estimate"]).await?;
     let acks = session
         .declare_subscriber(keys.recorder_ack())
         .await

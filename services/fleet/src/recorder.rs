@@ -197,6 +197,10 @@ pub async fn run(
         crate::presence::Identities::These(&[options.id.as_str()]),
     )
     .await?;
+    // Every key it records, declared: see `wire::declare_route`.
+    let robot_ids = options.robot_ids.iter().map(String::as_str);
+    let kinds = ["state", "measurement", "cmd", "error", "estimate"];
+    let _routes = crate::wire::declare_robot_routes(&session, &keys, robot_ids, &kinds).await?;
     let robots = session
         .declare_subscriber(format!("{}/robot/*/*", keys.root()))
         .await

@@ -71,3 +71,22 @@ pub async fn declare_route(session: &Session, key: &str) -> Result<zenoh::key_ex
         .await
         .map_err(|e| anyhow::anyhow!("cannot declare key expression {key}: {e}"))
 }
+
+/// Declares ([`declare_route`]) the key `robot/<id>/<kind>` of fleet `keys` for every robot
+/// of `robots` and every kind of `kinds` (`state`, `cmd`, …): what a process that receives
+/// or routes per-robot samples declares once at start. Keep the result while the session
+/// is in use.
+pub async fn declare_robot_routes<'r>(
+    session: &Session,
+    keys: &crate::FleetKeys,
+    robots: impl IntoIterator<Item = &'r str>,
+    kinds: &[&str],
+) -> Result<Vec<zenoh::key_expr::KeyExpr<'static>>> {
+    let mut routes = Vec::new();
+    for robot in robots {
+        for kind in kinds {
+            routes.push(declare_route(session, &format!("{}/robot/{robot}/{kind}", keys.root())).await?);
+        }
+    }
+    Ok(routes)
+}

@@ -1022,6 +1022,15 @@ pub async fn run(args: UpArgs) -> Result<()> {
     let session = fleet.session().clone();
     let stats: Arc<Mutex<BTreeMap<String, ErrorStats>>> = Arc::default();
     let s = Arc::clone(&stats);
+    // Every follower's error key, declared: see `flotilla_fleet::wire::declare_route`.
+    let follower_ids = config.formation.followers().iter().map(|f| f.id.as_str());
+    // Only a speed-up: the fleet is up already, so a failure here stops nothing.
+    let _routes = flotilla_fleet::wire::declare_robot_routes(&session, &keys, follower_ids, &["error"])
+        .await
+        .unwrap_or_else(|e| {
+            debug!("the watcher's routes: {e:#}");
+            Vec::new()
+        });
     let errors = session
         .declare_subscriber(keys.every_robot("error"))
         .callback(move |sample| {
