@@ -30,14 +30,12 @@ use std::time::{Duration, Instant};
 
 use flotilla_e2e::compose::{ComposeFleet, Observed, client, client_as, docker, observe};
 use flotilla_e2e::refusals::{
-    FORGED_TICK, alive, ask, refused_commands, stale_command, status, strangers_reach_nothing,
+    FORGED_TICK, alive, overstep_as_follower, refused_commands, status, strangers_reach_nothing,
 };
 use flotilla_e2e::{binary, run_with_timeout, workspace_root};
 use flotilla_fleet::FleetKeys;
 use flotilla_fleet::args::ZenohMode;
 use flotilla_fleet::keys::Role;
-use flotilla_fleet::wire::MessagePublisher;
-use flotilla_proto::v1;
 
 const FOLLOWERS: [&str; 3] = ["f1", "f2", "f3"];
 /// Tracking error (m) under which a follower counts as in formation.
@@ -136,25 +134,8 @@ async fn refusals(fleet: &ComposeFleet, operator: &zenoh::Session) -> usize {
         "a follower's container holds keys not its own: {names:?}"
     );
     let f1 = client_as(fleet, f1_pki.path(), "follower/f1").await;
-    let set = format!("{}?shape=line;spacing=0.3", keys.formation());
-    assert_eq!(ask(&f1, &set).await, None, "a follower set the formation");
-    refused += 1;
-    assert_eq!(
-        ask(&f1, &format!("{}/control/stop", keys.root())).await,
-        None,
-        "a follower stopped the clock"
-    );
-    refused += 1;
-    let mut forged = MessagePublisher::<v1::VelocityCommand>::declare(&f1, keys.cmd("f2")).await.unwrap();
-    let clock = MessagePublisher::<v1::Clock>::declare(&f1, keys.clock()).await.unwrap();
-    let far = v1::Clock { tick: FORGED_TICK, ..Default::default() };
-    let token = f1.liveliness().declare_token(keys.alive(Role::Follower, "f9")).await.unwrap();
-    for _ in 0..20 {
-        stale_command(&mut forged, "f2").await;
-        clock.put(&far).await.unwrap();
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    refused += 3;
+    let (token, tried) = overstep_as_follower(&f1, &keys, keys.alive(Role::Follower, "f9")).await;
+    refused += tried;
     tokio::time::sleep(Duration::from_millis(500)).await;
     let after = status(operator, &fleet.fleet).await;
     assert_eq!(

@@ -12,8 +12,8 @@ use std::time::Duration;
 
 use flotilla_e2e::fleet::{Fleet, make_pki, session_as};
 use flotilla_e2e::refusals::{
-    FORGED_TICK, alive, ask, refused_commands as refusals, stale_command as command_for, status,
-    strangers_reach_nothing,
+    FORGED_TICK, alive, ask, overstep_as_follower, refused_commands as refusals,
+    stale_command as command_for, status, strangers_reach_nothing,
 };
 use flotilla_fleet::FleetKeys;
 use flotilla_fleet::args::ZenohMode;
@@ -59,27 +59,11 @@ async fn a_secured_fleet_lets_each_identity_do_only_its_job() {
     // A follower's certificate: formation set, stop, another robot's command, a clock,
     // another peer's token.
     let f1 = session_as(&fleet, &pki, "follower/f1").await;
-    let set = format!("{}?shape=line;spacing=0.3", keys.formation());
-    assert_eq!(ask(&f1, &set).await, None, "a follower set the formation");
-    refused += 1;
-    assert_eq!(
-        ask(&f1, &format!("{}/control/stop", keys.root())).await,
-        None,
-        "a follower stopped the clock"
-    );
-    refused += 1;
-    let mut forged = MessagePublisher::<v1::VelocityCommand>::declare(&f1, keys.cmd("f2")).await.unwrap();
-    let clock = MessagePublisher::<v1::Clock>::declare(&f1, keys.clock()).await.unwrap();
     // A clock far ahead: a follower that received it would refuse it, and say so.
-    let far = v1::Clock { tick: FORGED_TICK, ..Default::default() };
     let complaints = clock_complaints(&fleet);
-    let token = f1.liveliness().declare_token(keys.alive(Role::Recorder, "recorder")).await.unwrap();
-    for _ in 0..20 {
-        command_for(&mut forged, "f2").await;
-        clock.put(&far).await.unwrap();
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    refused += 3;
+    let (token, tried) = overstep_as_follower(&f1, &keys, keys.alive(Role::Recorder, "recorder")).await;
+    refused += tried;
+    let far = v1::Clock { tick: FORGED_TICK, ..Default::default() };
     tokio::time::sleep(Duration::from_millis(500)).await;
     let after = status(&operator, &fleet.name).await;
     assert_eq!(refusals(&after), 0, "a forged f2 command reached the plant: {after}");

@@ -6,6 +6,7 @@
 use std::path::Path;
 use std::time::Duration;
 
+use flotilla_fleet::FleetKeys;
 use flotilla_fleet::wire::MessagePublisher;
 use flotilla_proto::{Stamp, Stamped, v1};
 
@@ -89,4 +90,34 @@ pub async fn strangers_reach_nothing(
         assert_eq!(ask(&stranger, &status_key).await, None, "a certificate of another CA got in");
     }
     2
+}
+
+/// What a follower's certificate may not do, tried with `follower` (a session as follower
+/// `f1`): set the formation and stop the clock (each asserted unanswered), then f2's
+/// command, a clock at [`FORGED_TICK`] and the liveliness token `token`, 20 times each,
+/// left for the caller to check by their effect. Returns the token (drop it once checked)
+/// and the refusals tried (5).
+///
+/// # Panics
+/// When the formation or the clock query is answered, or a declaration fails.
+pub async fn overstep_as_follower(
+    follower: &zenoh::Session,
+    keys: &FleetKeys,
+    token: String,
+) -> (zenoh::liveliness::LivelinessToken, usize) {
+    let set = format!("{}?shape=line;spacing=0.3", keys.formation());
+    assert_eq!(ask(follower, &set).await, None, "a follower set the formation");
+    let stop = format!("{}/control/stop", keys.root());
+    assert_eq!(ask(follower, &stop).await, None, "a follower stopped the clock");
+    let mut forged =
+        MessagePublisher::<v1::VelocityCommand>::declare(follower, keys.cmd("f2")).await.unwrap();
+    let clock = MessagePublisher::<v1::Clock>::declare(follower, keys.clock()).await.unwrap();
+    let far = v1::Clock { tick: FORGED_TICK, ..Default::default() };
+    let token = follower.liveliness().declare_token(token).await.unwrap();
+    for _ in 0..20 {
+        stale_command(&mut forged, "f2").await;
+        clock.put(&far).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    (token, 5)
 }

@@ -105,11 +105,8 @@ pub fn summary(s: &Value, rate: Option<f64>) -> String {
         let _ = writeln!(out, "robots stopped: none");
     } else {
         let why = |id: &str| s["stopped_reasons"][id].as_str().map_or(String::new(), |r| format!(" ({r})"));
-        let listed: Vec<String> =
-            stopped.iter().take(NAMES_SHOWN).map(|id| format!("{id}{}", why(id))).collect();
-        let more = stopped.len().saturating_sub(NAMES_SHOWN);
-        let more = if more > 0 { format!(", and {more} more") } else { String::new() };
-        let _ = writeln!(out, "robots stopped ({}): {}{more}", stopped.len(), listed.join(", "));
+        let listed = first_of(stopped.iter().map(|id| format!("{id}{}", why(id))), stopped.len(), ", ");
+        let _ = writeln!(out, "robots stopped ({}): {listed}", stopped.len());
     }
 
     // Delays (real time only).
@@ -148,22 +145,27 @@ pub fn summary(s: &Value, rate: Option<f64>) -> String {
         let _ = writeln!(out, "actuator limits: never reached");
     } else {
         limited.sort_by(|a, b| (b.1 + b.2).cmp(&(a.1 + a.2)).then(a.0.cmp(b.0)));
-        let listed: Vec<String> = limited
-            .iter()
-            .take(NAMES_SHOWN)
-            .map(|(id, sat, bad)| {
-                format!(
-                    "{id} {sat} saturated{}",
-                    if *bad > 0 { format!(", {bad} refused") } else { String::new() }
-                )
-            })
-            .collect();
-        let more = limited.len().saturating_sub(NAMES_SHOWN);
-        let more = if more > 0 { format!(", and {more} more") } else { String::new() };
-        let _ =
-            writeln!(out, "actuator limits reached by {} robots: {}{more}", limited.len(), listed.join("; "));
+        let listed = first_of(
+            limited.iter().map(|(id, sat, bad)| {
+                let refused = if *bad > 0 { format!(", {bad} refused") } else { String::new() };
+                format!("{id} {sat} saturated{refused}")
+            }),
+            limited.len(),
+            "; ",
+        );
+        let _ = writeln!(out, "actuator limits reached by {} robots: {listed}", limited.len());
     }
     out
+}
+
+/// The first [`NAMES_SHOWN`] of `items` (of `count` in all) joined by `separator`, then
+/// how many more there are.
+fn first_of(items: impl Iterator<Item = String>, count: usize, separator: &str) -> String {
+    let listed = items.take(NAMES_SHOWN).collect::<Vec<_>>().join(separator);
+    match count.saturating_sub(NAMES_SHOWN) {
+        0 => listed,
+        more => format!("{listed}, and {more} more"),
+    }
 }
 
 #[cfg(test)]
