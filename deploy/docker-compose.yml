@@ -32,6 +32,10 @@ x-peer: &peer
   networks: [fleet]
   restart: on-failure
   stop_grace_period: 10s
+  # A peer whose link is cut must notice within seconds: TCP's default retries would keep a
+  # blocked write (and zenoh's close of that link) waiting for about 15 minutes.
+  sysctls:
+    net.ipv4.tcp_retries2: "3"
   environment:
     FLOTILLA_FLEET: ${FLOTILLA_FLEET:-demo}
     FLOTILLA_SCENARIO: ${FLOTILLA_SCENARIO:-preset:paper-fit}

@@ -25,10 +25,12 @@
 #![allow(clippy::unwrap_used)]
 
 use std::process::Command;
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use flotilla_e2e::compose::{ComposeFleet, Observed, client, client_as, docker, observe};
+use flotilla_e2e::compose::{
+    ComposeFleet, FOLLOWERS, FORMED, back_in_formation, blocking, client, client_as, docker,
+    events_since, moving, observe, settle, stopped,
+};
 use flotilla_e2e::refusals::{
     FORGED_TICK, alive, overstep_as_follower, refused_commands, status, strangers_reach_nothing,
 };
@@ -36,67 +38,6 @@ use flotilla_e2e::{binary, run_with_timeout, workspace_root};
 use flotilla_fleet::FleetKeys;
 use flotilla_fleet::args::ZenohMode;
 use flotilla_fleet::keys::Role;
-
-const FOLLOWERS: [&str; 3] = ["f1", "f2", "f3"];
-/// Tracking error (m) under which a follower counts as in formation.
-const FORMED: f64 = 0.05;
-
-/// Waits until `condition` has held for `hold` without a break, for at most `timeout`.
-async fn settle(
-    observed: &Arc<Mutex<Observed>>,
-    timeout: Duration,
-    hold: Duration,
-    condition: impl Fn(&Observed) -> bool,
-) -> bool {
-    let deadline = Instant::now() + timeout;
-    let mut since: Option<Instant> = None;
-    while Instant::now() < deadline {
-        if condition(&observed.lock().unwrap()) {
-            let start = *since.get_or_insert_with(Instant::now);
-            if start.elapsed() >= hold {
-                return true;
-            }
-        } else {
-            since = None;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    false
-}
-
-fn stopped(o: &Observed, robot: &str) -> bool {
-    o.applied(robot).is_some_and(|[v, w]| v == 0.0 && w == 0.0)
-}
-
-fn moving(o: &Observed, robot: &str) -> bool {
-    o.applied(robot).is_some_and(|[v, w]| v != 0.0 || w != 0.0)
-}
-
-/// Events seen from index `from` on, as `kind subject` lines.
-fn events_since(o: &Observed, from: usize) -> Vec<String> {
-    o.events[from.min(o.events.len())..].iter().map(|e| format!("{} {}", e.kind_name(), e.subject)).collect()
-}
-
-/// Waits until `event` (`kind subject`) has been seen since `mark` and the formation has
-/// formed again, held for 2 s; fails with the events since `mark` and the fleet's logs.
-async fn back_in_formation(
-    observed: &Arc<Mutex<Observed>>,
-    fleet: &ComposeFleet,
-    mark: usize,
-    event: &str,
-    what: &str,
-) {
-    let event = event.to_owned();
-    let ok = settle(observed, Duration::from_secs(60), Duration::from_secs(2), |o| {
-        events_since(o, mark).contains(&event) && o.formed(&FOLLOWERS, FORMED)
-    })
-    .await;
-    assert!(ok, "{what}: {:?}\n{}", events_since(&observed.lock().unwrap(), mark), fleet.logs());
-}
-
-async fn blocking<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> T {
-    tokio::task::spawn_blocking(f).await.unwrap()
-}
 
 /// Step 2: every refusal tried against the compose fleet from the host; returns how many.
 async fn refusals(fleet: &ComposeFleet, operator: &zenoh::Session) -> usize {

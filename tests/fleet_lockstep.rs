@@ -6,21 +6,17 @@
 
 #![allow(clippy::unwrap_used)] // test: a panic is the failure report
 
-use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use flotilla_core::control::ErrorPosture;
-use flotilla_core::rng::SeedTree;
-use flotilla_core::sim::{FleetSim, FollowerSample, Method, RobotState};
+use flotilla_core::sim::{Method, RobotState};
 use flotilla_e2e::fleet::{Finish, Fleet, client, get_text};
+use flotilla_e2e::lockstep::{Expected, Samples};
 use flotilla_fleet::FleetKeys;
 use flotilla_fleet::wire::decode_sample;
 use flotilla_proto::{Stamped, TrackingError, v1};
 
 const TICKS: u64 = 300;
-
-type Seen<T> = Arc<Mutex<BTreeMap<(u64, String), T>>>;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn lockstep_run_equals_in_process_simulation() {
@@ -63,26 +59,22 @@ async fn equals_in_process(
 ) {
     let session = client(fleet).await;
     let keys = FleetKeys::new(&fleet.name).unwrap();
-    let states: Seen<(u64, RobotState)> = Arc::default();
-    let errors: Seen<ErrorPosture> = Arc::default();
-    let s = Arc::clone(&states);
+    let seen: Arc<Mutex<Samples>> = Arc::default();
+    let s = Arc::clone(&seen);
     let _states_sub = session
         .declare_subscriber(keys.every_robot("state"))
         .callback(move |sample| {
             let m = decode_sample::<v1::RobotState>(&sample).unwrap();
-            let seq = m.sequence;
-            let st = Stamped::<RobotState>::try_from(m).unwrap();
-            s.lock().unwrap().insert((st.stamp.tick, st.stamp.robot_id.to_string()), (seq, st.value));
+            s.lock().unwrap().state(Stamped::<RobotState>::try_from(m).unwrap());
         })
         .await
         .unwrap();
-    let e = Arc::clone(&errors);
+    let e = Arc::clone(&seen);
     let _errors_sub = session
         .declare_subscriber(keys.every_robot("error"))
         .callback(move |sample| {
             let m = decode_sample::<v1::TrackingErrorSample>(&sample).unwrap();
-            let st = Stamped::<TrackingError>::try_from(m).unwrap();
-            e.lock().unwrap().insert((st.stamp.tick, st.stamp.robot_id.to_string()), st.value.error);
+            e.lock().unwrap().error(&Stamped::<TrackingError>::try_from(m).unwrap());
         })
         .await
         .unwrap();
@@ -95,48 +87,5 @@ async fn equals_in_process(
     for label in ["plant", "leader"].iter().chain(labels) {
         assert!(fleet.wait(label, Duration::from_secs(20)), "{label} failed\n{}", fleet.logs());
     }
-
-    // The same run in-process.
-    let scenario = flotilla_scenario::presets::load(preset).unwrap().unwrap();
-    let mut config = scenario.sim_config(method, level).unwrap();
-    config.ticks = ticks;
-    let ids: Vec<String> = config.formation.robots().map(ToString::to_string).collect();
-    let mut expected_states: Vec<Vec<RobotState>> = Vec::new();
-    let mut expected_errors: Vec<Vec<ErrorPosture>> = Vec::new();
-    let mut sim = FleetSim::new(&config, &SeedTree::new(scenario.seed), run).unwrap();
-    sim.run(&mut |_: u64, s: &[RobotState], f: &[FollowerSample]| {
-        expected_states.push(s.to_vec());
-        expected_errors.push(f.iter().map(|x| x.error).collect());
-    });
-    expected_states.push(sim.states().to_vec());
-
-    let states = states.lock().unwrap();
-    let errors = errors.lock().unwrap();
-    let followers = ids.len() - 1;
-    assert_eq!(states.len(), (ticks as usize + 1) * ids.len(), "every state of every tick arrived");
-    assert_eq!(errors.len(), ticks as usize * followers, "every error sample arrived");
-    for (k, tick_states) in expected_states.iter().enumerate() {
-        for (r, id) in ids.iter().enumerate() {
-            let (seq, got) = states[&(k as u64, id.clone())];
-            assert_eq!(seq, k as u64, "sequence of {id} at tick {k}");
-            // Bit-identical: compare the encodings of every float.
-            let bits = |s: &RobotState| {
-                [s.pose.x, s.pose.y, s.pose.theta, s.velocity.v, s.velocity.omega].map(f64::to_bits)
-            };
-            assert_eq!(
-                bits(&got),
-                bits(&tick_states[r]),
-                "state of {id} at tick {k}: {got:?} vs {:?}",
-                tick_states[r]
-            );
-        }
-    }
-    for (k, tick_errors) in expected_errors.iter().enumerate() {
-        for (i, id) in ids[1..].iter().enumerate() {
-            let got = errors[&(k as u64, id.clone())];
-            assert_eq!(got.x.to_bits(), tick_errors[i].x.to_bits(), "x error of {id} at tick {k}");
-            assert_eq!(got.y.to_bits(), tick_errors[i].y.to_bits(), "y error of {id} at tick {k}");
-            assert_eq!(got.theta.to_bits(), tick_errors[i].theta.to_bits(), "θ error of {id} at tick {k}");
-        }
-    }
+    Expected::simulate(preset, method, level, run, ticks).assert_equal(&seen.lock().unwrap());
 }

@@ -46,6 +46,10 @@ pub struct ComposeFleet {
     pub fleet: String,
     /// The plant's port published on the host's loopback.
     pub port: u16,
+    /// The compose file, relative to the workspace.
+    file: &'static str,
+    /// Settings beyond the common ones (FLOTILLA_MODE, FLOTILLA_TICKS, …).
+    settings: Vec<(String, String)>,
     record_dir: tempfile::TempDir,
     operator_pki: tempfile::TempDir,
     down: bool,
@@ -58,6 +62,16 @@ impl ComposeFleet {
     /// When the release binaries are missing, the image does not build or Compose fails.
     #[must_use]
     pub fn up(fleet: &str) -> Self {
+        Self::up_file(fleet, "deploy/docker-compose.yml", &[])
+    }
+
+    /// Builds the image and brings up the fleet of compose file `file` (relative to the
+    /// workspace) with `settings` in its environment beside the common ones.
+    ///
+    /// # Panics
+    /// As [`ComposeFleet::up`].
+    #[must_use]
+    pub fn up_file(fleet: &str, file: &'static str, settings: &[(&str, &str)]) -> Self {
         let compose = compose_command();
         let id = std::process::id();
         let image = format!("flotilla-e2e:{id}");
@@ -80,6 +94,8 @@ impl ComposeFleet {
             image,
             fleet: fleet.to_owned(),
             port: free_port(),
+            file,
+            settings: settings.iter().map(|(k, v)| ((*k).to_owned(), (*v).to_owned())).collect(),
             record_dir: tempfile::tempdir().unwrap(),
             operator_pki: tempfile::tempdir().unwrap(),
             down: false,
@@ -89,7 +105,7 @@ impl ComposeFleet {
         this
     }
 
-    /// `<compose> -p PROJECT -f deploy/docker-compose.yml ARGS` with this fleet's settings.
+    /// `<compose> -p PROJECT -f FILE ARGS` with this fleet's settings.
     pub fn compose(&self, args: &[&str]) -> Output {
         let mut command = Command::new(&self.compose[0]);
         command
@@ -97,8 +113,9 @@ impl ComposeFleet {
             .arg("-p")
             .arg(&self.project)
             .arg("-f")
-            .arg(workspace_root().join("deploy/docker-compose.yml"))
+            .arg(workspace_root().join(self.file))
             .args(args)
+            .envs(self.settings.iter().map(|(k, v)| (k, v)))
             .env("FLOTILLA_IMAGE", &self.image)
             .env("FLOTILLA_FLEET", &self.fleet)
             .env("FLOTILLA_PORT", self.port.to_string())
@@ -122,8 +139,14 @@ impl ComposeFleet {
     /// The Docker network the fleet runs on.
     #[must_use]
     pub fn network(&self) -> String {
+        self.network_named("fleet")
+    }
+
+    /// The Docker network of the compose file's network `name`.
+    #[must_use]
+    pub fn network_named(&self, name: &str) -> String {
         // Compose names it <project>_<network>; the project name is lower-cased.
-        format!("{}_fleet", self.project.to_lowercase())
+        format!("{}_{name}", self.project.to_lowercase())
     }
 
     /// `docker inspect -f FORMAT` of a service's container.
@@ -279,4 +302,78 @@ pub async fn client_as(fleet: &ComposeFleet, pki: &std::path::Path, who: &str) -
 /// The operator's Zenoh client session through the fleet's published port.
 pub async fn client(fleet: &ComposeFleet) -> zenoh::Session {
     client_as(fleet, &fleet.operator_pki(), "operator/operator").await
+}
+
+/// The paper's followers, the compose fleets' robots.
+pub const FOLLOWERS: [&str; 3] = ["f1", "f2", "f3"];
+/// Tracking error (m) under which a follower counts as in formation.
+pub const FORMED: f64 = 0.05;
+
+/// Waits until `condition` has held for `hold` without a break, for at most `timeout`.
+pub async fn settle(
+    observed: &Arc<Mutex<Observed>>,
+    timeout: Duration,
+    hold: Duration,
+    condition: impl Fn(&Observed) -> bool,
+) -> bool {
+    let deadline = Instant::now() + timeout;
+    let mut since: Option<Instant> = None;
+    while Instant::now() < deadline {
+        if condition(&observed.lock().unwrap()) {
+            let start = *since.get_or_insert_with(Instant::now);
+            if start.elapsed() >= hold {
+                return true;
+            }
+        } else {
+            since = None;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    false
+}
+
+/// Whether a robot's fresh state says it stands still.
+#[must_use]
+pub fn stopped(o: &Observed, robot: &str) -> bool {
+    o.applied(robot).is_some_and(|[v, w]| v == 0.0 && w == 0.0)
+}
+
+/// Whether a robot's fresh state says it moves.
+#[must_use]
+pub fn moving(o: &Observed, robot: &str) -> bool {
+    o.applied(robot).is_some_and(|[v, w]| v != 0.0 || w != 0.0)
+}
+
+/// Events seen from index `from` on, as `kind subject` lines.
+#[must_use]
+pub fn events_since(o: &Observed, from: usize) -> Vec<String> {
+    o.events[from.min(o.events.len())..].iter().map(|e| format!("{} {}", e.kind_name(), e.subject)).collect()
+}
+
+/// Waits until `event` (`kind subject`) has been seen since `mark` and the formation has
+/// formed again, held for 2 s; fails with the events since `mark` and the fleet's logs.
+///
+/// # Panics
+/// When that does not happen within 60 s.
+pub async fn back_in_formation(
+    observed: &Arc<Mutex<Observed>>,
+    fleet: &ComposeFleet,
+    mark: usize,
+    event: &str,
+    what: &str,
+) {
+    let event = event.to_owned();
+    let ok = settle(observed, Duration::from_secs(60), Duration::from_secs(2), |o| {
+        events_since(o, mark).contains(&event) && o.formed(&FOLLOWERS, FORMED)
+    })
+    .await;
+    assert!(ok, "{what}: {:?}\n{}", events_since(&observed.lock().unwrap(), mark), fleet.logs());
+}
+
+/// Runs blocking work (a `docker` command) off the runtime's threads.
+///
+/// # Panics
+/// When `f` panics.
+pub async fn blocking<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> T {
+    tokio::task::spawn_blocking(f).await.unwrap()
 }

@@ -110,6 +110,23 @@ impl Fleet {
         a
     }
 
+    /// The arguments of a peer of this fleet that connects to `endpoint` (a router, say)
+    /// rather than to the plant: fleet, scenario, security, the run arguments.
+    #[must_use]
+    pub fn common_via(&self, endpoint: &str) -> Vec<String> {
+        let mut a = vec![
+            "--fleet".to_owned(),
+            self.name.clone(),
+            "--scenario".to_owned(),
+            self.scenario.clone(),
+            "--connect".to_owned(),
+            endpoint.to_owned(),
+        ];
+        a.extend(self.security());
+        a.extend(self.run_args.iter().cloned());
+        a
+    }
+
     /// Starts the plant with `extra` arguments, and gives it a moment to bind its port
     /// before anyone connects.
     pub fn plant(&mut self, extra: &[&str]) {

@@ -12,6 +12,7 @@ use std::time::{Duration, Instant};
 
 pub mod compose;
 pub mod fleet;
+pub mod lockstep;
 pub mod recording;
 pub mod refusals;
 

@@ -43,6 +43,8 @@ pub enum Role {
     Recorder,
     /// The live analysis service.
     Analysis,
+    /// A Zenoh router linking one host's peers to the other hosts (`flotilla router`).
+    Router,
 }
 
 impl Role {
@@ -56,6 +58,7 @@ impl Role {
             Role::Operator => "operator",
             Role::Recorder => "recorder",
             Role::Analysis => "analysis",
+            Role::Router => "router",
         }
     }
 
@@ -69,6 +72,7 @@ impl Role {
             "operator" => Some(Role::Operator),
             "recorder" => Some(Role::Recorder),
             "analysis" => Some(Role::Analysis),
+            "router" => Some(Role::Router),
             _ => None,
         }
     }

@@ -89,13 +89,44 @@ pub fn make_fleet_pki(
     dir: &Path,
     options: &flotilla_pki::Options,
 ) -> anyhow::Result<flotilla_pki::Manifest> {
+    make_fleet_pki_with_routers(fleet, scenario, &[], dir, options)
+}
+
+/// [`make_fleet_pki`] for a fleet spread over hosts: also a `router/<host>` identity for
+/// each of `routers` (its hosts' names).
+pub fn make_fleet_pki_with_routers(
+    fleet: &str,
+    scenario: &flotilla_scenario::Scenario,
+    routers: &[String],
+    dir: &Path,
+    options: &flotilla_pki::Options,
+) -> anyhow::Result<flotilla_pki::Manifest> {
     use anyhow::Context as _;
-    let identities = flotilla_pki::identities(scenario).context("the scenario's identities")?;
+    let identities = fleet_identities_with_routers(scenario, routers)?;
     let manifest = flotilla_pki::init(fleet, &identities, dir, options)?;
     let ids = FleetIdentities { fleet: fleet.to_owned(), identities };
     write_policy(dir, &ids)
         .with_context(|| format!("cannot write the access-control policy in {}", dir.display()))?;
     Ok(manifest)
+}
+
+/// The identities of `scenario`'s fleet and of its hosts' routers, sorted; a router named
+/// twice or an invalid host name is refused.
+pub fn fleet_identities_with_routers(
+    scenario: &flotilla_scenario::Scenario,
+    routers: &[String],
+) -> anyhow::Result<Vec<Identity>> {
+    use anyhow::Context as _;
+    let mut identities = flotilla_pki::identities(scenario).context("the scenario's identities")?;
+    for host in routers {
+        let router = Identity::router(host).with_context(|| format!("router `{host}`"))?;
+        if identities.contains(&router) {
+            anyhow::bail!("router `{host}` is named twice");
+        }
+        identities.push(router);
+    }
+    identities.sort();
+    Ok(identities)
 }
 
 /// The policy's file name in a PKI folder.
@@ -187,6 +218,16 @@ pub fn rights(ids: &FleetIdentities) -> Vec<Rights> {
                     vec![],
                     vec![],
                 ),
+                // A router forwards what the peers of its host send, each of whom its own
+                // check let in by their rights (a follower's samples, the plant's states):
+                // who reaches a peer through a router is the router, trusted with the
+                // fleet's every key as the plant is trusted to route for its clients.
+                Role::Router => (
+                    strings(&["**"]),
+                    strings(&["**"]),
+                    strings(&["**"]),
+                    strings(&["alive/**"]),
+                ),
             };
             Rights { identity: identity.clone(), put, query, answer, token }
         })
@@ -224,6 +265,9 @@ pub fn rights_table(ids: &FleetIdentities) -> String {
 fn strings(s: &[&str]) -> Vec<String> {
     s.iter().map(|s| (*s).to_owned()).collect()
 }
+
+/// The rule that lets a liveliness query look for every fleet's plant.
+const DISCOVERY: &str = "fleet-discovery";
 
 /// The zenoh `access_control` block of every peer of the fleet: default deny; every
 /// identity may send anything out and read the fleet; what each may send in is its
@@ -293,16 +337,19 @@ pub fn policy(ids: &FleetIdentities) -> Value {
             }));
             own.push(id);
         }
-        if r.identity.role() == Role::Operator {
-            // `flotilla status` with a wrong --fleet lists the fleets it can see.
-            rules.push(json!({
-                "id": "operator-discovery",
-                "permission": "allow",
-                "flows": ["ingress"],
-                "messages": ["liveliness_query"],
-                "key_exprs": ["flotilla/*/alive/plant/*"],
-            }));
-            own.push("operator-discovery".to_owned());
+        if matches!(r.identity.role(), Role::Operator | Role::Router) {
+            // `flotilla status` with a wrong --fleet lists the fleets it can see, also
+            // through a router (which forwards the operator's question).
+            if !rules.iter().any(|rule| rule["id"] == DISCOVERY) {
+                rules.push(json!({
+                    "id": DISCOVERY,
+                    "permission": "allow",
+                    "flows": ["ingress"],
+                    "messages": ["liveliness_query"],
+                    "key_exprs": ["flotilla/*/alive/plant/*"],
+                }));
+            }
+            own.push(DISCOVERY.to_owned());
         }
         subjects.push(json!({ "id": name, "cert_common_names": [cn] }));
         policies.push(json!({ "id": name, "rules": own, "subjects": [name] }));

@@ -319,7 +319,7 @@ pub async fn health(
     let keys = common.keys()?;
     let (role, id) = peer.split_once('/').context("the peer must look like ROLE/ID, e.g. follower/f1")?;
     let role = flotilla_fleet::keys::Role::parse(role).with_context(|| {
-        format!("unknown role `{role}`: use plant, leader, follower, operator, recorder or analysis")
+        format!("unknown role `{role}`: use plant, leader, follower, operator, recorder, analysis or router")
     })?;
     let key = keys.alive(role, id);
     let mut common = common.clone();

@@ -5,6 +5,7 @@
 mod bench;
 mod client;
 mod pki;
+mod router;
 mod status;
 mod up;
 
@@ -48,7 +49,7 @@ enum Command {
     /// a Zenoh client, by default the peer listening on this host's port 7447.
     Health {
         /// The peer, as ROLE/ID: plant/plant, leader/leader, follower/f1, recorder/recorder,
-        /// analysis/analysis.
+        /// analysis/analysis, router/<host>.
         peer: String,
         /// How long to keep asking, seconds.
         #[arg(long, default_value_t = 2.0)]
@@ -82,6 +83,9 @@ enum Command {
         #[command(subcommand)]
         action: pki::PkiAction,
     },
+    /// Run a Zenoh router for one host of a fleet spread over several: the host's peers
+    /// connect to it, and it to the other hosts' routers.
+    Router(router::RouterArgs),
     /// Send the leader a velocity (when it runs with --source teleop).
     Teleop {
         /// Linear velocity, m/s.
@@ -124,6 +128,7 @@ fn main() -> ExitCode {
             Command::BenchPong(args) => bench::pong(args).await,
             Command::BenchRecord(args) => bench::record_throughput(args).await,
             Command::Pki { action } => pki::run(action),
+            Command::Router(args) => router::run(args).await,
             Command::Teleop { v, omega, leader, common } => client::teleop(&common, &leader, v, omega).await,
         }
     });
@@ -133,7 +138,12 @@ fn main() -> ExitCode {
             // Not `eprintln!`: after SIGHUP the terminal may be gone, and a panic here would
             // turn the failure's exit status into 101.
             let _ = writeln!(std::io::stderr(), "error: {}", flotilla_fleet::args::error_text(&e));
-            ExitCode::FAILURE
+            // A second router of the same host is refused as a second peer is: status 2.
+            if e.downcast_ref::<flotilla_fleet::presence::DuplicatePeer>().is_some() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::FAILURE
+            }
         }
     }
 }

@@ -17,7 +17,8 @@ const BACKDATE: Duration = Duration::from_secs(3600);
 #[derive(Subcommand)]
 pub enum PkiAction {
     /// Make a fleet CA and one key and certificate per identity of the scenario's fleet:
-    /// plant, leader, each follower, followers/all, recorder, analysis, operator. Common names
+    /// plant, leader, each follower, followers/all, recorder, analysis, operator, and a router
+    /// per host given with --router. Common names
     /// are <role>.<id>.<fleet>.flotilla; keys are written mode 0600, the folder made 0700.
     Init(InitArgs),
     /// Issue a new key and certificate for one identity with the fleet's CA, leaving every
@@ -69,6 +70,10 @@ pub struct InitArgs {
     /// Also write every identity's bundle (`flotilla pki bundle`) into BUNDLES/<role>-<id>/.
     #[arg(long, value_name = "BUNDLES")]
     bundles: Option<PathBuf>,
+    /// The hosts of a fleet spread over several (`flotilla router --id HOST` on each):
+    /// a `router/<host>` identity for each (repeat or comma-separate).
+    #[arg(long = "router", env = "FLOTILLA_ROUTERS", value_delimiter = ',', value_name = "HOST")]
+    routers: Vec<String>,
     /// Validity of each identity's certificate, days (never past the CA's).
     #[arg(long, default_value_t = DEFAULT_DAYS, value_name = "N")]
     days: u32,
@@ -84,7 +89,7 @@ pub struct ReissueArgs {
     #[arg(long, value_name = "DIR")]
     dir: PathBuf,
     /// The identity, as ROLE/ID: plant/plant, leader/leader, follower/f1, followers/all,
-    /// recorder/recorder, analysis/analysis, operator/operator.
+    /// recorder/recorder, analysis/analysis, operator/operator, router/<host>.
     #[arg(long, value_name = "ROLE/ID", value_parser = parse_identity)]
     identity: Identity,
     /// Issue it even though the fleet does not have it yet (a new robot: follower/f4).
@@ -155,7 +160,7 @@ fn init(args: &InitArgs, not_before: SystemTime) -> Result<()> {
                 args.fleet
             );
         }
-        let wanted = flotilla_pki::identities(&scenario).context("the scenario's identities")?;
+        let wanted = flotilla_fleet::security::fleet_identities_with_routers(&scenario, &args.routers)?;
         let mut added = Vec::new();
         for identity in wanted {
             let complete = manifest.entry(&identity).is_some()
@@ -185,7 +190,13 @@ fn init(args: &InitArgs, not_before: SystemTime) -> Result<()> {
         manifest
     } else {
         // The certificates and the access-control policy they are given, together.
-        let manifest = flotilla_fleet::security::make_fleet_pki(&args.fleet, &scenario, &args.out, &options)?;
+        let manifest = flotilla_fleet::security::make_fleet_pki_with_routers(
+            &args.fleet,
+            &scenario,
+            &args.routers,
+            &args.out,
+            &options,
+        )?;
         println!(
             "fleet `{}`: a CA and {} identities in {}",
             manifest.fleet,

@@ -29,11 +29,14 @@ pub enum Role {
     Analysis,
     /// The operator's CLI (or any operator client).
     Operator,
+    /// A Zenoh router linking the peers of one host to the other hosts' routers
+    /// (`flotilla router --id HOST`); its id names the host.
+    Router,
 }
 
 impl Role {
     /// Every role, in the manifest's order.
-    pub const ALL: [Role; 7] = [
+    pub const ALL: [Role; 8] = [
         Role::Plant,
         Role::Leader,
         Role::Follower,
@@ -41,6 +44,7 @@ impl Role {
         Role::Recorder,
         Role::Analysis,
         Role::Operator,
+        Role::Router,
     ];
 
     /// Its name in common names, file names and `ROLE/ID`.
@@ -54,15 +58,17 @@ impl Role {
             Role::Recorder => "recorder",
             Role::Analysis => "analysis",
             Role::Operator => "operator",
+            Role::Router => "router",
         }
     }
 
     /// The one id of a role that has one: its own name, `all` for [`Role::Followers`];
-    /// `None` for [`Role::Leader`] and [`Role::Follower`], whose ids are robot ids.
+    /// `None` for [`Role::Leader`] and [`Role::Follower`], whose ids are robot ids, and
+    /// for [`Role::Router`], whose id names its host.
     #[must_use]
     pub fn fixed_id(self) -> Option<&'static str> {
         match self {
-            Role::Leader | Role::Follower => None,
+            Role::Leader | Role::Follower | Role::Router => None,
             Role::Followers => Some(FOLLOWERS_ID),
             other => Some(other.as_str()),
         }
@@ -156,6 +162,11 @@ impl Identity {
         Self::fixed(Role::Operator)
     }
 
+    /// `router/<host>`: the router of host `host`.
+    pub fn router(host: &str) -> Result<Self, PkiError> {
+        Self::new(Role::Router, host)
+    }
+
     /// A role's identity with its fixed id (called only for roles that have one).
     fn fixed(role: Role) -> Self {
         Self { role, id: role.fixed_id().unwrap_or(role.as_str()).to_owned() }
@@ -198,7 +209,8 @@ impl Identity {
     }
 
     /// The host name of its service in the compose fleet, a subject alternative name of its
-    /// certificate: `plant`, `leader`, `follower-<id>`, `followers`, `recorder`, `analysis`;
+    /// certificate: `plant`, `leader`, `follower-<id>`, `followers`, `recorder`, `analysis`,
+    /// `router-<host>`;
     /// `None` for the operator (a client on the host), and for a follower whose id makes no
     /// DNS label (`_`, more than 54 characters, a leading or trailing `-`).
     #[must_use]
@@ -206,6 +218,7 @@ impl Identity {
         let name = match self.role {
             Role::Operator => return None,
             Role::Follower => format!("follower-{}", self.id),
+            Role::Router => format!("router-{}", self.id),
             // The compose service is `leader` whatever the leader's robot id.
             other => other.as_str().to_owned(),
         };
