@@ -28,8 +28,8 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use flotilla_e2e::compose::{
-    ComposeFleet, FOLLOWERS, FORMED, back_in_formation, blocking, client, client_as, docker,
-    events_since, moving, observe, settle, stopped,
+    ComposeFleet, FOLLOWERS, FORMED, back_in_formation, blocking, client, client_as, docker, events_since,
+    moving, observe, settle, stopped,
 };
 use flotilla_e2e::refusals::{
     FORGED_TICK, alive, overstep_as_follower, refused_commands, status, strangers_reach_nothing,

@@ -78,7 +78,8 @@ fn a_fleet_over_three_hosts_runs_in_lockstep_and_equals_the_in_process_simulatio
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn cutting_one_host_off_stops_only_its_robots_and_they_rejoin() {
     let _turn = one_at_a_time();
-    let fleet = blocking(|| ComposeFleet::up_file("hosts", HOSTS_FILE, &[("FLOTILLA_MODE", "real-time")])).await;
+    let fleet =
+        blocking(|| ComposeFleet::up_file("hosts", HOSTS_FILE, &[("FLOTILLA_MODE", "real-time")])).await;
     let session = client(&fleet).await;
     let (observed, _subscribers) = observe(&session, &fleet.fleet).await;
     assert!(
@@ -194,11 +195,19 @@ async fn two_fleets_on_the_same_routers_see_nothing_of_each_other() {
     // While both run, each plant counts only its own peers.
     for fleet in &fleets {
         let session = fleet_client_via(fleet, &endpoint(0)).await;
-        let own = ["follower/f1", "follower/f2", "follower/f3", "leader/leader", "plant/plant", "recorder/recorder"];
+        let own = [
+            "follower/f1",
+            "follower/f2",
+            "follower/f3",
+            "leader/leader",
+            "plant/plant",
+            "recorder/recorder",
+        ];
         let deadline = Instant::now() + Duration::from_secs(60);
         let (peers, members) = loop {
             let peers = alive(&status(&session, &fleet.name).await);
-            let mut members: Vec<String> = peers.iter().filter(|p| !p.starts_with("router/")).cloned().collect();
+            let mut members: Vec<String> =
+                peers.iter().filter(|p| !p.starts_with("router/")).cloned().collect();
             members.sort_unstable();
             if members == own || Instant::now() > deadline {
                 break (peers, members);
@@ -208,7 +217,12 @@ async fn two_fleets_on_the_same_routers_see_nothing_of_each_other() {
         assert_eq!(members, own, "{}: {peers:?}\n{}", fleet.name, fleet.logs());
     }
     for (run, fleet) in fleets.iter_mut().enumerate() {
-        assert!(fleet.wait("recorder", Duration::from_secs(180)), "{} recorder\n{}", fleet.name, fleet.logs());
+        assert!(
+            fleet.wait("recorder", Duration::from_secs(180)),
+            "{} recorder\n{}",
+            fleet.name,
+            fleet.logs()
+        );
         assert!(fleet.wait("plant", Duration::from_secs(30)), "{} plant\n{}", fleet.name, fleet.logs());
         let samples = Samples::recorded(&the_recording(&fleet.dir().join("recordings")));
         Expected::simulate("paper-fit", Method::StableTracking, 0, run as u64, TICKS).assert_equal(&samples);

@@ -107,8 +107,9 @@ impl Expected {
             panic!("{} of {want_states} states; first missing: {missing:?}", got.states.len());
         }
         assert_eq!(got.errors.len(), self.errors.len() * (self.ids.len() - 1), "every error sample");
-        let bits =
-            |s: &RobotState| [s.pose.x, s.pose.y, s.pose.theta, s.velocity.v, s.velocity.omega].map(f64::to_bits);
+        let bits = |s: &RobotState| {
+            [s.pose.x, s.pose.y, s.pose.theta, s.velocity.v, s.velocity.omega].map(f64::to_bits)
+        };
         for (k, tick_states) in self.states.iter().enumerate() {
             for (r, id) in self.ids.iter().enumerate() {
                 let (seq, state) = &got.states[&(k as u64, id.clone())];

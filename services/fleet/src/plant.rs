@@ -132,6 +132,11 @@ struct Shared {
     delays_us: VecDeque<u64>,
     /// Real time: state-published → command-received latencies, microseconds.
     latencies_us: VecDeque<u64>,
+    /// The robots' ids, in the plant's order (what the per-robot vectors are indexed by).
+    robot_ids: Vec<String>,
+    /// Per robot: its controller's latest publication → command latencies (both clock
+    /// modes: in lockstep they time the controller), microseconds.
+    controller_latencies_us: Vec<VecDeque<u64>>,
     stopped_robots: BTreeMap<String, String>,
     actuators: BTreeMap<String, ActuatorStatus>,
     /// Per robot: commands refused before they reached the plant (not decodable as a
@@ -159,6 +164,46 @@ fn lock(shared: &Mutex<Shared>) -> std::sync::MutexGuard<'_, Shared> {
 
 const HISTORY: usize = 64;
 const DELAY_WINDOW: usize = 100_000;
+/// Latencies kept per controller, for the slowest controllers of the status.
+const CONTROLLER_WINDOW: usize = 128;
+/// How many of the slowest controllers the status names.
+const SLOWEST_SHOWN: usize = 5;
+
+/// One controller's publication → command latency over its latest commands.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct ControllerLatency {
+    /// The robot it drives.
+    pub robot: String,
+    /// Median, microseconds.
+    pub p50_us: u64,
+    /// Largest, microseconds.
+    pub max_us: u64,
+    /// Commands the figures cover (at most the last 128).
+    pub commands: usize,
+}
+
+/// The controllers with the largest median latency, slowest first (ties by robot id), at
+/// most [`SLOWEST_SHOWN`].
+fn slowest_controllers(ids: &[String], windows: &[VecDeque<u64>]) -> Vec<ControllerLatency> {
+    let mut all: Vec<ControllerLatency> = ids
+        .iter()
+        .zip(windows)
+        .filter(|(_, w)| !w.is_empty())
+        .map(|(robot, w)| {
+            let mut sorted: Vec<u64> = w.iter().copied().collect();
+            sorted.sort_unstable();
+            ControllerLatency {
+                robot: robot.clone(),
+                p50_us: percentile(&sorted, 50.0).unwrap_or(0),
+                max_us: sorted.last().copied().unwrap_or(0),
+                commands: sorted.len(),
+            }
+        })
+        .collect();
+    all.sort_by(|a, b| b.p50_us.cmp(&a.p50_us).then_with(|| a.robot.cmp(&b.robot)));
+    all.truncate(SLOWEST_SHOWN);
+    all
+}
 
 /// The `control/status` reply.
 #[derive(Debug, Serialize)]
@@ -196,6 +241,9 @@ pub struct Status {
     pub latency_p50_us: Option<u64>,
     /// Real time: 99th-percentile latency, microseconds.
     pub latency_p99_us: Option<u64>,
+    /// The controllers slowest to answer a publication (median of their latest commands),
+    /// slowest first, at most five.
+    pub slowest_controllers: Vec<ControllerLatency>,
 }
 
 fn percentile(sorted: &[u64], p: f64) -> Option<u64> {
@@ -263,6 +311,8 @@ pub async fn run(
         live: Vec::new(),
         delays_us: VecDeque::new(),
         latencies_us: VecDeque::new(),
+        robot_ids: ids.clone(),
+        controller_latencies_us: vec![VecDeque::new(); ids.len()],
         stopped_robots: BTreeMap::new(),
         actuators: BTreeMap::new(),
         wire_refused: vec![0; ids.len()],
@@ -593,10 +643,16 @@ fn on_command(
     match verdict {
         CommandVerdict::Accepted(latency) => {
             // Latencies are kept for real time only (in lockstep they time the controllers).
-            if let Some(l) = latency
-                && conductor.mode() == ClockMode::RealTime
-            {
-                push_bounded(&mut s.latencies_us, l);
+            if let Some(l) = latency {
+                if conductor.mode() == ClockMode::RealTime {
+                    push_bounded(&mut s.latencies_us, l);
+                }
+                if let Some(window) = s.controller_latencies_us.get_mut(i) {
+                    window.push_back(u64::try_from(l.as_micros()).unwrap_or(u64::MAX));
+                    if window.len() > CONTROLLER_WINDOW {
+                        window.pop_front();
+                    }
+                }
             }
             return;
         }
@@ -785,6 +841,7 @@ async fn answer(
                     delay_p99_us: percentile(&delays, 99.0),
                     latency_p50_us: percentile(&latencies, 50.0),
                     latency_p99_us: percentile(&latencies, 99.0),
+                    slowest_controllers: slowest_controllers(&s.robot_ids, &s.controller_latencies_us),
                 }
             };
             reply_json(query, &status).await;
@@ -958,5 +1015,24 @@ mod tests {
         assert_eq!(at_most(&names[..2], 10), "follower/f1, follower/f2");
         let cut = at_most(&names, 3);
         assert_eq!(cut, "follower/f1, follower/f2, follower/f3 and 497 more");
+    }
+
+    #[test]
+    fn the_slowest_controllers_are_named_by_their_median() {
+        let ids: Vec<String> =
+            ["leader", "f1", "f2", "f3", "f4", "f5", "f6", "f7"].map(String::from).to_vec();
+        let mut windows: Vec<VecDeque<u64>> = vec![VecDeque::new(); ids.len()];
+        for (i, w) in windows.iter_mut().enumerate().skip(1) {
+            // f1 … f7: medians 1000 · i µs, one outlier each that the median ignores.
+            w.extend([1000 * i as u64, 1000 * i as u64, 1000 * i as u64, 90_000]);
+        }
+        windows[2].clear(); // f2 has sent nothing yet: not ranked
+        let slowest = slowest_controllers(&ids, &windows);
+        let names: Vec<&str> = slowest.iter().map(|c| c.robot.as_str()).collect();
+        assert_eq!(names, ["f7", "f6", "f5", "f4", "f3"]);
+        assert_eq!(
+            slowest[0],
+            ControllerLatency { robot: "f7".into(), p50_us: 7000, max_us: 90_000, commands: 4 }
+        );
     }
 }

@@ -222,12 +222,9 @@ pub fn rights(ids: &FleetIdentities) -> Vec<Rights> {
                 // check let in by their rights (a follower's samples, the plant's states):
                 // who reaches a peer through a router is the router, trusted with the
                 // fleet's every key as the plant is trusted to route for its clients.
-                Role::Router => (
-                    strings(&["**"]),
-                    strings(&["**"]),
-                    strings(&["**"]),
-                    strings(&["alive/**"]),
-                ),
+                Role::Router => {
+                    (strings(&["**"]), strings(&["**"]), strings(&["**"]), strings(&["alive/**"]))
+                }
             };
             Rights { identity: identity.clone(), put, query, answer, token }
         })

@@ -80,12 +80,19 @@ pub fn summary(s: &Value, rate: Option<f64>) -> String {
         let (role, id) = peer.split_once('/').unwrap_or((peer, ""));
         roles.entry(role).or_default().push(id);
     }
-    let order = ["plant", "leader", "follower", "recorder", "analysis", "operator"];
+    let order = ["plant", "leader", "follower", "recorder", "analysis", "operator", "router"];
     let mut parts = Vec::new();
     for role in order.iter().copied().chain(roles.keys().copied().filter(|r| !order.contains(r))) {
         if let Some(ids) = roles.get(role) {
             parts.push(if ids.len() == 1 && ids[0] == role {
                 role.to_owned()
+            } else if role == "router" {
+                // Routers are named: which host is linked matters more than how many.
+                format!(
+                    "router {} ({})",
+                    ids.len(),
+                    first_of(ids.iter().map(|s| (*s).to_owned()), ids.len(), ", ")
+                )
             } else {
                 format!("{role} {}", ids.len())
             });
@@ -120,6 +127,19 @@ pub fn summary(s: &Value, rate: Option<f64>) -> String {
             ms(&s["delay_p50_us"]),
             ms(&s["delay_p99_us"])
         );
+    }
+
+    // The controllers slowest to answer.
+    let slowest: Vec<String> = s["slowest_controllers"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .map(|c| format!("{} {} (max {})", text(&c["robot"]), ms(&c["p50_us"]), ms(&c["max_us"])))
+                .collect()
+        })
+        .unwrap_or_default();
+    if !slowest.is_empty() {
+        let _ = writeln!(out, "slowest controllers (median of the last commands): {}", slowest.join(", "));
     }
 
     // Commands refused, by why.
@@ -178,6 +198,7 @@ mod tests {
         let mut alive = vec!["plant/plant".to_owned(), "leader/leader".to_owned()];
         alive.extend(followers);
         alive.push("recorder/recorder".to_owned());
+        alive.extend(["router/a", "router/b", "router/c"].map(String::from));
         let stopped: Vec<String> = (1..=40).map(|k| format!("f{k}")).collect();
         let reasons: serde_json::Map<String, Value> =
             stopped.iter().map(|id| (id.clone(), Value::from("command timeout (500 ms)"))).collect();
@@ -191,15 +212,19 @@ mod tests {
             "actuators": actuators,
             "refused": { "future": 0, "stale": 5, "duplicate": 0, "malformed": 1 },
             "latency_p50_us": 1760, "latency_p99_us": 6502, "delay_p50_us": 10126, "delay_p99_us": 12286,
+            "slowest_controllers": [
+                { "robot": "f977", "p50_us": 4210, "max_us": 9120, "commands": 128 },
+                { "robot": "f12", "p50_us": 3900, "max_us": 4400, "commands": 128 },
+            ],
         });
         let text = summary(&s, Some(49.8));
         let lines: Vec<&str> = text.lines().collect();
-        assert_eq!(lines.len(), 6, "{text}");
+        assert_eq!(lines.len(), 7, "{text}");
         assert_eq!(
             lines[0],
             "fleet `big`: real-time, running, tick 1234 of 3000, 49.8 ticks/s, formation epoch 2"
         );
-        assert_eq!(lines[1], "peers live (1003): plant, leader, follower 1000, recorder");
+        assert_eq!(lines[1], "peers live (1006): plant, leader, follower 1000, recorder, router 3 (a, b, c)");
         assert!(
             lines[2].starts_with("robots stopped (40): f1 (command timeout (500 ms)), f2"),
             "{}",
@@ -210,11 +235,16 @@ mod tests {
             lines[3],
             "state → command: received p50 1.76 ms, p99 6.50 ms; applied p50 10.13 ms, p99 12.29 ms"
         );
-        assert_eq!(lines[4], "commands refused: stale 5, malformed 1");
+        assert_eq!(
+            lines[4],
+            "slowest controllers (median of the last commands): f977 4.21 ms (max 9.12 ms), f12 3.90 ms (max \
+             4.40 ms)"
+        );
+        assert_eq!(lines[5], "commands refused: stale 5, malformed 1");
         assert!(
-            lines[5].starts_with("actuator limits reached by 30 robots: f30 30 saturated; f29"),
+            lines[6].starts_with("actuator limits reached by 30 robots: f30 30 saturated; f29"),
             "{}",
-            lines[5]
+            lines[6]
         );
         assert!(lines.iter().all(|l| l.chars().count() < 400), "{text}");
     }
