@@ -16,7 +16,6 @@
 #![allow(clippy::unwrap_used)] // test: a panic is the failure report
 
 use std::path::Path;
-use std::process::Command;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -26,10 +25,10 @@ use flotilla_e2e::compose::{
     observe, settle, stopped,
 };
 use flotilla_e2e::fleet::Fleet;
+use flotilla_e2e::free_port;
 use flotilla_e2e::lockstep::{Expected, Samples};
 use flotilla_e2e::recording::mcap_files;
 use flotilla_e2e::refusals::{alive, status};
-use flotilla_e2e::{free_port, run_with_timeout};
 
 const HOSTS_FILE: &str = "deploy/docker-compose.hosts.yml";
 
@@ -59,10 +58,18 @@ fn a_fleet_over_three_hosts_runs_in_lockstep_and_equals_the_in_process_simulatio
     );
     // The recorder (host c) ends with the run: the plant (host a) starts its clock only once
     // the leader, the followers of hosts b and c and the recorder are live.
-    let recorder = fleet.container("recorder");
-    let waited = run_with_timeout(Command::new("docker").args(["wait", &recorder]), Duration::from_secs(240));
-    let code = String::from_utf8_lossy(&waited.stdout).trim().to_owned();
-    assert_eq!(code, "0", "the recorder did not finish the run: {code}\n{}", fleet.logs());
+    let started = Instant::now();
+    let deadline = started + Duration::from_secs(240);
+    let recorder = loop {
+        let state = fleet.inspect("recorder", "{{.State.Status}} {{.State.ExitCode}} {{.RestartCount}}");
+        if state.starts_with("exited") {
+            break state;
+        }
+        assert!(Instant::now() < deadline, "the recorder did not finish the run: {state}\n{}", fleet.logs());
+        std::thread::sleep(Duration::from_millis(500));
+    };
+    assert_eq!(recorder, "exited 0 0", "the recorder failed\n{}", fleet.logs());
+    eprintln!("300 lockstep ticks over three hosts recorded in {:.1} s", started.elapsed().as_secs_f64());
     for service in ["plant", "leader", "follower-f1", "follower-f2", "follower-f3"] {
         let state = fleet.inspect(service, "{{.State.Status}} {{.State.ExitCode}} {{.RestartCount}}");
         assert!(
