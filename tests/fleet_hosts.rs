@@ -16,7 +16,6 @@
 #![allow(clippy::unwrap_used)] // test: a panic is the failure report
 
 use std::path::Path;
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use flotilla_core::sim::Method;
@@ -32,12 +31,8 @@ use flotilla_e2e::refusals::{alive, status};
 
 const HOSTS_FILE: &str = "deploy/docker-compose.hosts.yml";
 
-/// One compose fleet at a time.
-static DOCKER: Mutex<()> = Mutex::new(());
-
-fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
-    DOCKER.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
-}
+/// One compose fleet at a time (an async lock: the real-time test holds it across awaits).
+static DOCKER: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
 
 /// The single recording in `dir`.
 fn the_recording(dir: &Path) -> std::path::PathBuf {
@@ -49,7 +44,7 @@ fn the_recording(dir: &Path) -> std::path::PathBuf {
 #[test]
 fn a_fleet_over_three_hosts_runs_in_lockstep_and_equals_the_in_process_simulation() {
     const TICKS: u64 = 300;
-    let _turn = one_at_a_time();
+    let _turn = DOCKER.blocking_lock();
     let ticks = TICKS.to_string();
     let fleet = ComposeFleet::up_file(
         "hosts",
@@ -84,7 +79,7 @@ fn a_fleet_over_three_hosts_runs_in_lockstep_and_equals_the_in_process_simulatio
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn cutting_one_host_off_stops_only_its_robots_and_they_rejoin() {
-    let _turn = one_at_a_time();
+    let _turn = DOCKER.lock().await;
     let fleet =
         blocking(|| ComposeFleet::up_file("hosts", HOSTS_FILE, &[("FLOTILLA_MODE", "real-time")])).await;
     let session = client(&fleet).await;

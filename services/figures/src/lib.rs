@@ -1,5 +1,6 @@
 //! Flotilla's figures: the paper's Figure 2 (trajectories of the leader and followers) and
-//! Figures 3-5 (x, y and θ tracking error over time, one line per method), as PNG and SVG.
+//! Figures 3-5 (x, y and θ tracking error over time, one line per method), as PNG and SVG;
+//! and the fleet-scaling figure ([`ScaleFigure`]: measurements against fleet size, log-log).
 //!
 //! Plain data in, files out: the inputs are [`FigureSet`]s of `f64`s, and the crate
 //! depends on no other Flotilla crate, so the Table-1 reproduction and offline log
@@ -34,6 +35,7 @@ mod error;
 mod font;
 mod prep;
 mod render;
+mod scaling;
 mod style;
 mod tracking;
 mod trajectories;
@@ -44,6 +46,10 @@ pub use data::{ErrorPoint, ErrorSeries, FigureSet, Trajectory};
 pub use error::FigureError;
 pub use font::{FONT_ENV, ensure_font, font_search_paths};
 pub use prep::MAX_POINTS;
+pub use scaling::{
+    SCALE_FIGURE_SIZE, ScaleFigure, ScaleGuide, ScalePanel, ScaleSeries, draw_scale_figure,
+    render_scale_figure,
+};
 
 use tracking::Component;
 

@@ -164,8 +164,16 @@ async fn real_time_delays(preset: &str, seconds: u64, secure: bool) -> Result<se
     let session = fleet.session().clone();
     fleet.controllers()?;
     tokio::time::sleep(Duration::from_secs(seconds)).await;
+    let status = plant_status(&session, &FleetKeys::new("bench-rt").map_err(anyhow::Error::msg)?).await;
+    fleet.finish().await?;
+    status
+}
+
+/// The plant's `control/status` document (see `flotilla_fleet::plant::Status`): delays,
+/// robots stopped and why, peers alive.
+pub async fn plant_status(session: &zenoh::Session, keys: &FleetKeys) -> Result<serde_json::Value> {
     let replies = session
-        .get("flotilla/bench-rt/control/status")
+        .get(format!("{}/status", keys.control()))
         .timeout(Duration::from_secs(5))
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -177,8 +185,7 @@ async fn real_time_delays(preset: &str, seconds: u64, secure: bool) -> Result<se
         .try_to_string()
         .map(|s| s.into_owned())
         .unwrap_or_default();
-    fleet.finish().await?;
-    Ok(serde_json::from_str(&text)?)
+    serde_json::from_str(&text).context("the plant's status is not JSON")
 }
 
 /// Runs the benchmark and prints the Markdown table.

@@ -3,11 +3,13 @@
 //! commands talk to a running fleet through its key expressions.
 
 mod bench;
+mod bench_scale;
 mod client;
 mod pki;
 mod router;
 mod status;
 mod up;
+mod usage;
 
 use std::io::Write as _;
 use std::process::ExitCode;
@@ -75,6 +77,9 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Measure the recorder: the rate it sustains with zero loss, and the file size.
     BenchRecord(bench::RecordBenchArgs),
+    /// Measure how the fleet's cost grows with its size: lockstep, recorded and real-time
+    /// runs per fleet size; tables, CSV, plots and the BENCHMARKS.md section.
+    BenchScale(bench_scale::BenchScaleArgs),
     /// The echo side of `bench`'s round trip (started by `bench`).
     #[command(hide = true)]
     BenchPong(bench::PongArgs),
@@ -127,6 +132,7 @@ fn main() -> ExitCode {
             Command::Bench(args) => bench::run(args).await,
             Command::BenchPong(args) => bench::pong(args).await,
             Command::BenchRecord(args) => bench::record_throughput(args).await,
+            Command::BenchScale(args) => bench_scale::run(args).await,
             Command::Pki { action } => pki::run(action),
             Command::Router(args) => router::run(args).await,
             Command::Teleop { v, omega, leader, common } => client::teleop(&common, &leader, v, omega).await,

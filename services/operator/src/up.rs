@@ -159,6 +159,38 @@ impl UpArgs {
             insecure: !secure,
         }
     }
+
+    /// The scenario from a file instead of the preset (`--scenario FILE`).
+    #[must_use]
+    pub fn with_scenario(mut self, path: &Path) -> Self {
+        self.preset = None;
+        self.scenario = None;
+        self.scenario_flag = Some(path.display().to_string());
+        self
+    }
+
+    /// With a recorder writing into `dir` (`--record-dir DIR`).
+    #[must_use]
+    pub fn recording_to(mut self, dir: &Path) -> Self {
+        self.no_record = false;
+        self.record_dir = dir.to_path_buf();
+        self
+    }
+
+    /// The peers' logs in `dir` (`--log-dir DIR`).
+    #[must_use]
+    pub fn logging_to(mut self, dir: &Path) -> Self {
+        self.log_dir = Some(dir.to_path_buf());
+        self
+    }
+
+    /// The followers spread over `processes` processes (`--follower-processes K`).
+    #[must_use]
+    pub fn with_follower_processes(mut self, processes: usize) -> Self {
+        self.one_process = false;
+        self.follower_processes = Some(processes);
+        self
+    }
 }
 
 fn sibling(name: &str) -> Result<PathBuf> {
@@ -322,6 +354,9 @@ struct Peer {
     name: String,
     part: Part,
     log: PathBuf,
+    /// Its process id while it runs (only its keeper reaps it), for reading its CPU time
+    /// and memory from `/proc`.
+    pid: Option<u32>,
     orders: mpsc::UnboundedSender<Order>,
     exit: watch::Receiver<Option<Exit>>,
     /// The strongest signal `up` sent it: dying of it is no failure.
@@ -489,10 +524,20 @@ impl Crew {
             .stderr(err)
             .spawn()
             .with_context(|| format!("cannot start {}", program.display()))?;
+        let pid = child.id();
         let (orders, orders_rx) = mpsc::unbounded_channel();
         let (exit_tx, exit) = watch::channel(None);
         tokio::spawn(keep(child, orders_rx, exit_tx, self.exits_tx.clone(), self.peers.len()));
-        self.peers.push(Peer { name: name.to_owned(), part, log, orders, exit, sent: None, reported: false });
+        self.peers.push(Peer {
+            name: name.to_owned(),
+            part,
+            log,
+            pid,
+            orders,
+            exit,
+            sent: None,
+            reported: false,
+        });
         Ok(())
     }
 
@@ -930,6 +975,22 @@ impl LocalFleet {
     #[must_use]
     pub fn session(&self) -> &zenoh::Session {
         &self.session
+    }
+
+    /// The fleet's running processes as (label, pid), in start order: the label is the
+    /// peer's log name — `plant`, `recorder`, `leader`, and for the followers an id (one
+    /// process each), `followers` (one process) or `followers-K` (process K).
+    #[must_use]
+    pub fn processes(&self) -> Vec<(String, u32)> {
+        self.crew
+            .peers
+            .iter()
+            .filter(|p| p.running())
+            .filter_map(|p| {
+                let label = p.log.file_stem()?.to_string_lossy().into_owned();
+                Some((label, p.pid?))
+            })
+            .collect()
     }
 
     /// Starts the recorder (unless disabled), the leader and the followers. The recorder
