@@ -35,6 +35,19 @@ pub struct FollowerOptions {
     pub ids: Vec<String>,
     /// Ticks over which a follower brakes to a stop once the fleet leader is gone.
     pub brake_ticks: u64,
+    /// Where the robots' states are read.
+    pub state_feed: StateFeed,
+}
+
+/// Where a follower process reads the robots' states from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum StateFeed {
+    /// The plant's one `states` message per tick (every robot's state).
+    #[default]
+    Fleet,
+    /// Each robot's own `robot/<id>/state` (a thousand messages a tick for a thousand
+    /// robots; kept to measure the difference, and for a plant of an older build).
+    PerRobot,
 }
 
 struct Hosted {
@@ -104,6 +117,33 @@ struct FollowerInputs {
 
 /// A robot id from a `robot/<id>/…` key, if the message names the same robot and it is
 /// one of the fleet's.
+/// One robot's state from its own key, checked: decodable, valid, of a robot of the fleet
+/// named by its key.
+fn robot_state(
+    sample: &zenoh::sample::Sample,
+    keys: &FleetKeys,
+    robots: &[String],
+) -> Result<Stamped<RobotState>, String> {
+    let m = decode_sample::<v1::RobotState>(sample).map_err(|e| e.to_string())?;
+    let s = Stamped::<RobotState>::try_from(m).map_err(|e| e.to_string())?;
+    fleet_robot(keys.robot_of(sample.key_expr()), s.stamp.robot_id.as_str(), robots)?;
+    Ok(s)
+}
+
+/// Every robot's state from the plant's `states` message, checked as a whole: decodable,
+/// every entry valid and of the message's tick, each robot once and of the fleet.
+fn fleet_states(
+    sample: &zenoh::sample::Sample,
+    robots: &[String],
+) -> Result<Vec<Stamped<RobotState>>, String> {
+    let m = decode_sample::<v1::FleetState>(sample).map_err(|e| e.to_string())?;
+    let states = flotilla_proto::convert::fleet_state_entries(m).map_err(|e| e.to_string())?;
+    if let Some(stranger) = states.iter().find(|s| !robots.iter().any(|r| r == s.stamp.robot_id.as_str())) {
+        return Err(format!("robot `{}` is not in the fleet", stranger.stamp.robot_id));
+    }
+    Ok(states)
+}
+
 fn fleet_robot<'a>(key_robot: Option<&'a str>, named: &str, robots: &[String]) -> Result<&'a str, String> {
     let Some(robot) = key_robot else { return Err("not a robot key".into()) };
     if robot != named {
@@ -171,8 +211,11 @@ pub async fn run(
     let robot_ids = config.formation.robots().map(|r| r.as_str());
     let _routes =
         crate::wire::declare_robot_routes(&session, &keys, robot_ids, &["state", "measurement"]).await?;
-    let states =
-        session.declare_subscriber(keys.every_robot("state")).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let state_key = match options.state_feed {
+        StateFeed::Fleet => keys.states(),
+        StateFeed::PerRobot => keys.every_robot("state"),
+    };
+    let states = session.declare_subscriber(state_key).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     let measurements = session
         .declare_subscriber(keys.every_robot("measurement"))
         .await
@@ -204,17 +247,18 @@ pub async fn run(
         tokio::select! {
             sample = recv(&states, "state") => {
                 let sample = sample?;
-                let checked = decode_sample::<v1::RobotState>(&sample).map_err(|e| e.to_string())
-                    .and_then(|m| Stamped::<RobotState>::try_from(m).map_err(|e| e.to_string()))
-                    .and_then(|s| {
-                        fleet_robot(keys.robot_of(sample.key_expr()), s.stamp.robot_id.as_str(), &robots)?;
-                        Ok(s)
-                    });
+                let checked = match options.state_feed {
+                    StateFeed::Fleet => fleet_states(&sample, &robots),
+                    StateFeed::PerRobot => robot_state(&sample, &keys, &robots).map(|s| vec![s]),
+                };
                 match checked {
-                    Ok(s) => {
-                        ticks.witness(s.stamp.tick);
-                        if let Some(inputs) = ticks.input(s.stamp.tick, Instant::now()) {
-                            inputs.states.insert(s.stamp.robot_id.to_string(), s.value);
+                    Ok(states) => {
+                        let now = Instant::now();
+                        for s in states {
+                            ticks.witness(s.stamp.tick);
+                            if let Some(inputs) = ticks.input(s.stamp.tick, now) {
+                                inputs.states.insert(s.stamp.robot_id.to_string(), s.value);
+                            }
                         }
                     }
                     Err(e) => if let Some(n) = refused_log.allow(Instant::now()) {

@@ -2,7 +2,8 @@
 //!
 //! | key | payload | who puts / answers |
 //! |---|---|---|
-//! | `robot/<id>/state` | `RobotState` | plant, every tick |
+//! | `robot/<id>/state` | `RobotState` | plant, every tick (while anyone subscribes to it) |
+//! | `states` | `FleetState`: every robot's `RobotState` of a tick in one message | plant, every tick |
 //! | `robot/<id>/measurement` | `Measurement` | plant, for EKF followers, when due |
 //! | `robot/<id>/cmd` | `VelocityCommand` | the robot's controller, every tick |
 //! | `robot/<id>/error` | `TrackingErrorSample` | follower, every tick |
@@ -149,6 +150,12 @@ impl FleetKeys {
     #[must_use]
     pub fn every_robot(&self, leaf: &str) -> String {
         self.robot("*", leaf)
+    }
+
+    /// `states`: every robot's state of a tick in one message.
+    #[must_use]
+    pub fn states(&self) -> String {
+        format!("{}/states", self.root)
     }
 
     /// `clock`.

@@ -326,8 +326,10 @@ pub async fn run(
     let mut state_pubs = Vec::new();
     let mut measurement_pubs = BTreeMap::new();
     for id in &ids {
-        state_pubs.push(MessagePublisher::<v1::RobotState>::declare(&session, keys.state(id)).await?);
+        // Per-robot states for whoever subscribes to them; the controllers read `states`.
+        state_pubs.push(MessagePublisher::<v1::RobotState>::on_demand(&session, keys.state(id)).await?);
     }
+    let mut fleet_state_pub = MessagePublisher::<v1::FleetState>::declare(&session, keys.states()).await?;
     for (i, fc) in config.followers.iter().enumerate() {
         if matches!(fc.localisation, flotilla_core::sim::Localisation::Ekf(_)) {
             let id = &ids[i + 1];
@@ -458,14 +460,22 @@ pub async fn run(
             Action::Publish(plan) => {
                 let k = plan.tick;
                 let sim_time = sim_time_of(k, dt);
+                let mut entries = Vec::with_capacity(ids.len());
                 for (i, state) in plant.states().iter().enumerate() {
+                    // Every robot's sequence advances each tick, sent on its own key or not,
+                    // so its numbers stay the tick's for a subscriber that comes later.
                     let seq = state_pubs[i].take_sequence();
                     let msg = v1::RobotState::from(Stamped::new(
                         Stamp::new(RobotId::new(&ids[i]), k, seq, sim_time),
                         *state,
                     ));
-                    state_pubs[i].put(&msg).await?;
+                    if state_pubs[i].wanted() {
+                        state_pubs[i].put(&msg).await?;
+                    }
+                    entries.push(msg);
                 }
+                let seq = fleet_state_pub.take_sequence();
+                fleet_state_pub.put(&flotilla_proto::convert::fleet_state(k, seq, entries)).await?;
                 if !plan.finished {
                     for (&i, publisher) in &mut measurement_pubs {
                         if let Some(m) = plant.measure(i, k) {

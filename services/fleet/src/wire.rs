@@ -1,6 +1,8 @@
 //! Putting `flotilla.v1` messages on keys with their encoding, and taking them off.
 
 use std::marker::PhantomData;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::Result;
 use flotilla_proto::{WireError, WireMessage, decode, encode};
@@ -23,6 +25,9 @@ pub fn encoding_of<M: WireMessage>() -> Encoding {
 pub struct MessagePublisher<M> {
     publisher: zenoh::pubsub::Publisher<'static>,
     next_sequence: u64,
+    /// Whether any subscriber matches the key, for a publisher declared
+    /// [`MessagePublisher::on_demand`] (kept current by zenoh's matching listener).
+    matched: Option<Arc<AtomicBool>>,
     _message: PhantomData<M>,
 }
 
@@ -36,7 +41,37 @@ impl<M: WireMessage> MessagePublisher<M> {
             .congestion_control(CongestionControl::Block)
             .await
             .map_err(|e| anyhow::anyhow!("cannot declare publisher on {key}: {e}"))?;
-        Ok(Self { publisher, next_sequence: 0, _message: PhantomData })
+        Ok(Self { publisher, next_sequence: 0, matched: None, _message: PhantomData })
+    }
+
+    /// Declares the publisher on `key` for messages that are worth sending only while some
+    /// subscriber matches the key ([`MessagePublisher::wanted`]): zenoh tells the publisher
+    /// when the first subscriber comes and the last goes, wherever they are in the network.
+    pub async fn on_demand(session: &Session, key: String) -> Result<Self> {
+        let mut this = Self::declare(session, key.clone()).await?;
+        let matched = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&matched);
+        this.publisher
+            .matching_listener()
+            .callback(move |status| flag.store(status.matching(), Ordering::Release))
+            .background()
+            .await
+            .map_err(|e| anyhow::anyhow!("cannot watch the subscribers of {key}: {e}"))?;
+        let now = this
+            .publisher
+            .matching_status()
+            .await
+            .map_err(|e| anyhow::anyhow!("cannot ask for the subscribers of {key}: {e}"))?;
+        matched.fetch_or(now.matching(), Ordering::AcqRel);
+        this.matched = Some(matched);
+        Ok(this)
+    }
+
+    /// Whether a message put now would reach anyone: always for a publisher declared with
+    /// [`MessagePublisher::declare`].
+    #[must_use]
+    pub fn wanted(&self) -> bool {
+        self.matched.as_ref().is_none_or(|m| m.load(Ordering::Acquire))
     }
 
     /// The sequence number the next message must carry; call once per message.

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use anyhow::bail;
 use clap::Parser;
 use flotilla_core::rng::SeedTree;
+use flotilla_fleet::follower::StateFeed;
 use flotilla_fleet::follower::{self, FollowerOptions};
 use flotilla_fleet::{CommonArgs, RunArgs, args::service_main};
 
@@ -27,6 +28,10 @@ struct Args {
     /// (simulated time).
     #[arg(long, env = "FLOTILLA_BRAKE_TIME", default_value_t = 1.0)]
     brake_time: f64,
+    /// Where the robots' states are read: `fleet`, the plant's one `states` message a tick,
+    /// or `per-robot`, each robot's `robot/<id>/state` (to measure the difference).
+    #[arg(long, env = "FLOTILLA_STATE_FEED", value_enum, default_value_t = StateFeed::Fleet)]
+    state_feed: StateFeed,
 }
 
 fn main() -> ExitCode {
@@ -55,7 +60,11 @@ fn main() -> ExitCode {
                 _ => flotilla_fleet::security::Identity::followers(),
             };
             let zenoh_config = args.common.zenoh_config(&who)?;
-            let options = FollowerOptions { ids, brake_ticks: (args.brake_time / config.dt).round() as u64 };
+            let options = FollowerOptions {
+                ids,
+                brake_ticks: (args.brake_time / config.dt).round() as u64,
+                state_feed: args.state_feed,
+            };
             Ok((zenoh_config, keys, config, SeedTree::new(scenario.seed), options))
         },
         |(zenoh_config, keys, config, seeds, options)| async move {

@@ -51,6 +51,7 @@ wire_messages!(
     ErrorPosture,
     Estimate,
     FleetEvent,
+    FleetState,
     FollowerSpec,
     Formation,
     Measurement,

@@ -381,6 +381,56 @@ impl TryFrom<v1::RobotState> for Stamped<RobotState> {
     }
 }
 
+/// The most entries a [`v1::FleetState`] may hold: a reader refuses a larger one before it
+/// converts any entry (a fleet of 1000 followers is well inside).
+pub const MAX_FLEET_STATE_ENTRIES: usize = 10_000;
+
+/// A [`v1::FleetState`] of tick `tick` from every robot's stamped state of that tick.
+#[must_use]
+pub fn fleet_state(tick: u64, sequence: u64, states: Vec<v1::RobotState>) -> v1::FleetState {
+    v1::FleetState { tick, sequence, states }
+}
+
+/// Every entry of `m`, checked: at most [`MAX_FLEET_STATE_ENTRIES`], each a valid
+/// `RobotState` of the message's own tick, no robot twice. One bad entry refuses the whole
+/// message: the plant never sends one, so it is not the plant's.
+pub fn fleet_state_entries(m: v1::FleetState) -> Result<Vec<Stamped<RobotState>>, WireError> {
+    const M: &str = v1::FleetState::FULL_NAME;
+    if m.states.len() > MAX_FLEET_STATE_ENTRIES {
+        return Err(WireError::InvalidValue {
+            message: M,
+            field: "states",
+            reason: format!("{} entries, more than the {MAX_FLEET_STATE_ENTRIES} allowed", m.states.len()),
+        });
+    }
+    let tick = m.tick;
+    let mut seen = std::collections::HashSet::with_capacity(m.states.len());
+    m.states
+        .into_iter()
+        .map(|entry| {
+            let state = Stamped::<RobotState>::try_from(entry)?;
+            if state.stamp.tick != tick {
+                return Err(WireError::InvalidValue {
+                    message: M,
+                    field: "states",
+                    reason: format!(
+                        "the entry of `{}` is of tick {}, the message of tick {tick}",
+                        state.stamp.robot_id, state.stamp.tick
+                    ),
+                });
+            }
+            if !seen.insert(state.stamp.robot_id.to_string()) {
+                return Err(WireError::InvalidValue {
+                    message: M,
+                    field: "states",
+                    reason: format!("robot `{}` appears twice", state.stamp.robot_id),
+                });
+            }
+            Ok(state)
+        })
+        .collect()
+}
+
 impl From<Stamped<Velocity>> for v1::VelocityCommand {
     fn from(s: Stamped<Velocity>) -> Self {
         let Stamp { robot_id, tick, sequence, sim_time } = s.stamp;
@@ -797,6 +847,28 @@ mod tests {
             tracking: tracking(),
             reference: ReferenceVelocity::Waypoint,
         }
+    }
+
+    #[test]
+    fn a_fleet_state_gives_every_entry_or_is_refused_whole() {
+        let entry = |id: &str, tick: u64| v1::RobotState { robot_id: id.into(), tick, ..robot_state_wire() };
+        let good = fleet_state(12, 4, vec![entry("leader", 12), entry("f1", 12)]);
+        let bytes = encode(&good);
+        let entries = fleet_state_entries(decode::<v1::FleetState>(&bytes).unwrap()).unwrap();
+        let ids: Vec<String> = entries.iter().map(|e| e.stamp.robot_id.to_string()).collect();
+        assert_eq!(ids, ["leader", "f1"]);
+        assert_eq!(entries[1].value.pose.x, 1.0);
+
+        let err = |m: v1::FleetState| fleet_state_entries(m).unwrap_err().to_string();
+        assert!(err(fleet_state(12, 4, vec![entry("f1", 12), entry("f1", 12)])).contains("appears twice"));
+        assert!(
+            err(fleet_state(12, 4, vec![entry("f1", 11)])).contains("of tick 11, the message of tick 12")
+        );
+        let mut nan = entry("f1", 12);
+        nan.pose = Some(v1::Pose2D { x: f64::NAN, y: 0.0, theta: 0.0 });
+        assert!(err(fleet_state(12, 4, vec![entry("leader", 12), nan])).contains("finite"));
+        let huge = fleet_state(12, 4, vec![entry("f1", 12); MAX_FLEET_STATE_ENTRIES + 1]);
+        assert!(err(huge).contains("more than the 10000 allowed"));
     }
 
     fn robot_state_wire() -> v1::RobotState {
