@@ -184,4 +184,13 @@ fn bench_record_finishes_its_file_with_nothing_lost() {
     let stdout = text(&out.stdout);
     assert!(out.status.success(), "{stdout}{}", text(&out.stderr));
     assert!(stdout.contains(", 0 lost"), "{stdout}");
+    // Every state is in the file: 4000 states, each also written as /tf and a pose, and the
+    // clocks (the recorder's report counts every message it wrote).
+    let written: u64 = stdout
+        .split(" messages, 0 lost")
+        .next()
+        .and_then(|head| head.rsplit(|c: char| !c.is_ascii_digit()).next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no message count in {stdout}"));
+    assert!(written >= 3 * 4000, "{written} messages written for 4000 states: {stdout}");
 }

@@ -138,6 +138,18 @@ impl TickCounts {
     }
 }
 
+type Subscriber = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// The next sample of any of the four per-robot subscribers.
+async fn next_sample([a, b, c, d]: &[Subscriber; 4]) -> zenoh::Result<zenoh::sample::Sample> {
+    tokio::select! {
+        s = a.recv_async() => s,
+        s = b.recv_async() => s,
+        s = c.recv_async() => s,
+        s = d.recv_async() => s,
+    }
+}
+
 fn decode<M: WireMessage>(sample: &zenoh::sample::Sample, log: &mut Throttle) -> Option<M> {
     match decode_sample::<M>(sample) {
         Ok(m) => Some(m),
@@ -201,10 +213,22 @@ pub async fn run(
     let robot_ids = options.robot_ids.iter().map(String::as_str);
     let kinds = ["state", "measurement", "cmd", "error", "estimate"];
     let _routes = crate::wire::declare_robot_routes(&session, &keys, robot_ids, &kinds).await?;
-    let robots = session
-        .declare_subscriber(format!("{}/robot/*/*", keys.root()))
-        .await
-        .map_err(|e| anyhow!("robot subscriber: {e}"))?;
+    // Each kind on its own key, not `robot/*/*`: a subscriber of the per-robot states would
+    // make the plant send them (it sends them only while someone subscribes); the states
+    // come in the plant's one `states` message a tick instead.
+    let mut robots = Vec::new();
+    for kind in ["cmd", "error", "estimate", "measurement"] {
+        robots.push(
+            session
+                .declare_subscriber(keys.every_robot(kind))
+                .await
+                .map_err(|e| anyhow!("robot {kind} subscriber: {e}"))?,
+        );
+    }
+    let robots: [Subscriber; 4] =
+        robots.try_into().map_err(|_| anyhow!("four robot subscribers expected"))?;
+    let fleet_states =
+        session.declare_subscriber(keys.states()).await.map_err(|e| anyhow!("states subscriber: {e}"))?;
     let clock =
         session.declare_subscriber(keys.clock()).await.map_err(|e| anyhow!("clock subscriber: {e}"))?;
     let events =
@@ -228,7 +252,59 @@ pub async fn run(
     tokio::pin!(shutdown);
     let outcome: Result<()> = loop {
         tokio::select! {
-            sample = robots.recv_async() => {
+            sample = fleet_states.recv_async() => {
+                let Ok(sample) = sample else { break Err(anyhow!("states subscriber closed")) };
+                let now = Instant::now();
+                let Some(message) = decode::<v1::FleetState>(&sample, &mut log) else { continue };
+                let tick = message.tick;
+                let entries = match flotilla_proto::convert::fleet_state_entries(message) {
+                    Ok(entries) => entries,
+                    Err(e) => {
+                        if let Some(n) = log.allow(now) {
+                            warn!(error = %e, held_back = n, "malformed states not recorded");
+                        }
+                        continue;
+                    }
+                };
+                if !ticks.plausible(tick) {
+                    if let Some(n) = log.allow(now) {
+                        warn!(tick, held_back = n, "states of a tick far from the fleet's clock not recorded");
+                    }
+                    continue;
+                }
+                let mut failed = None;
+                for entry in entries {
+                    let robot = entry.stamp.robot_id.to_string();
+                    if !options.robot_ids.contains(&robot) {
+                        if let Some(n) = log.allow(now) {
+                            warn!(robot, held_back = n, "state of a robot not in the fleet not recorded");
+                        }
+                        continue;
+                    }
+                    if let Some(counts) = ticks.input(tick, now) {
+                        counts.states.insert(robot.clone());
+                    }
+                    match recorder.record(Sample::State(&v1::RobotState::from(entry)), now) {
+                        Ok(()) => {}
+                        Err(e) if e.is_sample_error() => if let Some(n) = log.allow(now) {
+                            error!(robot, error = %e, held_back = n, "state not recorded");
+                        },
+                        Err(e) => { failed = Some(e); break; }
+                    }
+                }
+                if let Some(e) = failed {
+                    break Err(anyhow!("cannot write the recording: {}", with_causes(&e)));
+                }
+                // The plant's own message: it vouches for the clock of its tick, held until
+                // now if it came first.
+                if let Some(clock) = ticks.witness(tick) {
+                    if let Err(e) = recorder.record(Sample::Clock(&v1::Clock::from(clock)), now) {
+                        break Err(anyhow!("cannot write the recording: {}", with_causes(&e)));
+                    }
+                    first_tick.get_or_insert(clock.tick);
+                }
+            }
+            sample = next_sample(&robots) => {
                 let Ok(sample) = sample else { break Err(anyhow!("robot subscriber closed")) };
                 let key = sample.key_expr().as_str();
                 let Some(robot) = keys.robot_of(sample.key_expr()).map(str::to_owned) else { continue };
@@ -254,12 +330,7 @@ pub async fn run(
                     }
                     true
                 };
-                let mut state_tick = None;
                 let written = match leaf {
-                    "state" => decode::<v1::RobotState>(&sample, &mut log).map(|m| {
-                        state_tick = Some(m.tick);
-                        count(m.tick, &m.robot_id, |c| &mut c.states).then(|| recorder.record(Sample::State(&m), now))
-                    }),
                     "cmd" => decode::<v1::VelocityCommand>(&sample, &mut log).map(|m| {
                         count(m.tick, &m.robot_id, |c| &mut c.commands).then(|| recorder.record(Sample::Command(&m), now))
                     }),
@@ -275,17 +346,6 @@ pub async fn run(
                     // Queryables and teleop share the robot's key space; they are not samples.
                     _ => None,
                 };
-                if let Some(tick) = state_tick
-                    && matches!(written, Some(Some(Ok(()))))
-                    // The plant's own sample: it vouches for the clock of its tick, held
-                    // until now if it came first.
-                    && let Some(clock) = ticks.witness(tick)
-                {
-                    if let Err(e) = recorder.record(Sample::Clock(&v1::Clock::from(clock)), now) {
-                        break Err(anyhow!("cannot write the recording: {}", with_causes(&e)));
-                    }
-                    first_tick.get_or_insert(clock.tick);
-                }
                 match written {
                     Some(None) => if let Some(n) = log.allow(now) {
                         warn!(key, held_back = n, "sample naming another robot than its key, or of a tick far from the fleet's clock, not recorded");

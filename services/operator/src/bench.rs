@@ -303,30 +303,31 @@ pub async fn record_throughput(args: RecordBenchArgs) -> Result<()> {
     if !up {
         bail!("the recorder never came up");
     }
-    let mut publishers = Vec::new();
-    for id in robots {
-        publishers.push(
-            flotilla_fleet::wire::MessagePublisher::<v1::RobotState>::declare(&session, keys.state(id))
-                .await?,
-        );
-    }
-    // Let the recorder's subscriber meet the new publishers.
+    // The states go out as the plant sends them, every robot's of a tick in one `states`
+    // message (what the recorder reads), each entry with its robot's own sequence number.
+    let mut sequences = vec![0u64; robots.len()];
+    let mut fleet_states =
+        flotilla_fleet::wire::MessagePublisher::<v1::FleetState>::declare(&session, keys.states()).await?;
+    // Let the recorder's subscriber meet the new publisher.
     tokio::time::sleep(Duration::from_millis(500)).await;
     let started = Instant::now();
     for tick in 0..ticks {
         let sim_time = Duration::from_millis(tick * 10);
+        let mut entries = Vec::with_capacity(robots.len());
         for (i, id) in robots.iter().enumerate() {
-            let sequence = publishers[i].take_sequence();
+            let sequence = sequences[i];
+            sequences[i] += 1;
             let state = flotilla_core::sim::RobotState {
                 pose: flotilla_core::Pose::new(tick as f64 * 0.003, i as f64 * 0.2, 0.0),
                 velocity: flotilla_core::Velocity::new(0.3, 0.0),
             };
-            let msg = v1::RobotState::from(flotilla_proto::Stamped::new(
+            entries.push(v1::RobotState::from(flotilla_proto::Stamped::new(
                 flotilla_proto::Stamp::new((*id).into(), tick, sequence, sim_time),
                 state,
-            ));
-            publishers[i].put(&msg).await?;
+            )));
         }
+        let sequence = fleet_states.take_sequence();
+        fleet_states.put(&flotilla_proto::convert::fleet_state(tick, sequence, entries)).await?;
     }
     let published = started.elapsed();
     let mut clock =
