@@ -115,8 +115,6 @@ struct FollowerInputs {
     measurements: BTreeMap<String, StampedMeasurement>,
 }
 
-/// A robot id from a `robot/<id>/…` key, if the message names the same robot and it is
-/// one of the fleet's.
 /// One robot's state from its own key, checked: decodable, valid, of a robot of the fleet
 /// named by its key.
 fn robot_state(
@@ -144,6 +142,8 @@ fn fleet_states(
     Ok(states)
 }
 
+/// A robot id from a `robot/<id>/…` key, if the message names the same robot and it is
+/// one of the fleet's.
 fn fleet_robot<'a>(key_robot: Option<&'a str>, named: &str, robots: &[String]) -> Result<&'a str, String> {
     let Some(robot) = key_robot else { return Err("not a robot key".into()) };
     if robot != named {
