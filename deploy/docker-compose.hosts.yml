@@ -18,7 +18,8 @@
 # Security as in docker-compose.yml: the one-shot `pki` service makes the fleet's PKI with
 # an identity per router (`flotilla pki init --router a,b,c`) and gives each container its
 # own bundle only. Settings: those of docker-compose.yml, and FLOTILLA_MODE (real-time or
-# lockstep), FLOTILLA_TICKS (0: until stopped).
+# lockstep), FLOTILLA_TICKS (0: until stopped), FLOTILLA_PAUSED (true: start the clock
+# with `flotilla resume`).
 
 x-peer: &peer
   image: ${FLOTILLA_IMAGE:-flotilla:local}
@@ -124,6 +125,9 @@ services:
       FLOTILLA_CONNECT: tls/router-a:7447
       FLOTILLA_MODE: ${FLOTILLA_MODE:-real-time}
       FLOTILLA_TICKS: ${FLOTILLA_TICKS:-0}
+      # true: the clock waits for `control/resume` (a lockstep run started once the
+      # peers' links to each other have settled).
+      FLOTILLA_PAUSED: ${FLOTILLA_PAUSED:-false}
     depends_on:
       router-c: { condition: service_healthy }
     volumes:

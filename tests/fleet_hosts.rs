@@ -11,6 +11,11 @@
 //!    lockstep and its recording equals its own in-process run, and each plant counts only
 //!    its own peers.
 //!
+//! The lockstep runs start their clocks (`control/resume`) once every peer is live and the
+//! peers' links have settled: zenoh moves the traffic between two peers that have just met
+//! through gossip from the router's path to their new direct link, and a command lost in
+//! that move would be passed over after the lockstep timeout.
+//!
 //! The compose tests take turns (one Docker fleet at a time on a 2-core machine).
 
 #![allow(clippy::unwrap_used)] // test: a panic is the failure report
@@ -41,18 +46,84 @@ fn the_recording(dir: &Path) -> std::path::PathBuf {
     files[0].clone()
 }
 
-#[test]
-fn a_fleet_over_three_hosts_runs_in_lockstep_and_equals_the_in_process_simulation() {
+/// How a process dies of zenoh 1.10.2's TLS link, which reads and writes one rustls stream
+/// from two tasks at once (eclipse-zenoh/zenoh#2557): a corrupted length, then
+/// `memory allocation of <a pointer's worth of> bytes failed` and SIGABRT.
+fn died_of_the_zenoh_tls_race(logs: &str) -> bool {
+    logs.lines().any(|l| l.contains("memory allocation of") && l.ends_with("bytes failed"))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fleet_over_three_hosts_runs_in_lockstep_and_equals_the_in_process_simulation() {
     const TICKS: u64 = 300;
-    let _turn = DOCKER.blocking_lock();
-    let ticks = TICKS.to_string();
-    let fleet = ComposeFleet::up_file(
-        "hosts",
-        HOSTS_FILE,
-        &[("FLOTILLA_MODE", "lockstep"), ("FLOTILLA_TICKS", ticks.as_str())],
-    );
-    // The recorder (host c) ends with the run: the plant (host a) starts its clock only once
-    // the leader, the followers of hosts b and c and the recorder are live.
+    let _turn = DOCKER.lock().await;
+    // One more try only when a process of the fleet died of zenoh's TLS race (not ours, and
+    // named when it happens); any other failure fails the test at once.
+    let samples = match lockstep_over_three_hosts(TICKS).await {
+        Ok(samples) => samples,
+        Err(logs) => {
+            eprintln!(
+                "a process died of zenoh's TLS link race (eclipse-zenoh/zenoh#2557); once more:\n{logs}"
+            );
+            lockstep_over_three_hosts(TICKS).await.unwrap_or_else(|logs| {
+                panic!("zenoh's TLS link race (eclipse-zenoh/zenoh#2557) twice in a row:\n{logs}")
+            })
+        }
+    };
+    Expected::simulate("paper-fit", Method::StableTracking, 0, 0, TICKS).assert_equal(&samples);
+}
+
+/// Runs the three-host compose layout for `ticks` lockstep ticks and reads its recording;
+/// `Err` with the fleet's logs when a process died of zenoh's TLS race, a panic for any
+/// other failure.
+async fn lockstep_over_three_hosts(ticks: u64) -> Result<Samples, String> {
+    let ticks = ticks.to_string();
+    let fleet = blocking(move || {
+        ComposeFleet::up_file(
+            "hosts",
+            HOSTS_FILE,
+            &[("FLOTILLA_MODE", "lockstep"), ("FLOTILLA_TICKS", ticks.as_str()), ("FLOTILLA_PAUSED", "true")],
+        )
+    })
+    .await;
+    let fail = |what: String| -> Result<Samples, String> {
+        let logs = fleet.logs();
+        if died_of_the_zenoh_tls_race(&logs) {
+            return Err(format!("{what}\n{logs}"));
+        }
+        panic!("{what}\n{logs}");
+    };
+    // The clock starts once every peer is live and their links have settled: a peer that
+    // has just met another through gossip connects to it directly, and zenoh moves the
+    // traffic between them from the router's path to the new link; a command lost in that
+    // move would be passed over after the lockstep timeout, and the run would differ.
+    let session = client(&fleet).await;
+    let everyone = [
+        "plant/plant",
+        "leader/leader",
+        "follower/f1",
+        "follower/f2",
+        "follower/f3",
+        "recorder/recorder",
+        "router/a",
+        "router/b",
+        "router/c",
+    ];
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let peers = alive(&status(&session, &fleet.fleet).await);
+        if everyone.iter().all(|p| peers.contains(&(*p).to_owned())) {
+            break;
+        }
+        if Instant::now() > deadline {
+            return fail(format!("not every peer came: {peers:?}"));
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let resume = format!("flotilla/{}/control/resume", fleet.fleet);
+    let resumed = flotilla_e2e::fleet::get_text(&session, &resume, None).await;
+    assert!(resumed.contains("\"paused\":false"), "{resumed}");
     let started = Instant::now();
     let deadline = started + Duration::from_secs(240);
     let recorder = loop {
@@ -60,21 +131,24 @@ fn a_fleet_over_three_hosts_runs_in_lockstep_and_equals_the_in_process_simulatio
         if state.starts_with("exited") {
             break state;
         }
-        assert!(Instant::now() < deadline, "the recorder did not finish the run: {state}\n{}", fleet.logs());
-        std::thread::sleep(Duration::from_millis(500));
+        if Instant::now() > deadline {
+            return fail(format!("the recorder did not finish the run: {state}"));
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
     };
-    assert_eq!(recorder, "exited 0 0", "the recorder failed\n{}", fleet.logs());
-    eprintln!("300 lockstep ticks over three hosts recorded in {:.1} s", started.elapsed().as_secs_f64());
-    for service in ["plant", "leader", "follower-f1", "follower-f2", "follower-f3"] {
-        let state = fleet.inspect(service, "{{.State.Status}} {{.State.ExitCode}} {{.RestartCount}}");
-        assert!(
-            state == "exited 0 0" || state == "running 0 0",
-            "{service}: {state} (a restart would break the lockstep run)\n{}",
-            fleet.logs()
-        );
+    if recorder != "exited 0 0" {
+        return fail(format!("the recorder failed: {recorder}"));
     }
-    let samples = Samples::recorded(&the_recording(&fleet.record_dir()));
-    Expected::simulate("paper-fit", Method::StableTracking, 0, 0, TICKS).assert_equal(&samples);
+    eprintln!("300 lockstep ticks over three hosts recorded in {:.1} s", started.elapsed().as_secs_f64());
+    for service in
+        ["plant", "leader", "follower-f1", "follower-f2", "follower-f3", "router-a", "router-b", "router-c"]
+    {
+        let state = fleet.inspect(service, "{{.State.Status}} {{.State.ExitCode}} {{.RestartCount}}");
+        if state != "exited 0 0" && state != "running 0 0" {
+            return fail(format!("{service}: {state} (a restart breaks the lockstep run)"));
+        }
+    }
+    Ok(Samples::recorded(&the_recording(&fleet.record_dir())))
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -173,7 +247,7 @@ async fn two_fleets_on_the_same_routers_see_nothing_of_each_other() {
         let out = fleet.dir().join("recordings");
         let via = |k: usize| fleet.common_via(&endpoint(k));
         let mut plant = via(place[0]);
-        plant.extend(["--ticks", &ticks, "--expect-recorders", "1"].map(str::to_owned));
+        plant.extend(["--ticks", &ticks, "--expect-recorders", "1", "--paused"].map(str::to_owned));
         let leader = via(place[1]);
         let controllers: Vec<Vec<String>> = (0..3)
             .map(|i| {
@@ -217,6 +291,12 @@ async fn two_fleets_on_the_same_routers_see_nothing_of_each_other() {
             tokio::time::sleep(Duration::from_millis(100)).await;
         };
         assert_eq!(members, own, "{}: {peers:?}\n{}", fleet.name, fleet.logs());
+        // Started once the peers' direct links (gossip) have settled, as in the compose test.
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        let resumed =
+            flotilla_e2e::fleet::get_text(&session, &format!("flotilla/{}/control/resume", fleet.name), None)
+                .await;
+        assert!(resumed.contains("\"paused\":false"), "{resumed}");
     }
     for (run, fleet) in fleets.iter_mut().enumerate() {
         assert!(

@@ -29,8 +29,9 @@ struct Args {
     /// Ticks to run (default: the scenario's duration; 0: until stopped).
     #[arg(long, env = "FLOTILLA_TICKS")]
     ticks: Option<u64>,
-    /// Start paused; `get flotilla/<fleet>/control/resume` starts the clock.
-    #[arg(long)]
+    /// Start paused; `get flotilla/<fleet>/control/resume` starts the clock (environment:
+    /// FLOTILLA_PAUSED=true).
+    #[arg(long, env = "FLOTILLA_PAUSED", value_parser = clap::builder::FalseyValueParser::new())]
     paused: bool,
     /// Do not wait for the leader and every follower before tick 0.
     #[arg(long)]
