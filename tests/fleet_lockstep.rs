@@ -59,6 +59,17 @@ async fn equals_in_process(
 ) {
     let session = client(fleet).await;
     let keys = FleetKeys::new(&fleet.name).unwrap();
+    // Every key it receives, declared (`wire::declare_route`), as the fleet's own services do.
+    let scenario = flotilla_scenario::presets::load(preset).unwrap().unwrap();
+    let robots: Vec<String> = scenario.formation().unwrap().robots().map(ToString::to_string).collect();
+    let _routes = flotilla_fleet::wire::declare_robot_routes(
+        &session,
+        &keys,
+        robots.iter().map(String::as_str),
+        &["state", "error"],
+    )
+    .await
+    .unwrap();
     let seen: Arc<Mutex<Samples>> = Arc::default();
     let s = Arc::clone(&seen);
     let _states_sub = session
@@ -79,6 +90,10 @@ async fn equals_in_process(
         .await
         .unwrap();
     let finished = Finish::watch(&session, &keys).await;
+    // A subscription reaches the follower processes through the plant, and a process that
+    // publishes its first error samples before it has heard of it sends them to no one
+    // (zenoh has no "wait until every publisher knows"): give it time to spread.
+    tokio::time::sleep(Duration::from_millis(500)).await;
 
     // Subscribed: start the clock.
     let reply = get_text(&session, &format!("{}/control/resume", keys.root()), None).await;

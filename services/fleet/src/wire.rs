@@ -87,6 +87,12 @@ impl<M: WireMessage> MessagePublisher<M> {
     }
 }
 
+/// The plant's clock a sample carries, if it decodes and passes `ClockTick`'s checks.
+#[must_use]
+pub fn decode_clock(sample: &Sample) -> Option<flotilla_proto::ClockTick> {
+    decode_sample::<flotilla_proto::v1::Clock>(sample).ok().and_then(|c| c.try_into().ok())
+}
+
 /// Decodes a sample's payload as `M`.
 pub fn decode_sample<M: WireMessage>(sample: &Sample) -> Result<M, WireError> {
     decode::<M>(&sample.payload().to_bytes())

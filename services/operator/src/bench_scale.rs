@@ -47,7 +47,7 @@ use std::time::{Duration, Instant, SystemTime};
 use anyhow::{Context, Result, anyhow, bail, ensure};
 use flotilla_fleet::FleetKeys;
 use flotilla_fleet::wire::decode_sample;
-use flotilla_proto::{ClockTick, v1};
+use flotilla_proto::v1;
 use serde_json::Value;
 
 use crate::up::{Ending, LocalFleet, UpArgs};
@@ -636,10 +636,7 @@ async fn run_fleet(
     let clock = session
         .declare_subscriber(keys.clock())
         .callback(move |sample| {
-            if let Ok(c) = decode_sample::<v1::Clock>(&sample)
-                .map_err(|_| ())
-                .and_then(|c| ClockTick::try_from(c).map_err(|_| ()))
-            {
+            if let Some(c) = flotilla_fleet::wire::decode_clock(&sample) {
                 lock(&w).saw(c.tick, c.finished, Instant::now());
             }
         })

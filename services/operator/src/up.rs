@@ -1109,10 +1109,7 @@ pub async fn run(args: UpArgs) -> Result<()> {
     let clock = session
         .declare_subscriber(keys.clock())
         .callback(move |sample| {
-            if let Ok(c) = decode_sample::<v1::Clock>(&sample)
-                .map_err(|_| ())
-                .and_then(|c| ClockTick::try_from(c).map_err(|_| ()))
-            {
+            if let Some(c) = flotilla_fleet::wire::decode_clock(&sample) {
                 *p.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = Some(c);
             }
         })

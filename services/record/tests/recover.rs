@@ -174,6 +174,9 @@ fn every_cut_gives_a_valid_prefix() {
     let mut cuts: Vec<usize> =
         (first..o.bytes.len()).step_by(step).chain([first + 1, o.bytes.len() - 1]).collect();
     cuts.sort_unstable();
+    // The two extra cuts can fall on the sweep's own (the file's length varies with what
+    // each chunk compresses to): each cut once, or its recovery finds its output there.
+    cuts.dedup();
     for cut in cuts {
         let (report, _) = recover_bytes(o.dir.path(), &format!("sweep{cut}"), &o.bytes[..cut], &o.messages);
         assert!(report.messages_saved >= whole_before(&o, cut as u64), "cut {cut}: {report:?}");
