@@ -289,7 +289,12 @@ async fn compose_fleet_end_to_end() {
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
         .collect();
-    assert_eq!(files.len(), 1, "one recording expected: {files:?}");
+    assert_eq!(
+        files.len(),
+        1,
+        "one recording expected: {files:?}\nthe fleet as it stopped:\n{}",
+        fleet.final_logs()
+    );
     let file = files[0].clone();
     let reader = run_with_timeout(
         Command::new("python3").arg(workspace_root().join("tests/python/read_mcap.py")).arg(&file),
@@ -298,8 +303,9 @@ async fn compose_fleet_end_to_end() {
     let read = String::from_utf8_lossy(&reader.stdout).into_owned();
     assert!(
         reader.status.success(),
-        "the Python reader failed: {read}{}",
-        String::from_utf8_lossy(&reader.stderr)
+        "the Python reader failed: {read}{}\nthe fleet as it stopped:\n{}",
+        String::from_utf8_lossy(&reader.stderr),
+        fleet.final_logs()
     );
     let read: serde_json::Value = serde_json::from_str(&read).unwrap();
     for topic in ["/robot/f3/state", "/robot/f1/error", "/events", "/log", "/tf", "/scene"] {

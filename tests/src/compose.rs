@@ -53,6 +53,7 @@ pub struct ComposeFleet {
     record_dir: tempfile::TempDir,
     operator_pki: tempfile::TempDir,
     down: bool,
+    final_logs: String,
 }
 
 impl ComposeFleet {
@@ -99,6 +100,7 @@ impl ComposeFleet {
             record_dir: tempfile::tempdir().unwrap(),
             operator_pki: tempfile::tempdir().unwrap(),
             down: false,
+            final_logs: String::new(),
         };
         let out = this.compose(&["up", "-d", "--no-build"]);
         assert!(out.status.success(), "compose up failed:\n{}\n{}", text(&out), this.logs());
@@ -191,10 +193,21 @@ impl ComposeFleet {
     }
 
     /// `compose down`: every container gets SIGTERM and its grace period; the PKI's volumes
-    /// go too (the recordings are on the host).
+    /// go too (the recordings are on the host). What the containers said last, and how each
+    /// ended, is kept for [`ComposeFleet::final_logs`].
     pub fn down(&mut self) -> Output {
         self.down = true;
+        let stopped = self.compose(&["stop", "--timeout", "30"]);
+        let states = self.compose(&["ps", "-a"]);
+        self.final_logs = format!("{}\n{}\n{}", text(&stopped), text(&states), self.logs());
         self.compose(&["down", "--remove-orphans", "--volumes", "--timeout", "30"])
+    }
+
+    /// After [`ComposeFleet::down`]: each container's state and last log lines as they
+    /// stopped.
+    #[must_use]
+    pub fn final_logs(&self) -> &str {
+        &self.final_logs
     }
 }
 

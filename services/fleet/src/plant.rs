@@ -416,13 +416,14 @@ pub async fn run(
     let mut limited_seen = vec![(0u64, 0u64); ids.len()];
     let mut limited_reported = vec![(0u64, 0u64); ids.len()];
     let mut last_waiting_log = Instant::now();
+    let mut leaving = Leaving::default();
     loop {
         // Everything that has arrived goes in before the conductor decides: a command
         // queued behind a slow put is an answer, not a timeout, and a lockstep fleet with
         // nobody to wait for still hears who joins.
         for _ in 0..MAX_INPUTS_PER_POLL {
             let taken = if let Ok(Some(sample)) = liveliness.try_recv() {
-                on_liveliness(&sample, &keys, &mut conductor, &shared, &mut warnings);
+                on_liveliness(&sample, &keys, &mut conductor, &mut leaving, &shared, &mut warnings);
                 true
             } else if let Ok(Some(sample)) = command_sub.try_recv() {
                 on_command(&sample, &keys, &index_of, &mut conductor, &shared, &mut warnings);
@@ -438,6 +439,15 @@ pub async fn run(
             }
         }
         let now = Instant::now();
+        let gone = leaving.due(now);
+        if !gone.is_empty() {
+            for (role, id) in &gone {
+                warn!(role = role.as_str(), id, "peer gone");
+                conductor.on_presence(*role, id, false);
+            }
+            lock(&shared).live =
+                conductor.live().iter().map(|(r, id)| format!("{}/{id}", r.as_str())).collect();
+        }
         let asked_paused = lock(&shared).paused;
         conductor.set_paused(asked_paused, now);
         let action = conductor.poll(now);
@@ -557,6 +567,7 @@ pub async fn run(
                 // Take one input (or wake at `until`), then decide again.
                 let wake = until.unwrap_or_else(|| now + Duration::from_millis(200));
                 let wake = wake.min(now + Duration::from_millis(200));
+                let wake = leaving.next_deadline().map_or(wake, |d| wake.min(d));
                 tokio::select! {
                     sample = command_sub.recv_async() => {
                         let sample = sample.map_err(|e| anyhow::anyhow!("cmd subscriber closed: {e}"))?;
@@ -568,7 +579,7 @@ pub async fn run(
                     }
                     sample = liveliness.recv_async() => {
                         let sample = sample.map_err(|e| anyhow::anyhow!("liveliness subscriber closed: {e}"))?;
-                        on_liveliness(&sample, &keys, &mut conductor, &shared, &mut warnings);
+                        on_liveliness(&sample, &keys, &mut conductor, &mut leaving, &shared, &mut warnings);
                     }
                     _ = control_rx.changed() => {}
                     () = tokio::time::sleep_until(wake.into()) => {
@@ -688,15 +699,23 @@ fn on_liveliness(
     sample: &zenoh::sample::Sample,
     keys: &FleetKeys,
     conductor: &mut Conductor,
+    leaving: &mut Leaving,
     shared: &Mutex<Shared>,
     warnings: &mut Warnings,
 ) {
     let Some((role, id)) = keys.alive_of(sample.key_expr()) else { return };
     let joined = sample.kind() == SampleKind::Put;
-    if joined {
-        info!(role = role.as_str(), id, "peer alive");
-    } else {
+    if !joined {
+        // Told to the conductor only if it stays gone (see `Leaving`).
+        if leaving.gone(role, &id, Instant::now()) {
+            return;
+        }
         warn!(role = role.as_str(), id, "peer gone");
+    } else if leaving.back(role, &id) {
+        info!(role = role.as_str(), id, "peer's token back within the grace: it never left");
+        return;
+    } else {
+        info!(role = role.as_str(), id, "peer alive");
     }
     if !conductor.on_presence(role, &id, joined)
         && let Some(n) = warnings.presence.allow(Instant::now())
@@ -705,6 +724,60 @@ fn on_liveliness(
     }
     lock(shared).live = conductor.live().iter().map(|(r, id)| format!("{}/{id}", r.as_str())).collect();
 }
+
+/// How long a liveliness token must stay gone before its peer counts as gone.
+const PRESENCE_GRACE: Duration = Duration::from_millis(250);
+
+/// Peers whose tokens went, not yet told to the conductor. Zenoh withdraws the tokens a
+/// link carried when that link goes and declares them again at once over another path (a
+/// peer cut off the mesh, a gossip link replaced), so a token gone and back within
+/// [`PRESENCE_GRACE`] is no departure: telling it would stop a robot whose controller
+/// never went. A peer really gone (its lease expired, its session closed) stays gone.
+#[derive(Debug, Default)]
+struct Leaving {
+    since: BTreeMap<(Role, String), Instant>,
+}
+
+impl Leaving {
+    /// `role/id`'s token went at `now` (a second withdrawal keeps the first time); false
+    /// when too many are leaving to hold one more: then it is gone at once.
+    fn gone(&mut self, role: Role, id: &str, now: Instant) -> bool {
+        let key = (role, id.to_owned());
+        if self.since.len() >= MAX_LEAVING && !self.since.contains_key(&key) {
+            return false;
+        }
+        self.since.entry(key).or_insert(now);
+        true
+    }
+
+    /// `role/id`'s token is back; whether it was leaving (so never told gone).
+    fn back(&mut self, role: Role, id: &str) -> bool {
+        self.since.remove(&(role, id.to_owned())).is_some()
+    }
+
+    /// The peers whose tokens have stayed gone for the grace by `now`, taken out.
+    fn due(&mut self, now: Instant) -> Vec<(Role, String)> {
+        let due: Vec<(Role, String)> = self
+            .since
+            .iter()
+            .filter(|(_, at)| now.saturating_duration_since(**at) >= PRESENCE_GRACE)
+            .map(|(k, _)| k.clone())
+            .collect();
+        for k in &due {
+            self.since.remove(k);
+        }
+        due
+    }
+
+    /// When the next peer becomes due, if any is leaving.
+    fn next_deadline(&self) -> Option<Instant> {
+        self.since.values().min().map(|at| *at + PRESENCE_GRACE)
+    }
+}
+
+/// At most this many peers leaving at once are held back (a flood of made-up tokens going
+/// cannot grow the map; one more is told gone at once).
+const MAX_LEAVING: usize = 4096;
 
 /// Publishes the events seen since the last call (the conductor's, then the queryables'),
 /// stamped with the next tick the plant publishes and the formation epoch now in force.
@@ -1044,5 +1117,21 @@ mod tests {
             slowest[0],
             ControllerLatency { robot: "f7".into(), p50_us: 7000, max_us: 90_000, commands: 4 }
         );
+    }
+
+    #[test]
+    fn a_token_back_within_the_grace_never_left_and_one_gone_for_it_did() {
+        let t0 = Instant::now();
+        let mut leaving = Leaving::default();
+        assert!(leaving.gone(Role::Follower, "f1", t0));
+        assert!(leaving.gone(Role::Follower, "f2", t0));
+        assert_eq!(leaving.next_deadline(), Some(t0 + PRESENCE_GRACE));
+        assert!(leaving.back(Role::Follower, "f1"), "f1 was leaving");
+        assert!(!leaving.back(Role::Follower, "f3"), "f3 was not");
+        assert!(leaving.due(t0 + PRESENCE_GRACE / 2).is_empty());
+        assert!(leaving.gone(Role::Follower, "f2", t0 + PRESENCE_GRACE / 2)); // the first time counts
+        assert_eq!(leaving.due(t0 + PRESENCE_GRACE), [(Role::Follower, "f2".to_owned())]);
+        assert!(leaving.due(t0 + PRESENCE_GRACE * 4).is_empty());
+        assert_eq!(leaving.next_deadline(), None);
     }
 }
