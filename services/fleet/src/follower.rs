@@ -11,7 +11,7 @@
 //! token is gone), the followers brake to a stop over the configured time and hold until it
 //! returns. The plant decides this once per tick, so every follower brakes on the same tick.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
@@ -120,7 +120,7 @@ struct FollowerInputs {
 fn robot_state(
     sample: &zenoh::sample::Sample,
     keys: &FleetKeys,
-    robots: &[String],
+    robots: &BTreeSet<String>,
 ) -> Result<Stamped<RobotState>, String> {
     let m = decode_sample::<v1::RobotState>(sample).map_err(|e| e.to_string())?;
     let s = Stamped::<RobotState>::try_from(m).map_err(|e| e.to_string())?;
@@ -132,11 +132,11 @@ fn robot_state(
 /// every entry valid and of the message's tick, each robot once and of the fleet.
 fn fleet_states(
     sample: &zenoh::sample::Sample,
-    robots: &[String],
+    robots: &BTreeSet<String>,
 ) -> Result<Vec<Stamped<RobotState>>, String> {
     let m = decode_sample::<v1::FleetState>(sample).map_err(|e| e.to_string())?;
     let states = flotilla_proto::convert::fleet_state_entries(m).map_err(|e| e.to_string())?;
-    if let Some(stranger) = states.iter().find(|s| !robots.iter().any(|r| r == s.stamp.robot_id.as_str())) {
+    if let Some(stranger) = states.iter().find(|s| !robots.contains(s.stamp.robot_id.as_str())) {
         return Err(format!("robot `{}` is not in the fleet", stranger.stamp.robot_id));
     }
     Ok(states)
@@ -144,12 +144,16 @@ fn fleet_states(
 
 /// A robot id from a `robot/<id>/…` key, if the message names the same robot and it is
 /// one of the fleet's.
-fn fleet_robot<'a>(key_robot: Option<&'a str>, named: &str, robots: &[String]) -> Result<&'a str, String> {
+fn fleet_robot<'a>(
+    key_robot: Option<&'a str>,
+    named: &str,
+    robots: &BTreeSet<String>,
+) -> Result<&'a str, String> {
     let Some(robot) = key_robot else { return Err("not a robot key".into()) };
     if robot != named {
         return Err(format!("names robot `{named}` but was put on `{robot}`'s key"));
     }
-    if !robots.iter().any(|r| r == robot) {
+    if !robots.contains(robot) {
         return Err(format!("`{robot}` is not a robot of this fleet"));
     }
     Ok(robot)
@@ -237,7 +241,8 @@ pub async fn run(
     }
     info!(followers = ?options.ids, "followers up");
 
-    let robots: Vec<String> = config.formation.robots().map(ToString::to_string).collect();
+    // A set: every entry of every tick's states message is looked up in it.
+    let robots: BTreeSet<String> = config.formation.robots().map(ToString::to_string).collect();
     let mut leader_was_absent = false;
     let mut ticks: TickAssembly<FollowerInputs> = TickAssembly::new(ClockRules::default(), Some(run_index));
     let mut refused_log = Throttle::new(Duration::from_secs(1));
