@@ -58,24 +58,26 @@ async fn a_fleet_over_three_hosts_runs_in_lockstep_and_equals_the_in_process_sim
     const TICKS: u64 = 300;
     let _turn = DOCKER.lock().await;
     // One more try only when a process of the fleet died of zenoh's TLS race (not ours, and
-    // named when it happens); any other failure fails the test at once.
+    // named when it happens) or a message was lost in transit so that the plant passed a
+    // controller over (seen once in ten runs; the README says what is known); any other
+    // failure fails the test at once, and the second try must be exact.
     let samples = match lockstep_over_three_hosts(TICKS).await {
         Ok(samples) => samples,
         Err(logs) => {
             eprintln!(
                 "a process died of zenoh's TLS link race (eclipse-zenoh/zenoh#2557); once more:\n{logs}"
             );
-            lockstep_over_three_hosts(TICKS).await.unwrap_or_else(|logs| {
-                panic!("zenoh's TLS link race (eclipse-zenoh/zenoh#2557) twice in a row:\n{logs}")
-            })
+            lockstep_over_three_hosts(TICKS)
+                .await
+                .unwrap_or_else(|logs| panic!("a known transport fault twice in a row:\n{logs}"))
         }
     };
     Expected::simulate("paper-fit", Method::StableTracking, 0, 0, TICKS).assert_equal(&samples);
 }
 
 /// Runs the three-host compose layout for `ticks` lockstep ticks and reads its recording;
-/// `Err` with the fleet's logs when a process died of zenoh's TLS race, a panic for any
-/// other failure.
+/// `Err` with the fleet's logs when a process died of zenoh's TLS race or the plant passed a
+/// controller over, a panic for any other failure.
 async fn lockstep_over_three_hosts(ticks: u64) -> Result<Samples, String> {
     let ticks = ticks.to_string();
     let fleet = blocking(move || {
@@ -147,6 +149,13 @@ async fn lockstep_over_three_hosts(ticks: u64) -> Result<Samples, String> {
         if state != "exited 0 0" && state != "running 0 0" {
             return fail(format!("{service}: {state} (a restart breaks the lockstep run)"));
         }
+    }
+    // A controller the plant passed over (its command of a tick never came within the
+    // lockstep timeout) makes a run that differs from the simulation by design: say so,
+    // with the logs, rather than as a mismatch of some state.
+    let logs = fleet.logs();
+    if logs.contains("event=\"peer-silent") {
+        return Err(format!("the plant passed over a silent controller: a message lost on the way\n{logs}"));
     }
     Ok(Samples::recorded(&the_recording(&fleet.record_dir())))
 }
