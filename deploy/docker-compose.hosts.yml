@@ -13,7 +13,7 @@
 # they rejoin when it is connected again. Build the image first (scripts/build-images.sh).
 #
 #   docker-compose -f deploy/docker-compose.hosts.yml up -d
-#   target/release/flotilla status --pki deploy/pki --fleet demo --zenoh-mode client -e tls/127.0.0.1:7447
+#   target/release/flotilla status --pki deploy/pki --fleet demo --zenoh-mode client -e quic/127.0.0.1:7447
 #
 # Security as in docker-compose.yml: the one-shot `pki` service makes the fleet's PKI with
 # an identity per router (`flotilla pki init --router a,b,c`) and gives each container its
@@ -25,14 +25,15 @@ x-peer: &peer
   image: ${FLOTILLA_IMAGE:-flotilla:local}
   restart: on-failure
   stop_grace_period: 10s
-  # A peer whose link is cut must notice within seconds: TCP's default retries would keep a
-  # blocked write (and zenoh's close of that link) waiting for about 15 minutes.
+  # The fleet's links are QUIC (UDP); one given a tls/ endpoint runs on TCP, and a peer whose
+  # TCP link is cut must notice within seconds: TCP's default retries would keep a blocked
+  # write (and zenoh's close of that link) waiting for about 15 minutes.
   sysctls:
     net.ipv4.tcp_retries2: "3"
   environment: &peer-env
     FLOTILLA_FLEET: ${FLOTILLA_FLEET:-demo}
     FLOTILLA_SCENARIO: ${FLOTILLA_SCENARIO:-preset:paper-fit}
-    FLOTILLA_LISTEN: tls/0.0.0.0:7447
+    FLOTILLA_LISTEN: quic/0.0.0.0:7447
     FLOTILLA_PKI: /pki
     RUST_LOG: ${RUST_LOG:-info,zenoh=warn}
 
@@ -76,10 +77,10 @@ services:
       - pki-router-a:/pki:ro
     # Host tools join as Zenoh clients through host a's router.
     ports:
-      - "127.0.0.1:${FLOTILLA_PORT:-7447}:7447"
+      - "127.0.0.1:${FLOTILLA_PORT:-7447}:7447/udp"
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, router/a, -e, tls/127.0.0.1:7447]
+      test: [CMD, flotilla, health, router/a, -e, quic/127.0.0.1:7447]
 
   router-b:
     <<: *peer
@@ -88,14 +89,14 @@ services:
     command: [flotilla, router, --id, b]
     environment:
       <<: *peer-env
-      FLOTILLA_CONNECT: tls/router-a:7447
+      FLOTILLA_CONNECT: quic/router-a:7447
     depends_on:
       router-a: { condition: service_healthy }
     volumes:
       - pki-router-b:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, router/b, -e, tls/127.0.0.1:7447]
+      test: [CMD, flotilla, health, router/b, -e, quic/127.0.0.1:7447]
 
   router-c:
     <<: *peer
@@ -104,14 +105,14 @@ services:
     command: [flotilla, router, --id, c]
     environment:
       <<: *peer-env
-      FLOTILLA_CONNECT: tls/router-a:7447,tls/router-b:7447
+      FLOTILLA_CONNECT: quic/router-a:7447,quic/router-b:7447
     depends_on:
       router-b: { condition: service_healthy }
     volumes:
       - pki-router-c:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, router/c, -e, tls/127.0.0.1:7447]
+      test: [CMD, flotilla, health, router/c, -e, quic/127.0.0.1:7447]
 
   plant:
     <<: *peer
@@ -122,7 +123,7 @@ services:
     command: [flotilla-plant, --expect-recorders, "1"]
     environment:
       <<: *peer-env
-      FLOTILLA_CONNECT: tls/router-a:7447
+      FLOTILLA_CONNECT: quic/router-a:7447
       FLOTILLA_MODE: ${FLOTILLA_MODE:-real-time}
       FLOTILLA_TICKS: ${FLOTILLA_TICKS:-0}
       # true: the clock waits for `control/resume` (a lockstep run started once the
@@ -134,7 +135,7 @@ services:
       - pki-plant:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, plant/plant, -e, tls/127.0.0.1:7447]
+      test: [CMD, flotilla, health, plant/plant, -e, quic/127.0.0.1:7447]
 
   leader:
     <<: *peer
@@ -143,7 +144,7 @@ services:
     command: [flotilla-leader]
     environment:
       <<: *peer-env
-      FLOTILLA_CONNECT: tls/router-a:7447
+      FLOTILLA_CONNECT: quic/router-a:7447
     depends_on:
       plant: { condition: service_healthy }
     volumes:
@@ -156,7 +157,7 @@ services:
     command: [flotilla-analysis, serve]
     environment:
       <<: *peer-env
-      FLOTILLA_CONNECT: tls/router-a:7447
+      FLOTILLA_CONNECT: quic/router-a:7447
     depends_on:
       plant: { condition: service_healthy }
     volumes:
@@ -169,7 +170,7 @@ services:
     command: [flotilla-follower, --id, f1]
     environment:
       <<: *peer-env
-      FLOTILLA_CONNECT: tls/router-b:7447
+      FLOTILLA_CONNECT: quic/router-b:7447
     depends_on:
       plant: { condition: service_healthy }
     volumes:
@@ -182,7 +183,7 @@ services:
     command: [flotilla-follower, --id, f2]
     environment:
       <<: *peer-env
-      FLOTILLA_CONNECT: tls/router-b:7447
+      FLOTILLA_CONNECT: quic/router-b:7447
     depends_on:
       plant: { condition: service_healthy }
     volumes:
@@ -195,7 +196,7 @@ services:
     command: [flotilla-follower, --id, f3]
     environment:
       <<: *peer-env
-      FLOTILLA_CONNECT: tls/router-c:7447
+      FLOTILLA_CONNECT: quic/router-c:7447
     depends_on:
       plant: { condition: service_healthy }
     volumes:
@@ -208,7 +209,7 @@ services:
     command: [flotilla-recorder, record, --out, /recordings]
     environment:
       <<: *peer-env
-      FLOTILLA_CONNECT: tls/router-c:7447
+      FLOTILLA_CONNECT: quic/router-c:7447
     depends_on:
       plant: { condition: service_healthy }
     stop_grace_period: 30s

@@ -21,8 +21,8 @@ x-follower: &follower
 x-follower-env: &follower-env
   <<: *six
   FLOTILLA_FLEET: ${FLOTILLA_FLEET:-demo}
-  FLOTILLA_CONNECT: tls/plant:7447
-  FLOTILLA_LISTEN: tls/0.0.0.0:7447
+  FLOTILLA_CONNECT: quic/plant:7447
+  FLOTILLA_LISTEN: quic/0.0.0.0:7447
   FLOTILLA_PKI: /pki
   RUST_LOG: ${RUST_LOG:-info,zenoh=warn}
 
@@ -57,7 +57,7 @@ services:
       - pki-follower-f4:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, follower/f4, -e, tls/127.0.0.1:7447]
+      test: [CMD, flotilla, health, follower/f4, -e, quic/127.0.0.1:7447]
 
   follower-f5:
     <<: *follower
@@ -68,7 +68,7 @@ services:
       - pki-follower-f5:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, follower/f5, -e, tls/127.0.0.1:7447]
+      test: [CMD, flotilla, health, follower/f5, -e, quic/127.0.0.1:7447]
 
   follower-f6:
     <<: *follower
@@ -79,7 +79,7 @@ services:
       - pki-follower-f6:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, follower/f6, -e, tls/127.0.0.1:7447]
+      test: [CMD, flotilla, health, follower/f6, -e, quic/127.0.0.1:7447]
 
 volumes:
   pki-follower-f4:

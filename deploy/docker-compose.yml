@@ -4,7 +4,7 @@
 #   scripts/build-images.sh
 #   docker-compose -f deploy/docker-compose.yml up -d      # or: docker compose …
 #
-# Security. Every link is mutual TLS with certificates of the fleet's own CA, and every
+# Security. Every link is mutual TLS (over QUIC) with certificates of the fleet's own CA, and every
 # peer enforces the fleet's access-control policy (README: "Security"). The one-shot `pki`
 # service makes them on the first `up` (`flotilla pki init --keep`: later `up`s keep them)
 # into the volume `pki`, which only it mounts, and gives each service a volume with its
@@ -13,13 +13,13 @@
 # make it first, `mkdir -p deploy/pki`, so that its files are yours and not root's).
 #
 # Topology. Docker networks carry no multicast, so every endpoint is explicit: the plant
-# listens on tls/0.0.0.0:7447 (the container's own interfaces: the fleet's network only);
-# every other peer connects to tls/plant:7447 and listens on its own port 7447, and
+# listens on quic/0.0.0.0:7447 (the container's own interfaces: the fleet's network only);
+# every other peer connects to quic/plant:7447 and listens on its own port 7447, and
 # Zenoh's gossip (through the plant) connects the peers to each other, so samples go peer
 # to peer. The plant's port is published on the host's loopback only (FLOTILLA_PORT,
 # default 7447): host tools join as Zenoh *clients* through it, with the operator's bundle,
 #   flotilla formation set --shape line --spacing 0.3 --pki deploy/pki \
-#       --zenoh-mode client -e tls/127.0.0.1:7447
+#       --zenoh-mode client -e quic/127.0.0.1:7447
 # or any stock Zenoh client in client mode with the same TLS files (README: Python).
 #
 # Settings (environment or deploy/.env): FLOTILLA_IMAGE, FLOTILLA_FLEET, FLOTILLA_SCENARIO
@@ -32,15 +32,16 @@ x-peer: &peer
   networks: [fleet]
   restart: on-failure
   stop_grace_period: 10s
-  # A peer whose link is cut must notice within seconds: TCP's default retries would keep a
-  # blocked write (and zenoh's close of that link) waiting for about 15 minutes.
+  # The fleet's links are QUIC (UDP); one given a tls/ endpoint runs on TCP, and a peer whose
+  # TCP link is cut must notice within seconds: TCP's default retries would keep a blocked
+  # write (and zenoh's close of that link) waiting for about 15 minutes.
   sysctls:
     net.ipv4.tcp_retries2: "3"
   environment:
     FLOTILLA_FLEET: ${FLOTILLA_FLEET:-demo}
     FLOTILLA_SCENARIO: ${FLOTILLA_SCENARIO:-preset:paper-fit}
-    FLOTILLA_CONNECT: tls/plant:7447
-    FLOTILLA_LISTEN: tls/0.0.0.0:7447
+    FLOTILLA_CONNECT: quic/plant:7447
+    FLOTILLA_LISTEN: quic/0.0.0.0:7447
     # This service's own bundle, from its own volume (read-only).
     FLOTILLA_PKI: /pki
     RUST_LOG: ${RUST_LOG:-info,zenoh=warn}
@@ -82,7 +83,7 @@ services:
     environment:
       FLOTILLA_FLEET: ${FLOTILLA_FLEET:-demo}
       FLOTILLA_SCENARIO: ${FLOTILLA_SCENARIO:-preset:paper-fit}
-      FLOTILLA_LISTEN: tls/0.0.0.0:7447
+      FLOTILLA_LISTEN: quic/0.0.0.0:7447
       FLOTILLA_PKI: /pki
       RUST_LOG: ${RUST_LOG:-info,zenoh=warn}
     depends_on:
@@ -90,10 +91,10 @@ services:
     volumes:
       - pki-plant:/pki:ro
     ports:
-      - "127.0.0.1:${FLOTILLA_PORT:-7447}:7447"
+      - "127.0.0.1:${FLOTILLA_PORT:-7447}:7447/udp"
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, plant/plant, -e, tls/127.0.0.1:7447]
+      test: [CMD, flotilla, health, plant/plant, -e, quic/127.0.0.1:7447]
 
   leader:
     <<: *peer
@@ -105,7 +106,7 @@ services:
       - pki-leader:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, leader/leader, -e, tls/127.0.0.1:7447]
+      test: [CMD, flotilla, health, leader/leader, -e, quic/127.0.0.1:7447]
 
   follower-f1:
     <<: *peer
@@ -117,7 +118,7 @@ services:
       - pki-follower-f1:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, follower/f1, -e, tls/127.0.0.1:7447]
+      test: [CMD, flotilla, health, follower/f1, -e, quic/127.0.0.1:7447]
 
   follower-f2:
     <<: *peer
@@ -129,7 +130,7 @@ services:
       - pki-follower-f2:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, follower/f2, -e, tls/127.0.0.1:7447]
+      test: [CMD, flotilla, health, follower/f2, -e, quic/127.0.0.1:7447]
 
   follower-f3:
     <<: *peer
@@ -141,7 +142,7 @@ services:
       - pki-follower-f3:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, follower/f3, -e, tls/127.0.0.1:7447]
+      test: [CMD, flotilla, health, follower/f3, -e, quic/127.0.0.1:7447]
 
   recorder:
     <<: *peer
@@ -156,7 +157,7 @@ services:
       - pki-recorder:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, recorder/recorder, -e, tls/127.0.0.1:7447]
+      test: [CMD, flotilla, health, recorder/recorder, -e, quic/127.0.0.1:7447]
 
   analysis:
     <<: *peer
@@ -168,7 +169,7 @@ services:
       - pki-analysis:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, analysis/analysis, -e, tls/127.0.0.1:7447]
+      test: [CMD, flotilla, health, analysis/analysis, -e, quic/127.0.0.1:7447]
 
 networks:
   fleet:

@@ -32,5 +32,5 @@ FLOTILLA_IMAGE="$image" FLOTILLA_PORT="$port" FLOTILLA_RECORD_DIR="$records" FLO
     FLOTILLA_OPERATOR_PKI="$operator_pki" \
     compose -p "$project" -f deploy/docker-compose.yml up -d >/dev/null 2>&1
 sleep "$seconds"
-target/release/flotilla status --json --pki "$operator_pki" --fleet bench --zenoh-mode client -e "tls/127.0.0.1:$port" \
+target/release/flotilla status --json --pki "$operator_pki" --fleet bench --zenoh-mode client -e "quic/127.0.0.1:$port" \
     | python3 -c 'import json,sys; s=json.load(sys.stdin); print("ticks", s["tick"], "alive", " ".join(s["alive"]), "stopped", s["stopped"]); print("state -> command received: p50 %.2f ms, p99 %.2f ms" % (s["latency_p50_us"]/1e3, s["latency_p99_us"]/1e3)); print("state -> command applied:  p50 %.2f ms, p99 %.2f ms" % (s["delay_p50_us"]/1e3, s["delay_p99_us"]/1e3))'

@@ -40,7 +40,7 @@ fn wait_status(
 fn up_then_talk_to_the_running_fleet() {
     let port = free_port().to_string();
     // `up` secures its fleet with a PKI of its own, which the commands find by the fleet's name.
-    let endpoint = format!("tls/127.0.0.1:{port}");
+    let endpoint = format!("quic/127.0.0.1:{port}");
     let fleet = format!("cli-{}", std::process::id());
     let logs = tempfile::tempdir().unwrap();
     let up = Command::new(binary("flotilla"))
@@ -100,7 +100,7 @@ fn up_then_talk_to_the_running_fleet() {
 fn real_time_fleet_keeps_formation() {
     let port = free_port().to_string();
     // `up` secures its fleet with a PKI of its own, which the commands find by the fleet's name.
-    let endpoint = format!("tls/127.0.0.1:{port}");
+    let endpoint = format!("quic/127.0.0.1:{port}");
     let fleet = format!("rt-{}", std::process::id());
     let logs = tempfile::tempdir().unwrap();
     let up = Command::new(binary("flotilla"))

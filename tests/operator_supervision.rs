@@ -205,7 +205,10 @@ fn assert_nothing_left(peers: &[u32], port: u16, output: &str) {
         signal(*pid, "KILL");
     }
     assert!(gone, "left behind: {left:?}\n{output}");
-    let free = poll(Duration::from_secs(5), || std::net::TcpListener::bind(("127.0.0.1", port)).is_ok());
+    let free = poll(Duration::from_secs(5), || {
+        std::net::TcpListener::bind(("127.0.0.1", port)).is_ok()
+            && std::net::UdpSocket::bind(("127.0.0.1", port)).is_ok()
+    });
     assert!(free, "port {port} still taken\n{output}");
 }
 
@@ -305,7 +308,8 @@ fn a_peer_dying_mid_run_is_named_and_stops_the_fleet() {
 
 #[test]
 fn a_taken_port_fails_at_once_and_starts_no_peer() {
-    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    // The fleet's mutual TLS runs on QUIC, over UDP.
+    let taken = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let port = taken.local_addr().unwrap().port().to_string();
     let dir = tempfile::tempdir().unwrap();
     let logs = dir.path().join("logs");

@@ -15,7 +15,8 @@ def open_session(endpoint, client=False, pki=None, who="operator-operator"):
     conf.insert_json5("mode", '"client"' if client else '"peer"')
     conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
     if not client:
-        scheme = "tls" if pki else "tcp"
+        # Listen in the scheme the peer dials (quic/ or tls/ with a PKI, tcp/ without).
+        scheme = endpoint.split("/", 1)[0]
         conf.insert_json5("listen/endpoints", json.dumps([f"{scheme}/127.0.0.1:0"]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     if pki:

@@ -30,6 +30,25 @@ def get(session, selector, payload=None, encoding=None):
     fail(f"no reply to {selector}")
 
 
+def change(session, selector, formation_key):
+    """(ok, text) of a formation change, as `get`. A change whose reply was lost in transit
+    is asked again, and the fleet then says it already has these settings: it does, and the
+    formation it reads back is the answer (said on stderr)."""
+    asked = False
+    for _ in range(100):
+        for reply in session.get(selector, **get_options()):
+            if reply.ok is not None:
+                return True, reply.ok.payload.to_string()
+            text = reply.err.payload.to_string()
+            if asked and "already has these settings" in text:
+                print(f"no reply to the first {selector}; asked again: {text}", file=sys.stderr)
+                return get(session, formation_key)
+            return False, text
+        asked = True
+        time.sleep(0.05)
+    fail(f"no reply to {selector}")
+
+
 def fail(message):
     print(f"FAIL: {message}", file=sys.stderr)
     sys.exit(1)
@@ -80,14 +99,14 @@ def main():
     refused(f"{root}/formation", "cycle", payload=cycle, encoding="application/json")
     refused(f"{root}/formation", "payload", payload="{not json", encoding="application/json")
 
-    ok, text = get(session, f"{root}/robot/f2/formation?d=0.25;beta=0.7")
+    ok, text = change(session, f"{root}/robot/f2/formation?d=0.25;beta=0.7", f"{root}/formation")
     check(ok, f"follower change refused: {text}")
     f2 = json.loads(get(session, f"{root}/robot/f2/formation")[1])
     check(abs(f2["distance"] - 0.25) < 1e-12 and abs(f2["bearing"] - 0.7) < 1e-12, f"f2 now: {f2}")
     # Keep the two changes well apart in ticks, so the test can tell them apart.
     time.sleep(0.5)
 
-    ok, text = get(session, f"{root}/formation?shape=line;spacing=0.3")
+    ok, text = change(session, f"{root}/formation?shape=line;spacing=0.3", f"{root}/formation")
     check(ok, f"shape change refused: {text}")
     after = json.loads(text)
     check(after["epoch"] == epoch + 2, f"epoch after two changes: {text}")

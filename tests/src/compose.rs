@@ -161,7 +161,7 @@ impl ComposeFleet {
     /// The endpoint host tools connect to.
     #[must_use]
     pub fn endpoint(&self) -> String {
-        format!("tls/127.0.0.1:{}", self.port)
+        format!("{}/127.0.0.1:{}", flotilla_fleet::args::SECURE_SCHEME, self.port)
     }
 
     /// The operator's bundle on the host (the `pki` service's output): `--pki` of host tools.

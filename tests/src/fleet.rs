@@ -68,7 +68,7 @@ impl Fleet {
     /// The endpoint peers connect to.
     #[must_use]
     pub fn endpoint(&self) -> String {
-        let scheme = if self.pki.is_some() { "tls" } else { "tcp" };
+        let scheme = if self.pki.is_some() { flotilla_fleet::args::SECURE_SCHEME } else { "tcp" };
         format!("{scheme}/127.0.0.1:{}", self.port)
     }
 
@@ -127,13 +127,21 @@ impl Fleet {
         a
     }
 
-    /// Starts the plant with `extra` arguments, and gives it a moment to bind its port
-    /// before anyone connects.
+    /// Starts the plant with `extra` arguments, and waits (up to 60 s) until it holds its
+    /// port or has ended: a peer that dials before the plant listens waits out zenoh's
+    /// retry period (a second, then more) before it tries again.
     pub fn plant(&mut self, extra: &[&str]) {
         let mut args = self.common(true);
         args.extend(extra.iter().map(|s| (*s).to_owned()));
         self.spawn("plant", "flotilla-plant", &args);
-        std::thread::sleep(Duration::from_millis(300));
+        let udp = flotilla_fleet::args::scheme_of(&self.endpoint()) == "quic";
+        let deadline = std::time::Instant::now() + Duration::from_secs(60);
+        while !crate::port_is_bound(self.port, udp)
+            && self.is_running("plant")
+            && std::time::Instant::now() < deadline
+        {
+            std::thread::sleep(Duration::from_millis(20));
+        }
     }
 
     /// Starts the paper's three followers, `f1`, `f2`, `f3`, one process each.

@@ -73,10 +73,37 @@ pub fn wait_with_timeout(mut child: Child, timeout: Duration, what: &str) -> Out
     child.wait_with_output().unwrap_or_else(|e| panic!("collecting output of {what}: {e}"))
 }
 
-/// A TCP port on 127.0.0.1 that was free a moment ago.
+/// Whether a socket of this machine listens on `port` (TCP), or is bound to it (`udp`), as
+/// `/proc/net` lists them: a look that, unlike a trial bind, never holds the port itself.
+#[must_use]
+pub fn port_is_bound(port: u16, udp: bool) -> bool {
+    let tables: &[&str] =
+        if udp { &["/proc/net/udp", "/proc/net/udp6"] } else { &["/proc/net/tcp", "/proc/net/tcp6"] };
+    // Columns: sl, local_address (HEXADDR:HEXPORT), rem_address, st (0A: listening).
+    tables.iter().filter_map(|t| std::fs::read_to_string(t).ok()).any(|table| {
+        table.lines().skip(1).any(|line| {
+            let columns: Vec<&str> = line.split_whitespace().collect();
+            let local_port = columns
+                .get(1)
+                .and_then(|a| a.rsplit_once(':'))
+                .and_then(|(_, p)| u16::from_str_radix(p, 16).ok());
+            local_port == Some(port) && (udp || columns.get(3) == Some(&"0A"))
+        })
+    })
+}
+
+/// A port on 127.0.0.1 that was free a moment ago in TCP and in UDP (a secure fleet's QUIC
+/// runs on UDP, a plain one on TCP).
 #[must_use]
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).unwrap()
+    for _ in 0..1000 {
+        let tcp = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let port = tcp.local_addr().unwrap().port();
+        if std::net::UdpSocket::bind(("127.0.0.1", port)).is_ok() {
+            return port;
+        }
+    }
+    panic!("no port of 127.0.0.1 free in both TCP and UDP in 1000 tries")
 }
 
 /// Polls `condition` every 20 ms until it holds or `timeout` passes.
@@ -88,5 +115,22 @@ pub fn wait_until(timeout: Duration, what: &str, mut condition: impl FnMut() -> 
     while !condition() {
         assert!(Instant::now() < deadline, "timed out after {timeout:?} waiting for {what}");
         std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_bound_port_is_seen_in_its_own_transport() {
+        let tcp = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let port = tcp.local_addr().unwrap().port();
+        assert!(super::port_is_bound(port, false));
+        drop(tcp);
+        assert!(!super::port_is_bound(port, false));
+        let udp = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let port = udp.local_addr().unwrap().port();
+        assert!(super::port_is_bound(port, true));
+        drop(udp);
+        assert!(!super::port_is_bound(port, true));
     }
 }

@@ -67,7 +67,7 @@ pub async fn stale_command(publisher: &mut MessagePublisher<v1::VelocityCommand>
 /// and a recording holding it would show a tick no run reaches.
 pub const FORGED_TICK: u64 = 10_000_000;
 
-/// A plain-TCP client on the fleet's TLS `endpoint`, and the operator's certificate of
+/// A plain-TCP client on the address of the fleet's secure `endpoint`, and the operator's certificate of
 /// another CA (`other_pki`, made for the same fleet name): each either gets no session or
 /// one that reaches nothing. Returns the refusals tried (2).
 ///
@@ -81,7 +81,8 @@ pub async fn strangers_reach_nothing(
 ) -> usize {
     let operator = flotilla_fleet::security::Identity::operator();
     let status_key = format!("flotilla/{fleet}/control/status");
-    let plain = crate::fleet::common_args(fleet, &endpoint.replace("tls/", "tcp/"), mode, None);
+    let address = endpoint.split_once('/').map_or(endpoint, |(_, address)| address);
+    let plain = crate::fleet::common_args(fleet, &format!("tcp/{address}"), mode, None);
     if let Ok(plain) = plain.open(&operator).await {
         assert_eq!(ask(&plain, &status_key).await, None, "a plain-TCP client got in");
     }

@@ -58,8 +58,17 @@ pub enum ZenohMode {
     Client,
 }
 
+/// The scheme of a fleet's secure links when none is named: mutual TLS over QUIC. zenoh's
+/// TLS-over-TCP link reads and writes one rustls stream from two tasks at once
+/// (eclipse-zenoh/zenoh#2557): under load it corrupts records, drops links and has aborted
+/// processes; its QUIC link (quinn) keeps the two directions apart. `tls/` stays accepted.
+pub const SECURE_SCHEME: &str = "quic";
+
+/// The schemes a secure fleet speaks: both mutual TLS with the fleet's certificates.
+const SECURE_SCHEMES: [&str; 2] = ["quic", "tls"];
+
 fn check_endpoint(endpoint: &str, secure: bool) -> Result<()> {
-    let shape = if secure { "tls/HOST:PORT" } else { "tcp/HOST:PORT" };
+    let shape = if secure { "quic/HOST:PORT or tls/HOST:PORT" } else { "tcp/HOST:PORT" };
     let Some((proto, address)) = endpoint.split_once('/') else {
         bail!("endpoint `{endpoint}` must look like {shape}");
     };
@@ -67,15 +76,31 @@ fn check_endpoint(endpoint: &str, secure: bool) -> Result<()> {
         bail!("endpoint `{endpoint}` must look like {shape}");
     }
     match (proto, secure) {
-        ("tls", true) | ("tcp", false) => Ok(()),
+        ("tcp", false) => Ok(()),
+        (p, true) if SECURE_SCHEMES.contains(&p) => Ok(()),
         ("tcp", true) => bail!(
-            "endpoint `{endpoint}` is plain TCP: the fleet speaks mutual TLS (tls/{address}); plain TCP only \
-             with --insecure"
+            "endpoint `{endpoint}` is plain TCP: the fleet speaks mutual TLS ({SECURE_SCHEME}/{address}); plain \
+             TCP only with --insecure"
         ),
-        ("tls", false) => {
-            bail!("endpoint `{endpoint}` is TLS, but --insecure speaks plain TCP (tcp/{address})")
+        (p, false) if SECURE_SCHEMES.contains(&p) => {
+            bail!("endpoint `{endpoint}` is mutual TLS, but --insecure speaks plain TCP (tcp/{address})")
         }
         _ => bail!("endpoint `{endpoint}`: this build speaks {shape} only"),
+    }
+}
+
+/// The scheme of `endpoint` (`quic` of `quic/HOST:PORT`).
+pub fn scheme_of(endpoint: &str) -> &str {
+    endpoint.split_once('/').map_or("", |(scheme, _)| scheme)
+}
+
+/// True when nothing on 127.0.0.1 holds `port` in the transport `scheme` runs on (UDP for
+/// QUIC, TCP otherwise); port 0 picks a free one. Returns the port.
+pub fn bind_loopback_port(port: u16, scheme: &str) -> std::io::Result<u16> {
+    if scheme == "quic" {
+        std::net::UdpSocket::bind(("127.0.0.1", port))?.local_addr().map(|a| a.port())
+    } else {
+        std::net::TcpListener::bind(("127.0.0.1", port))?.local_addr().map(|a| a.port())
     }
 }
 
@@ -155,7 +180,12 @@ impl CommonArgs {
         if !self.connect.is_empty() {
             set(&mut config, "connect/endpoints", serde_json::to_string(&self.connect)?)?;
         }
-        let scheme = if secure { "tls" } else { "tcp" };
+        // A loopback listener speaks what this peer dials.
+        let scheme = match self.connect.first() {
+            Some(endpoint) => scheme_of(endpoint),
+            None if secure => SECURE_SCHEME,
+            None => "tcp",
+        };
         if !self.listen.is_empty() {
             set(&mut config, "listen/endpoints", serde_json::to_string(&self.listen)?)?;
         } else if self.zenoh_mode == ZenohMode::Peer
@@ -459,8 +489,10 @@ mod tests {
         assert!(err.contains("must look like tcp/HOST:PORT"), "{err}");
         let err = args(&["udp/127.0.0.1:7447"]).zenoh_config(&who()).unwrap_err().to_string();
         assert!(err.contains("speaks tcp/HOST:PORT only"), "{err}");
-        let err = args(&["tls/127.0.0.1:7447"]).zenoh_config(&who()).unwrap_err().to_string();
-        assert!(err.contains("--insecure speaks plain TCP"), "{err}");
+        for secure in ["tls/127.0.0.1:7447", "quic/127.0.0.1:7447"] {
+            let err = args(&[secure]).zenoh_config(&who()).unwrap_err().to_string();
+            assert!(err.contains("--insecure speaks plain TCP"), "{err}");
+        }
         let mut a = args(&["tcp/127.0.0.1:7447"]);
         a.insecure = false;
         a.fleet = format!("no-pki-{}", std::process::id());
@@ -469,6 +501,19 @@ mod tests {
         let mut a = args(&[]);
         a.fleet = "bad/name".into();
         assert!(a.zenoh_config(&who()).is_err());
+    }
+
+    #[test]
+    fn a_port_is_taken_in_its_own_transport() {
+        let udp = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let port = udp.local_addr().unwrap().port();
+        assert!(bind_loopback_port(port, "quic").is_err());
+        assert_ne!(bind_loopback_port(0, "quic").unwrap(), 0);
+        let tcp = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let port = tcp.local_addr().unwrap().port();
+        assert!(bind_loopback_port(port, "tls").is_err());
+        assert_eq!(scheme_of("quic/127.0.0.1:1"), "quic");
+        assert_eq!(scheme_of("nothing"), "");
     }
 
     #[test]

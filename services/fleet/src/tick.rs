@@ -403,10 +403,18 @@ impl<T: Default> TickAssembly<T> {
                 if let Err(e) = self_check(&clock) {
                     return ClockVerdict::Rejected(e);
                 }
-                if self.unvouched.len() >= MAX_UNVOUCHED {
-                    self.unvouched.remove(0);
+                // A repeated clock holds no second place; when full, the highest tick goes:
+                // a flood of forged clocks (the same one again and again, or far-future ticks)
+                // cannot push out the plant's first clock while it waits for its state.
+                if !self.unvouched.iter().any(|(c, _)| *c == clock) {
+                    if self.unvouched.len() >= MAX_UNVOUCHED {
+                        let highest = (0..self.unvouched.len())
+                            .max_by_key(|&i| (self.unvouched[i].0.tick, i))
+                            .expect("a full buffer has entries");
+                        self.unvouched.remove(highest);
+                    }
+                    self.unvouched.push((clock, now));
                 }
-                self.unvouched.push((clock, now));
                 return ClockVerdict::Rejected(ClockRejection::Unvouched { got: clock.tick });
             }
             self.unvouched.clear();
@@ -768,6 +776,27 @@ mod tests {
         let mut b = assembly();
         b.on_clock(clock(3), t0);
         assert_eq!(b.on_clock(clock(4), t0), ClockVerdict::Accepted);
+    }
+
+    #[test]
+    fn a_flood_of_forged_clocks_cannot_push_out_the_first_genuine_one() {
+        let t0 = Instant::now();
+        // The same forged clock over and over, then many distinct far-future ones: the
+        // genuine tick 0, held first, is still there when its state arrives.
+        let mut a = assembly();
+        a.on_clock(clock(0), t0);
+        let mut forged = clock(10_000_000);
+        forged.total_ticks = 0;
+        for _ in 0..100 {
+            a.on_clock(forged, t0);
+        }
+        for k in 0..100 {
+            let mut far = forged;
+            far.tick = 20_000_000 + k * 3;
+            assert!(matches!(a.on_clock(far, t0), ClockVerdict::Rejected(ClockRejection::Unvouched { .. })));
+        }
+        assert_eq!(a.witness(0).map(|c| c.tick), Some(0));
+        assert_eq!(a.pending().map(|c| c.tick), Some(0));
     }
 
     #[test]

@@ -86,8 +86,9 @@ pub(crate) async fn session(common: &CommonArgs) -> Result<FleetLink> {
 async fn session_as(common: &CommonArgs, who: &Identity) -> Result<FleetLink> {
     let mut common = common.clone();
     if common.connect.is_empty() && common.listen.is_empty() && !common.multicast_scouting {
-        // A local fleet speaks as `flotilla up` runs it: TLS, unless told --insecure.
-        let scheme = if common.insecure { "tcp" } else { "tls" };
+        // A local fleet speaks as `flotilla up` runs it: mutual TLS over QUIC, unless told
+        // --insecure.
+        let scheme = if common.insecure { "tcp" } else { flotilla_fleet::args::SECURE_SCHEME };
         common.connect.push(format!("{scheme}/127.0.0.1:{}", crate::up::DEFAULT_PORT));
     }
     let endpoints =

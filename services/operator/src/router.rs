@@ -49,7 +49,7 @@ fn check(args: &RouterArgs) -> Result<Checked> {
     let identity = Identity::router(&args.id).map_err(anyhow::Error::msg).context("--id")?;
     if args.common.listen.is_empty() {
         bail!(
-            "a router needs --listen (e.g. tls/0.0.0.0:7447): it is what its host's peers and the other \
+            "a router needs --listen (e.g. quic/0.0.0.0:7447): it is what its host's peers and the other \
              hosts' routers connect to"
         );
     }

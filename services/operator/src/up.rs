@@ -774,7 +774,7 @@ impl Security {
 
     fn scheme(&self) -> &'static str {
         match self {
-            Self::Pki { .. } => "tls",
+            Self::Pki { .. } => flotilla_fleet::args::SECURE_SCHEME,
             Self::Insecure => "tcp",
         }
     }
@@ -788,10 +788,11 @@ impl Security {
     }
 }
 
-/// Checks that the plant can listen on `port` of 127.0.0.1, and picks a free one for 0.
-fn check_port(port: u16) -> Result<u16> {
-    match std::net::TcpListener::bind(("127.0.0.1", port)) {
-        Ok(listener) => Ok(listener.local_addr().context("cannot read a free port")?.port()),
+/// Checks that the plant can listen on `port` of 127.0.0.1 in its transport (`scheme`: UDP
+/// for QUIC), and picks a free one for 0.
+fn check_port(port: u16, scheme: &str) -> Result<u16> {
+    match flotilla_fleet::args::bind_loopback_port(port, scheme) {
+        Ok(port) => Ok(port),
         Err(e) if e.kind() == std::io::ErrorKind::AddrInUse => bail!(
             "port {port} on 127.0.0.1 is taken (address already in use): give another --port, or --port 0 \
              for any free port"
@@ -832,7 +833,8 @@ impl LocalFleet {
             follower: sibling("flotilla-follower")?,
             recorder: if args.no_record { None } else { Some(sibling("flotilla-recorder")?) },
         };
-        let port = check_port(args.port)?;
+        let scheme = if args.insecure { "tcp" } else { flotilla_fleet::args::SECURE_SCHEME };
+        let port = check_port(args.port, scheme)?;
         let record_dir = (!args.no_record).then(|| args.record_dir.clone());
         if let Some(dir) = &record_dir {
             check_record_dir(dir)?;
@@ -849,6 +851,7 @@ impl LocalFleet {
             Security::Pki { dir, throwaway: true } => Some(Throwaway(dir.clone())),
             _ => None,
         };
+        debug_assert_eq!(scheme, security.scheme());
         let endpoint = format!("{}/127.0.0.1:{port}", security.scheme());
 
         let mut common =
@@ -1413,13 +1416,14 @@ mod tests {
 
     #[test]
     fn a_taken_port_is_named_with_the_cause() {
-        let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let taken = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
         let port = taken.local_addr().unwrap().port();
-        let err = check_port(port).unwrap_err().to_string();
+        let err = check_port(port, "quic").unwrap_err().to_string();
         assert!(
             err.contains(&format!("port {port} on 127.0.0.1 is taken (address already in use)")),
             "{err}"
         );
-        assert_ne!(check_port(0).unwrap(), 0);
+        assert_ne!(check_port(0, "quic").unwrap(), 0);
+        assert_ne!(check_port(0, "tcp").unwrap(), 0);
     }
 }
