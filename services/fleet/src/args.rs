@@ -67,6 +67,27 @@ pub const SECURE_SCHEME: &str = "quic";
 /// The schemes a secure fleet speaks: both mutual TLS with the fleet's certificates.
 const SECURE_SCHEMES: [&str; 2] = ["quic", "tls"];
 
+/// What a secure fleet's mutual TLS runs on (`flotilla up --transport`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum SecureTransport {
+    /// QUIC (UDP): `quic/HOST:PORT`.
+    #[default]
+    Quic,
+    /// TCP: `tls/HOST:PORT`; faster in lockstep here, but see eclipse-zenoh/zenoh#2557.
+    Tls,
+}
+
+impl SecureTransport {
+    /// The endpoint scheme.
+    #[must_use]
+    pub fn scheme(self) -> &'static str {
+        match self {
+            Self::Quic => "quic",
+            Self::Tls => "tls",
+        }
+    }
+}
+
 fn check_endpoint(endpoint: &str, secure: bool) -> Result<()> {
     let shape = if secure { "quic/HOST:PORT or tls/HOST:PORT" } else { "tcp/HOST:PORT" };
     let Some((proto, address)) = endpoint.split_once('/') else {

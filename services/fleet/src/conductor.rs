@@ -10,8 +10,10 @@
 //! `start_timeout`; then the start fails, naming who is missing.
 //!
 //! **Lockstep.** After tick `k` is published, the step waits for a command for `k` from
-//! every controller live at publication, then for an acknowledgement of `k` from every
-//! recorder live then. A controller silent for `lockstep_timeout` has its robot held
+//! every controller live at publication, then for an acknowledgement of `k - recorder_lag`
+//! (of `k` itself at the run's last tick) from every recorder live then: a recorder may
+//! trail the fleet by a few ticks, so writing the file overlaps the next ticks instead of
+//! adding to each, and the finishing clock still waits until every tick is on file. A controller silent for `lockstep_timeout` has its robot held
 //! still, with an event naming it and the tick, and is not waited for again until it
 //! answers (any tick); it is then waited for from the next tick. A recorder that does not
 //! acknowledge within `lockstep_timeout` of the commands being settled is likewise passed
@@ -49,6 +51,9 @@ pub struct ConductorConfig {
     pub command_window: u64,
     /// Lockstep: how long a live controller (or recorder) may take to answer a tick.
     pub lockstep_timeout: Duration,
+    /// Lockstep: how many ticks a recorder's acknowledgements may trail the tick stepped
+    /// (0: each tick waits for its own); the run's last tick waits for its own.
+    pub recorder_lag: u64,
     /// Wait for every controller of the scenario before tick 0.
     pub expect_controllers: bool,
     /// Wait for this many recorders before tick 0.
@@ -137,8 +142,8 @@ struct Collect {
     got: BTreeMap<usize, Velocity>,
     /// When every expected controller had answered or timed out.
     settled: Option<Instant>,
+    /// Recorders waited for (live, and not silent, at publication).
     recorders: BTreeSet<String>,
-    acked: BTreeSet<String>,
 }
 
 /// `at + d`, or a year after `at` when that overflows: a huge timeout means "very late",
@@ -159,6 +164,8 @@ pub struct Conductor {
     /// Controllers (robot indices) and recorders that timed out and are not waited for.
     silent_controllers: BTreeSet<usize>,
     silent_recorders: BTreeSet<String>,
+    /// The newest tick each live recorder has acknowledged.
+    acked: BTreeMap<String, u64>,
     /// Real time: each robot's latest command, its tick and arrival.
     latest: Vec<Option<(u64, Velocity, Instant)>>,
     /// Real time: robots that have had a command (before that they stand, not stopped).
@@ -183,6 +190,7 @@ impl Conductor {
             live: BTreeSet::new(),
             silent_controllers: BTreeSet::new(),
             silent_recorders: BTreeSet::new(),
+            acked: BTreeMap::new(),
             latest: vec![None; n],
             ever_commanded: vec![false; n],
             next_deadline: None,
@@ -250,6 +258,7 @@ impl Conductor {
             }
             if role == Role::Recorder {
                 self.silent_recorders.remove(id);
+                self.acked.remove(id);
                 if let Phase::Collect(c) = &mut self.phase {
                     c.recorders.remove(id);
                 }
@@ -359,20 +368,29 @@ impl Conductor {
         }
     }
 
-    /// Recorder `id` holds every sample of `tick` (lockstep).
+    /// Recorder `id` holds every sample of `tick` (lockstep). Only a live recorder's
+    /// acknowledgement of a published tick counts: one of a tick to come, or from a name
+    /// with no token, is ignored (and cannot grow what is kept).
     pub fn on_ack(&mut self, id: &str, tick: u64) {
-        let Phase::Collect(c) = &mut self.phase else { return };
-        if c.tick != tick {
+        if tick >= self.next_tick || !self.live.contains(&(Role::Recorder, id.to_owned())) {
             return;
         }
-        if c.recorders.contains(id) {
-            c.acked.insert(id.to_owned());
-        } else if self.silent_recorders.remove(id) {
-            // It keeps up again (it acknowledged the tick being collected): waited for
-            // from the next tick.
+        let newest = self.acked.entry(id.to_owned()).or_insert(tick);
+        *newest = (*newest).max(tick);
+        let Phase::Collect(c) = &self.phase else { return };
+        if tick.saturating_add(self.config.recorder_lag) >= c.tick && self.silent_recorders.remove(id) {
+            // It keeps up again (it acknowledged a tick within the lag of the one being
+            // collected): waited for from the next tick.
             let detail = format!("acknowledged tick {tick}");
             self.event(v1::FleetEventKind::PeerAnswering, id, Role::Recorder.as_str(), detail);
         }
+    }
+
+    /// The tick every waited-for recorder must have acknowledged before tick `tick` steps:
+    /// `tick - recorder_lag`, or `tick` itself at the run's last tick; `None` when none yet.
+    fn ack_needed(&self, tick: u64) -> Option<u64> {
+        let last = self.config.total_ticks > 0 && tick.saturating_add(1) >= self.config.total_ticks;
+        if last { Some(tick) } else { tick.checked_sub(self.config.recorder_lag) }
     }
 
     /// The loop has put the tick of the last [`Action::Publish`] on the wire (its clock
@@ -399,7 +417,6 @@ impl Conductor {
             got: BTreeMap::new(),
             settled: None,
             recorders,
-            acked: BTreeSet::new(),
         });
     }
 
@@ -507,17 +524,26 @@ impl Conductor {
                 return self.poll_lockstep(now);
             }
         }
-        let settled = c.settled.unwrap_or(now);
-        let unacked: Vec<String> = c.recorders.difference(&c.acked).cloned().collect();
-        if !unacked.is_empty() {
+        let (tick, published, settled) = (c.tick, c.published, c.settled.unwrap_or(now));
+        let needed = self.ack_needed(tick);
+        let Phase::Collect(c) = &self.phase else { return Action::Wait(None) };
+        let unacked: Vec<String> = match needed {
+            Some(needed) => c
+                .recorders
+                .iter()
+                .filter(|r| self.acked.get(*r).is_none_or(|a| *a < needed))
+                .cloned()
+                .collect(),
+            None => Vec::new(),
+        };
+        if let (false, Some(needed)) = (unacked.is_empty(), needed) {
             // A recorder waits up to its own timeout for a controller that died mid-tick,
             // from the tick's first sample: give it a whole timeout after the controllers'
             // own, counted from publication at the earliest.
-            let due = later(settled.max(later(c.published, timeout)), timeout);
+            let due = later(settled.max(later(published, timeout)), timeout);
             if now < due {
                 return Action::Wait(Some(due));
             }
-            let tick = c.tick;
             for id in unacked {
                 self.silent_recorders.insert(id.clone());
                 let ms = timeout.as_millis();
@@ -525,7 +551,14 @@ impl Conductor {
                     v1::FleetEventKind::PeerSilent,
                     &id,
                     Role::Recorder.as_str(),
-                    format!("no acknowledgement of tick {tick} within {ms} ms: not waited for until it acknowledges"),
+                    if needed == tick {
+                        format!("no acknowledgement of tick {tick} within {ms} ms: not waited for until it acknowledges")
+                    } else {
+                        format!(
+                            "no acknowledgement of tick {needed} while tick {tick} waited {ms} ms: not waited for \
+                             until it acknowledges"
+                        )
+                    },
                 );
             }
         }
@@ -633,6 +666,7 @@ mod tests {
             command_timeout: 50 * MS,
             command_window: 100,
             lockstep_timeout: 1000 * MS,
+            recorder_lag: 0,
             expect_controllers: true,
             expect_recorders: 0,
             start_timeout: 5000 * MS,
@@ -766,6 +800,90 @@ mod tests {
         answer_all(&mut c, 3, t1);
         assert!(matches!(c.poll(t1), Action::Wait(_)), "waited for again");
         c.on_ack("x", 3);
+        assert!(matches!(c.poll(t1), Action::Step(_)));
+    }
+
+    #[test]
+    fn a_recorder_may_trail_by_the_lag_and_the_last_tick_waits_for_everything() {
+        let t0 = Instant::now();
+        let mut cfg = config(ClockMode::Lockstep);
+        cfg.recorder_lag = 2;
+        cfg.total_ticks = 6;
+        let mut c = Conductor::new(cfg, t0);
+        for (role, id) in [(Role::Leader, "leader"), (Role::Follower, "f1"), (Role::Follower, "f2")] {
+            c.on_presence(role, id, true);
+        }
+        c.on_presence(Role::Recorder, "r", true);
+        // Ticks 0 and 1 need no acknowledgement yet; tick 2 needs tick 0's.
+        for tick in 0..2 {
+            publish(&mut c, t0);
+            answer_all(&mut c, tick, t0);
+            assert!(matches!(c.poll(t0), Action::Step(_)), "tick {tick}");
+        }
+        publish(&mut c, t0);
+        answer_all(&mut c, 2, t0);
+        assert!(matches!(c.poll(t0), Action::Wait(Some(_))), "tick 2 waits for tick 0 on file");
+        // An acknowledgement of a tick not yet published, or from a name with no token,
+        // counts for nothing.
+        c.on_ack("r", 9);
+        c.on_ack("stranger", 0);
+        assert!(matches!(c.poll(t0), Action::Wait(Some(_))));
+        c.on_ack("r", 0);
+        assert!(matches!(c.poll(t0), Action::Step(_)));
+        // The newest acknowledgement stands for those before it.
+        c.on_ack("r", 2);
+        for tick in 3..5 {
+            publish(&mut c, t0);
+            answer_all(&mut c, tick, t0);
+            assert!(matches!(c.poll(t0), Action::Step(_)), "tick {tick}");
+        }
+        // Tick 5 is the run's last: it waits for its own acknowledgement.
+        publish(&mut c, t0);
+        answer_all(&mut c, 5, t0);
+        c.on_ack("r", 4);
+        assert!(matches!(c.poll(t0), Action::Wait(Some(_))), "the last tick waits for itself");
+        c.on_ack("r", 5);
+        assert!(matches!(c.poll(t0), Action::Step(_)));
+        assert!(publish(&mut c, t0).finished);
+        assert!(kinds(&mut c).iter().all(|k| !k.starts_with("peer-silent")), "{:?}", kinds(&mut c));
+    }
+
+    #[test]
+    fn a_recorder_behind_the_lag_is_passed_over_after_the_timeout() {
+        let t0 = Instant::now();
+        let mut cfg = config(ClockMode::Lockstep);
+        cfg.recorder_lag = 1;
+        let mut c = Conductor::new(cfg, t0);
+        for (role, id) in [(Role::Leader, "leader"), (Role::Follower, "f1"), (Role::Follower, "f2")] {
+            c.on_presence(role, id, true);
+        }
+        c.on_presence(Role::Recorder, "r", true);
+        c.take_events();
+        publish(&mut c, t0);
+        answer_all(&mut c, 0, t0);
+        assert!(matches!(c.poll(t0), Action::Step(_)));
+        publish(&mut c, t0);
+        answer_all(&mut c, 1, t0);
+        assert_eq!(c.poll(t0), Action::Wait(Some(t0 + 2000 * MS)));
+        assert!(matches!(c.poll(t0 + 2000 * MS), Action::Step(_)));
+        assert_eq!(
+            kinds(&mut c),
+            vec![
+                "peer-silent recorder/r: no acknowledgement of tick 0 while tick 1 waited 1000 ms: not waited for \
+                 until it acknowledges"
+            ]
+        );
+        // Back within the lag: waited for again from the next tick.
+        let t1 = t0 + 2000 * MS;
+        publish(&mut c, t1);
+        c.on_ack("r", 1);
+        answer_all(&mut c, 2, t1);
+        assert!(matches!(c.poll(t1), Action::Step(_)));
+        assert_eq!(kinds(&mut c), vec!["peer-answering recorder/r: acknowledged tick 1"]);
+        publish(&mut c, t1);
+        answer_all(&mut c, 3, t1);
+        assert!(matches!(c.poll(t1), Action::Wait(_)), "waited for again: tick 2 is not on file");
+        c.on_ack("r", 2);
         assert!(matches!(c.poll(t1), Action::Step(_)));
     }
 

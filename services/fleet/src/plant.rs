@@ -86,6 +86,11 @@ impl Default for PlantOptions {
 /// How many ticks back a real-time command may be and still count.
 const COMMAND_WINDOW: u64 = 1000;
 
+/// Lockstep: how many ticks a recorder may trail the fleet (far within its own window of
+/// ticks held, `ClockRules::window`): its writing overlaps the next ticks rather than adds
+/// to each, and the run's last tick still waits until the file holds everything.
+const RECORDER_LAG: u64 = 8;
+
 /// Inputs taken off the subscribers before each decision, at most (a flood cannot keep
 /// the plant from stepping).
 const MAX_INPUTS_PER_POLL: usize = 10_000;
@@ -398,6 +403,7 @@ pub async fn run(
             command_timeout: options.command_timeout,
             command_window: COMMAND_WINDOW,
             lockstep_timeout: options.lockstep_timeout,
+            recorder_lag: RECORDER_LAG,
             expect_controllers: options.wait_for_controllers,
             expect_recorders: options.expect_recorders,
             start_timeout: options.start_timeout,

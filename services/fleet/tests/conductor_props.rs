@@ -58,6 +58,7 @@ fn config(mode: ClockMode) -> ConductorConfig {
         command_timeout: Duration::from_millis(50),
         command_window: 100,
         lockstep_timeout: TIMEOUT,
+        recorder_lag: 3,
         expect_controllers: false,
         expect_recorders: 0,
         start_timeout: Duration::from_secs(1),

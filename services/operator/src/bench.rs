@@ -8,12 +8,14 @@
 //! 3. Real time at the scenario's rate (100 Hz for `dt = 0.01`): state-published →
 //!    command-received latency and state-published → command-applied delay, p50 and p99.
 //! 4. What security costs: 2 and 3 again with every link mutual TLS under the fleet's access
-//!    control (a throwaway PKI, as `flotilla up` makes), against plain TCP in the same run.
+//!    control (a throwaway PKI, as `flotilla up` makes) — over QUIC, `up`'s default, and
+//!    over TCP (`tls/`) — against plain TCP in the same run.
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
+use flotilla_fleet::args::SecureTransport;
 use flotilla_fleet::wire::decode_sample;
 use flotilla_fleet::{CommonArgs, FleetKeys};
 use flotilla_proto::{ClockTick, v1};
@@ -122,12 +124,21 @@ async fn round_trips(count: usize) -> Result<Vec<f64>> {
     Ok(rtts)
 }
 
-fn up_args(preset: &str, fleet: &str, mode: &str, ticks: u64, secure: bool) -> UpArgs {
-    UpArgs::for_bench(preset, fleet, mode, ticks, secure)
+/// A benchmark fleet: plain TCP (`None`), or mutual TLS over `Some(transport)`.
+fn up_args(preset: &str, fleet: &str, mode: &str, ticks: u64, security: Option<SecureTransport>) -> UpArgs {
+    let args = UpArgs::for_bench(preset, fleet, mode, ticks, security.is_some());
+    match security {
+        Some(transport) => args.over(transport),
+        None => args,
+    }
 }
 
-async fn lockstep_ticks_per_second(preset: &str, ticks: u64, secure: bool) -> Result<(f64, u64)> {
-    let args = up_args(preset, "bench-lockstep", "lockstep", ticks, secure);
+async fn lockstep_ticks_per_second(
+    preset: &str,
+    ticks: u64,
+    security: Option<SecureTransport>,
+) -> Result<(f64, u64)> {
+    let args = up_args(preset, "bench-lockstep", "lockstep", ticks, security);
     let (mut fleet, _, _) = LocalFleet::plant(&args).await?;
     let session = fleet.session().clone();
     let keys = FleetKeys::new("bench-lockstep").map_err(anyhow::Error::msg)?;
@@ -155,11 +166,15 @@ async fn lockstep_ticks_per_second(preset: &str, ticks: u64, secure: bool) -> Re
     Ok((n as f64 / to.1.duration_since(from.1).as_secs_f64(), n))
 }
 
-async fn real_time_delays(preset: &str, seconds: u64, secure: bool) -> Result<serde_json::Value> {
+async fn real_time_delays(
+    preset: &str,
+    seconds: u64,
+    security: Option<SecureTransport>,
+) -> Result<serde_json::Value> {
     let dt = flotilla_scenario::presets::load(preset).context("unknown preset")??.dt.get();
     // One more second than measured, so the status is read while the fleet still runs.
     let ticks = ((seconds + 1) as f64 / dt).round() as u64;
-    let args = up_args(preset, "bench-rt", "real-time", ticks, secure);
+    let args = up_args(preset, "bench-rt", "real-time", ticks, security);
     let (mut fleet, _, _) = LocalFleet::plant(&args).await?;
     let session = fleet.session().clone();
     fleet.controllers()?;
@@ -192,52 +207,68 @@ pub async fn plant_status(session: &zenoh::Session, keys: &FleetKeys) -> Result<
 pub async fn run(args: BenchArgs) -> Result<()> {
     eprintln!("zenoh round trip, {} pings…", args.pings);
     let rtt = round_trips(args.pings).await?;
-    eprintln!("lockstep, {} ticks, plain TCP…", args.ticks);
-    let (tps, n) = lockstep_ticks_per_second(&args.preset, args.ticks, false).await?;
-    eprintln!("lockstep, {} ticks, mutual TLS…", args.ticks);
-    let (tls_tps, _) = lockstep_ticks_per_second(&args.preset, args.ticks, true).await?;
-    eprintln!("real time, {} s, plain TCP…", args.real_time_seconds);
-    let status = real_time_delays(&args.preset, args.real_time_seconds, false).await?;
-    eprintln!("real time, {} s, mutual TLS…", args.real_time_seconds);
-    let tls_status = real_time_delays(&args.preset, args.real_time_seconds, true).await?;
+    let securities = [None, Some(SecureTransport::Quic), Some(SecureTransport::Tls)];
+    let mut lockstep = Vec::new();
+    for security in securities {
+        eprintln!("lockstep, {} ticks, {}…", args.ticks, security_name(security));
+        lockstep.push(lockstep_ticks_per_second(&args.preset, args.ticks, security).await?);
+    }
+    let mut real_time = Vec::new();
+    for security in securities {
+        eprintln!("real time, {} s, {}…", args.real_time_seconds, security_name(security));
+        real_time.push(real_time_delays(&args.preset, args.real_time_seconds, security).await?);
+    }
     let p50 = percentile(&rtt, 50.0);
+    let (tps, n) = lockstep[0];
     let period_us = 1e6 / tps;
     println!("| measurement | value |");
     println!("|---|---:|");
-    println!("| zenoh round trip p50 (64 B, two processes, loopback) | {p50:.1} µs |");
+    println!("| zenoh round trip p50 (64 B, two processes, loopback, plain TCP) | {p50:.1} µs |");
     println!("| zenoh round trip p99 | {:.1} µs |", percentile(&rtt, 99.0));
     println!(
-        "| lockstep ticks per second (`{}`, plant + leader + 3 followers, {n} ticks) | {tps:.0} |",
+        "| lockstep ticks per second (`{}`, plant + leader + 3 followers, {n} ticks, plain TCP) | {tps:.0} |",
         args.preset
     );
     println!("| lockstep tick period | {period_us:.1} µs |");
     println!("| tick period / round trip p50 | {:.2} |", period_us / p50);
-    let f = |k: &str| status[k].as_u64().map_or("-".to_owned(), |v| format!("{:.2} ms", v as f64 / 1000.0));
-    println!(
-        "| real time, state → command received, p50 / p99 | {} / {} |",
-        f("latency_p50_us"),
-        f("latency_p99_us")
-    );
-    println!(
-        "| real time, state → command applied, p50 / p99 | {} / {} |",
-        f("delay_p50_us"),
-        f("delay_p99_us")
-    );
-    println!("| lockstep ticks per second, mutual TLS + access control | {tls_tps:.0} |");
-    println!("| lockstep ticks per second, mutual TLS / plain TCP | {:.2} |", tls_tps / tps);
-    let g =
-        |k: &str| tls_status[k].as_u64().map_or("-".to_owned(), |v| format!("{:.2} ms", v as f64 / 1000.0));
-    println!(
-        "| real time, mutual TLS, state → command received, p50 / p99 | {} / {} |",
-        g("latency_p50_us"),
-        g("latency_p99_us")
-    );
-    let ratio = |k: &str| match (tls_status[k].as_u64(), status[k].as_u64()) {
-        (Some(a), Some(b)) if b > 0 => format!("{:.2}", a as f64 / b as f64),
-        _ => "-".to_owned(),
+    let ms = |status: &serde_json::Value, k: &str| {
+        status[k].as_u64().map_or("-".to_owned(), |v| format!("{:.2} ms", v as f64 / 1000.0))
     };
-    println!("| real time latency p50, mutual TLS / plain TCP | {} |", ratio("latency_p50_us"));
+    println!(
+        "| real time, state → command received, p50 / p99, plain TCP | {} / {} |",
+        ms(&real_time[0], "latency_p50_us"),
+        ms(&real_time[0], "latency_p99_us")
+    );
+    println!(
+        "| real time, state → command applied, p50 / p99, plain TCP | {} / {} |",
+        ms(&real_time[0], "delay_p50_us"),
+        ms(&real_time[0], "delay_p99_us")
+    );
+    for (k, security) in securities.iter().enumerate().skip(1) {
+        let name = security_name(*security);
+        let (secure_tps, _) = lockstep[k];
+        println!("| lockstep ticks per second, {name} | {secure_tps:.0} |");
+        println!("| lockstep ticks per second, {name} / plain TCP | {:.2} |", secure_tps / tps);
+        println!(
+            "| real time, {name}, state → command received, p50 / p99 | {} / {} |",
+            ms(&real_time[k], "latency_p50_us"),
+            ms(&real_time[k], "latency_p99_us")
+        );
+        let ratio = match (real_time[k]["latency_p50_us"].as_u64(), real_time[0]["latency_p50_us"].as_u64()) {
+            (Some(a), Some(b)) if b > 0 => format!("{:.2}", a as f64 / b as f64),
+            _ => "-".to_owned(),
+        };
+        println!("| real time latency p50, {name} / plain TCP | {ratio} |");
+    }
     Ok(())
+}
+
+fn security_name(security: Option<SecureTransport>) -> &'static str {
+    match security {
+        None => "plain TCP",
+        Some(SecureTransport::Quic) => "mutual TLS over QUIC + access control",
+        Some(SecureTransport::Tls) => "mutual TLS over TCP + access control",
+    }
 }
 
 /// `flotilla bench-record` options.

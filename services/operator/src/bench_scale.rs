@@ -581,7 +581,10 @@ impl SizeRun {
             rss_mb,
             limit: String::new(),
         };
-        result.limit = real_time_limit(&result, rate, &outcome.braked, self.size, evidence, &self.machine);
+        let machine_busy =
+            from.machine.zip(to.machine).and_then(|(a, b)| usage::machine_busy_pct(a, b, self.machine.cores));
+        result.limit =
+            real_time_limit(&result, rate, &outcome.braked, self.size, evidence, &self.machine, machine_busy);
         Ok(result)
     }
 }
@@ -754,6 +757,8 @@ impl ClockWatch {
 struct Sample {
     at: Instant,
     usage: Vec<(String, ProcessUsage)>,
+    /// The whole machine's CPU ticks, read at the same moment.
+    machine: Option<usage::MachineCpu>,
 }
 
 impl Sample {
@@ -764,7 +769,7 @@ impl Sample {
             .iter()
             .filter_map(|(label, pid)| usage::read(*pid).ok().map(|u| (label.clone(), u)))
             .collect();
-        Self { at, usage }
+        Self { at, usage, machine: usage::machine_cpu_ticks() }
     }
 
     /// CPU time per service since `earlier`, counting processes read both times.
@@ -1063,6 +1068,7 @@ fn real_time_limit(
     size: usize,
     evidence: &Evidence,
     machine: &Machine,
+    machine_busy_pct: Option<(f64, f64)>,
 ) -> String {
     let mut missed = Vec::new();
     if r.braked > 0 {
@@ -1083,13 +1089,25 @@ fn real_time_limit(
         return String::new();
     }
     let cores = machine.cores as f64 * 100.0;
+    // The fleet's processes are not charged for all the CPU they make the machine spend
+    // (the kernel's loopback work, say): the machine's own count is looked at too.
+    let busy = machine_busy_pct.filter(|(b, _)| *b >= CPU_EXHAUSTED * cores);
     let resource = if r.fleet_cpu_pct >= CPU_EXHAUSTED * cores {
         format!("CPU ran out at {size} followers (the fleet used {:.0} % of {cores:.0} %)", r.fleet_cpu_pct)
+    } else if let Some((busy, stolen)) = busy {
+        format!(
+            "CPU ran out at {size} followers (the machine was {busy:.0} % busy of {cores:.0} %, {stolen:.0} % \
+             stolen by its hypervisor, the fleet's processes {:.0} %)",
+            r.fleet_cpu_pct
+        )
     } else if let Some(memory) = memory_was_low(evidence, machine) {
         format!("memory ran out at {size} followers ({memory})")
     } else {
+        let machine = machine_busy_pct.map_or(String::new(), |(b, stolen)| {
+            format!(", the machine {b:.0} % busy, {stolen:.0} % of it stolen by its hypervisor")
+        });
         format!(
-            "neither CPU nor memory ran out at {size} followers (the fleet used {:.0} % of {cores:.0} %)",
+            "neither CPU nor memory ran out at {size} followers (the fleet used {:.0} % of {cores:.0} %{machine})",
             r.fleet_cpu_pct
         )
     };
@@ -1906,17 +1924,29 @@ mod tests {
         let machine = Machine { model: "x".into(), cores: 2, mem_total_bytes: 10_000_000_000 };
         let evidence = Evidence::default();
         let held = real_time("");
-        assert_eq!(real_time_limit(&held, 50.0, &BTreeSet::new(), 10, &evidence, &machine), "");
+        assert_eq!(real_time_limit(&held, 50.0, &BTreeSet::new(), 10, &evidence, &machine, None), "");
         let mut missed = real_time("");
         missed.braked = 2;
         missed.latency_p99_ms = 7.5;
         missed.fleet_cpu_pct = 190.0;
         let braked: BTreeSet<String> = ["f7".to_owned(), "f9".to_owned()].into();
-        let text = real_time_limit(&missed, 50.0, &braked, 1000, &evidence, &machine);
+        let text = real_time_limit(&missed, 50.0, &braked, 1000, &evidence, &machine, Some((150.0, 0.0)));
         assert_eq!(
             text,
             "CPU ran out at 1000 followers (the fleet used 190 % of 200 %): 2 robots braked by a command timeout (f7, f9); received p99 7.50 ms > 5 ms"
         );
+        // The fleet's processes below the mark, the machine above it.
+        missed.fleet_cpu_pct = 170.0;
+        let text = real_time_limit(&missed, 50.0, &braked, 1000, &evidence, &machine, Some((195.0, 5.0)));
+        assert!(
+            text.starts_with(
+                "CPU ran out at 1000 followers (the machine was 195 % busy of 200 %, 5 % stolen by its hypervisor, \
+                 the fleet's processes 170 %)"
+            ),
+            "{text}"
+        );
+        let text = real_time_limit(&missed, 50.0, &braked, 1000, &evidence, &machine, Some((120.0, 30.0)));
+        assert!(text.starts_with("neither CPU nor memory ran out"), "{text}");
     }
 
     #[test]

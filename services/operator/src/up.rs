@@ -133,6 +133,10 @@ pub struct UpArgs {
     /// port joins the fleet with every right. For development only.
     #[arg(long, env = "FLOTILLA_INSECURE")]
     insecure: bool,
+    /// What the fleet's mutual TLS runs on: `quic` (UDP), or `tls` (TCP: faster in lockstep
+    /// on loopback, but zenoh 1.10.2's TLS link can corrupt records under load, README).
+    #[arg(long, value_enum, env = "FLOTILLA_TRANSPORT", default_value = "quic", conflicts_with = "insecure")]
+    transport: flotilla_fleet::args::SecureTransport,
 }
 
 impl UpArgs {
@@ -157,7 +161,15 @@ impl UpArgs {
             no_record: true,
             pki: None,
             insecure: !secure,
+            transport: flotilla_fleet::args::SecureTransport::Quic,
         }
+    }
+
+    /// The same over `transport` (a secure run's links: QUIC or TLS over TCP).
+    #[must_use]
+    pub fn over(mut self, transport: flotilla_fleet::args::SecureTransport) -> Self {
+        self.transport = transport;
+        self
     }
 
     /// The scenario from a file instead of the preset (`--scenario FILE`).
@@ -772,9 +784,9 @@ impl Security {
         Ok(Self::Pki { dir, throwaway: true })
     }
 
-    fn scheme(&self) -> &'static str {
+    fn scheme(&self, transport: flotilla_fleet::args::SecureTransport) -> &'static str {
         match self {
-            Self::Pki { .. } => flotilla_fleet::args::SECURE_SCHEME,
+            Self::Pki { .. } => transport.scheme(),
             Self::Insecure => "tcp",
         }
     }
@@ -833,7 +845,7 @@ impl LocalFleet {
             follower: sibling("flotilla-follower")?,
             recorder: if args.no_record { None } else { Some(sibling("flotilla-recorder")?) },
         };
-        let scheme = if args.insecure { "tcp" } else { flotilla_fleet::args::SECURE_SCHEME };
+        let scheme = if args.insecure { "tcp" } else { args.transport.scheme() };
         let port = check_port(args.port, scheme)?;
         let record_dir = (!args.no_record).then(|| args.record_dir.clone());
         if let Some(dir) = &record_dir {
@@ -851,8 +863,7 @@ impl LocalFleet {
             Security::Pki { dir, throwaway: true } => Some(Throwaway(dir.clone())),
             _ => None,
         };
-        debug_assert_eq!(scheme, security.scheme());
-        let endpoint = format!("{}/127.0.0.1:{port}", security.scheme());
+        let endpoint = format!("{}/127.0.0.1:{port}", security.scheme(args.transport));
 
         let mut common =
             vec!["--fleet".to_owned(), args.fleet.clone(), "--scenario".to_owned(), scenario_arg];

@@ -133,6 +133,45 @@ pub fn mem_available_bytes() -> Option<u64> {
     status_kib(&text, "MemAvailable").map(|k| k.saturating_mul(1024))
 }
 
+/// The whole machine's CPU time so far, from `/proc/stat`, in clock ticks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MachineCpu {
+    /// Busy: what no process of the fleet is charged for too (the kernel's work for
+    /// loopback traffic, other processes), and time stolen by the hypervisor.
+    pub busy: u64,
+    /// Of it, stolen: the virtual machine's CPUs were runnable but its host ran others.
+    pub steal: u64,
+    /// Everything, idle included.
+    pub total: u64,
+}
+
+/// The machine's CPU time so far (`/proc/stat`).
+pub fn machine_cpu_ticks() -> Option<MachineCpu> {
+    machine_cpu_from_stat(&std::fs::read_to_string("/proc/stat").ok()?)
+}
+
+/// The `cpu` line of `/proc/stat`: user nice system idle iowait irq softirq steal (guest
+/// time is already in user); idle and iowait are not busy.
+pub fn machine_cpu_from_stat(stat: &str) -> Option<MachineCpu> {
+    let line = stat.lines().find(|l| l.split_whitespace().next() == Some("cpu"))?;
+    let fields: Vec<u64> =
+        line.split_whitespace().skip(1).take(8).map(str::parse).collect::<Result<_, _>>().ok()?;
+    let [user, nice, system, idle, iowait, irq, softirq, steal] = fields[..] else { return None };
+    let busy = [user, nice, system, irq, softirq, steal].iter().try_fold(0u64, |a, b| a.checked_add(*b))?;
+    Some(MachineCpu { busy, steal, total: busy.checked_add(idle)?.checked_add(iowait)? })
+}
+
+/// Between two readings, the machine's busy and stolen shares, each % of one core
+/// (`cores` × 100 when every core was busy throughout).
+#[must_use]
+pub fn machine_busy_pct(earlier: MachineCpu, later: MachineCpu, cores: usize) -> Option<(f64, f64)> {
+    let busy = later.busy.checked_sub(earlier.busy)?;
+    let steal = later.steal.checked_sub(earlier.steal)?;
+    let total = later.total.checked_sub(earlier.total)?;
+    let pct = |ticks: u64| ticks as f64 / total as f64 * cores as f64 * 100.0;
+    (total > 0).then(|| (pct(busy), pct(steal)))
+}
+
 /// The soft limit on open files of this process (what its children inherit).
 pub fn open_files_limit() -> Option<u64> {
     let text = std::fs::read_to_string("/proc/self/limits").ok()?;
@@ -188,6 +227,20 @@ pub fn cpu_model(cpuinfo: &str) -> Option<String> {
 #[allow(clippy::unwrap_used)] // test: a panic is the failure report
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_machine_is_busy_but_for_idle_and_iowait() {
+        let stat = "cpu  100 5 50 800 40 2 3 0 7 0\ncpu0 50 2 25 400 20 1 1 0 0 0\nintr 1 2\n";
+        let at = |busy, steal, total| MachineCpu { busy, steal, total };
+        assert_eq!(machine_cpu_from_stat(stat), Some(at(160, 0, 1000)));
+        let stolen = "cpu  100 5 50 800 40 2 3 9 7 0\n";
+        assert_eq!(machine_cpu_from_stat(stolen), Some(at(169, 9, 1009)));
+        assert_eq!(machine_cpu_from_stat("cpu  1 2 3\n"), None, "too few fields");
+        assert_eq!(machine_cpu_from_stat("cpu0 1 2 3 4 5 6 7 8\n"), None, "no machine line");
+        assert_eq!(machine_busy_pct(at(160, 0, 1000), at(1060, 100, 2000), 2), Some((180.0, 20.0)));
+        assert_eq!(machine_busy_pct(at(160, 0, 1000), at(160, 0, 1000), 2), None);
+        assert_eq!(machine_busy_pct(at(160, 0, 1000), at(100, 0, 2000), 2), None, "a counter going back");
+    }
 
     #[test]
     fn cpu_time_is_read_after_the_last_parenthesis_of_the_command_name() {
