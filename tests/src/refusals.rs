@@ -28,15 +28,17 @@ pub async fn ask(session: &zenoh::Session, selector: &str) -> Option<String> {
 /// while the session learns the queryable.
 ///
 /// # Panics
-/// When no status comes within about 10 s.
+/// When no status comes within 30 s (a plant of a thousand robots, built in debug on a
+/// loaded machine, has been seen to take more than 5 s to declare its queryables).
 pub async fn status(session: &zenoh::Session, fleet: &str) -> serde_json::Value {
-    for _ in 0..100 {
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while std::time::Instant::now() < deadline {
         if let Some(text) = ask(session, &format!("flotilla/{fleet}/control/status")).await {
             return serde_json::from_str(&text).unwrap();
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    panic!("no status from fleet {fleet}");
+    panic!("no status from fleet {fleet} within 30 s");
 }
 
 /// The live peers a status lists (`role/id`).

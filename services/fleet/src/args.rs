@@ -184,6 +184,13 @@ impl CommonArgs {
                 anyhow::anyhow!("zenoh config {key} = {value}: {}", without_source_location(&e.to_string()))
             })
         };
+        if self.zenoh_config.is_none() {
+            // Opening a link gives up after 3 s, not zenoh's 10: a QUIC dial to a peer that
+            // has gone (gossip still names it) gets no refusal over UDP and waits the whole
+            // timeout, and a closing session waits for that dial: every process of a
+            // stopping fleet took 10 s to exit. A handshake here takes milliseconds.
+            set(&mut config, "transport/unicast/open_timeout", "3000".into())?;
+        }
         match self.zenoh_mode {
             ZenohMode::Peer => set(&mut config, "mode", "\"peer\"".into())?,
             ZenohMode::Client => {
