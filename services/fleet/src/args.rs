@@ -62,7 +62,7 @@ pub enum ZenohMode {
 /// TLS-over-TCP link reads and writes one rustls stream from two tasks at once
 /// (eclipse-zenoh/zenoh#2557): under load it corrupts records, drops links and has aborted
 /// processes; its QUIC link (quinn) keeps the two directions apart. `tls/` stays accepted.
-pub const SECURE_SCHEME: &str = "quic";
+pub const SECURE_SCHEME: &str = SecureTransport::Quic.scheme();
 
 /// The schemes a secure fleet speaks: both mutual TLS with the fleet's certificates.
 const SECURE_SCHEMES: [&str; 2] = ["quic", "tls"];
@@ -80,7 +80,7 @@ pub enum SecureTransport {
 impl SecureTransport {
     /// The endpoint scheme.
     #[must_use]
-    pub fn scheme(self) -> &'static str {
+    pub const fn scheme(self) -> &'static str {
         match self {
             Self::Quic => "quic",
             Self::Tls => "tls",
@@ -115,8 +115,9 @@ pub fn scheme_of(endpoint: &str) -> &str {
     endpoint.split_once('/').map_or("", |(scheme, _)| scheme)
 }
 
-/// True when nothing on 127.0.0.1 holds `port` in the transport `scheme` runs on (UDP for
-/// QUIC, TCP otherwise); port 0 picks a free one. Returns the port.
+/// Binds `port` of 127.0.0.1 in the transport `scheme` runs on (UDP for QUIC, TCP
+/// otherwise) and lets it go: the port when nothing held it (for 0, a free one), the
+/// bind's error (`AddrInUse`) when something did.
 pub fn bind_loopback_port(port: u16, scheme: &str) -> std::io::Result<u16> {
     if scheme == "quic" {
         std::net::UdpSocket::bind(("127.0.0.1", port))?.local_addr().map(|a| a.port())

@@ -13,11 +13,11 @@
 //! every controller live at publication, then for an acknowledgement of `k - recorder_lag`
 //! (of `k` itself at the run's last tick) from every recorder live then: a recorder may
 //! trail the fleet by a few ticks, so writing the file overlaps the next ticks instead of
-//! adding to each, and the finishing clock still waits until every tick is on file. A controller silent for `lockstep_timeout` has its robot held
-//! still, with an event naming it and the tick, and is not waited for again until it
-//! answers (any tick); it is then waited for from the next tick. A recorder that does not
-//! acknowledge within `lockstep_timeout` of the commands being settled is likewise passed
-//! over. So nothing on the network can stall the fleet for longer than twice the timeout.
+//! adding to each, and the finishing clock still waits until every tick is on file. A
+//! controller silent for `lockstep_timeout` has its robot held still, with an event naming
+//! it and the tick, and is not waited for again until it answers (any tick); it is then
+//! waited for from the next tick. A recorder that does not acknowledge within
+//! `lockstep_timeout` of the commands being settled is likewise passed over. So nothing on the network can stall the fleet for longer than twice the timeout.
 //!
 //! **Real time.** Ticks are published on a fixed period; each step applies every robot's
 //! latest command (zero-order hold). A command for a tick not yet published is refused
