@@ -679,7 +679,12 @@ mod tests {
     }
 
     fn started(mode: ClockMode, t0: Instant) -> Conductor {
-        let mut c = Conductor::new(config(mode), t0);
+        started_with(config(mode), t0)
+    }
+
+    /// A conductor of `cfg` with its three controllers live, their events taken.
+    fn started_with(cfg: ConductorConfig, t0: Instant) -> Conductor {
+        let mut c = Conductor::new(cfg, t0);
         c.on_presence(Role::Leader, "leader", true);
         c.on_presence(Role::Follower, "f1", true);
         c.on_presence(Role::Follower, "f2", true);
@@ -809,10 +814,7 @@ mod tests {
         let mut cfg = config(ClockMode::Lockstep);
         cfg.recorder_lag = 2;
         cfg.total_ticks = 6;
-        let mut c = Conductor::new(cfg, t0);
-        for (role, id) in [(Role::Leader, "leader"), (Role::Follower, "f1"), (Role::Follower, "f2")] {
-            c.on_presence(role, id, true);
-        }
+        let mut c = started_with(cfg, t0);
         c.on_presence(Role::Recorder, "r", true);
         // Ticks 0 and 1 need no acknowledgement yet; tick 2 needs tick 0's.
         for tick in 0..2 {
@@ -853,10 +855,7 @@ mod tests {
         let t0 = Instant::now();
         let mut cfg = config(ClockMode::Lockstep);
         cfg.recorder_lag = 1;
-        let mut c = Conductor::new(cfg, t0);
-        for (role, id) in [(Role::Leader, "leader"), (Role::Follower, "f1"), (Role::Follower, "f2")] {
-            c.on_presence(role, id, true);
-        }
+        let mut c = started_with(cfg, t0);
         c.on_presence(Role::Recorder, "r", true);
         c.take_events();
         publish(&mut c, t0);
