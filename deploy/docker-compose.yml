@@ -71,6 +71,7 @@ services:
       - pki-follower-f3:/pki/bundles/follower-f3
       - pki-recorder:/pki/bundles/recorder-recorder
       - pki-analysis:/pki/bundles/analysis-analysis
+      - pki-live:/pki/bundles/live-live
       - ${FLOTILLA_OPERATOR_PKI:-./pki}:/pki/bundles/operator-operator
 
   plant:
@@ -171,6 +172,24 @@ services:
       <<: *health
       test: [CMD, flotilla, health, analysis/analysis, -e, quic/127.0.0.1:7447]
 
+  # The fleet live in the Foxglove app: Open connection → Foxglove WebSocket →
+  # ws://127.0.0.1:8765 on the host (FLOTILLA_LIVE_PORT). Published on the host's loopback
+  # only: whoever reaches the port changes the formation and stops the fleet with this
+  # peer's rights (README: "Live view").
+  live:
+    <<: *peer
+    hostname: live
+    command: [flotilla-live, --bind, "0.0.0.0:8765"]
+    depends_on:
+      plant: { condition: service_healthy }
+    volumes:
+      - pki-live:/pki:ro
+    ports:
+      - "127.0.0.1:${FLOTILLA_LIVE_PORT:-8765}:8765"
+    healthcheck:
+      <<: *health
+      test: [CMD, flotilla, health, live/live, -e, quic/127.0.0.1:7447]
+
 networks:
   fleet:
     driver: bridge
@@ -184,3 +203,4 @@ volumes:
   pki-follower-f3:
   pki-recorder:
   pki-analysis:
+  pki-live:

@@ -21,7 +21,7 @@ while [[ $# -gt 0 ]]; do
     esac
 done
 
-binaries=(flotilla flotilla-plant flotilla-leader flotilla-follower flotilla-recorder flotilla-analysis)
+binaries=(flotilla flotilla-plant flotilla-leader flotilla-follower flotilla-recorder flotilla-analysis flotilla-live)
 target_dir="${CARGO_TARGET_DIR:-target}"
 if [[ $build == 1 ]]; then
     # The same command as scripts/up.sh and the tests, so target/release is built once.

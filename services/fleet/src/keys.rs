@@ -44,6 +44,8 @@ pub enum Role {
     Recorder,
     /// The live analysis service.
     Analysis,
+    /// The live view (`flotilla-live`: Foxglove over WebSocket).
+    Live,
     /// A Zenoh router linking one host's peers to the other hosts (`flotilla router`).
     Router,
 }
@@ -59,6 +61,7 @@ impl Role {
             Role::Operator => "operator",
             Role::Recorder => "recorder",
             Role::Analysis => "analysis",
+            Role::Live => "live",
             Role::Router => "router",
         }
     }
@@ -73,6 +76,7 @@ impl Role {
             "operator" => Some(Role::Operator),
             "recorder" => Some(Role::Recorder),
             "analysis" => Some(Role::Analysis),
+            "live" => Some(Role::Live),
             "router" => Some(Role::Router),
             _ => None,
         }

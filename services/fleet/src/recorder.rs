@@ -27,6 +27,10 @@ use crate::wire::{MessagePublisher, decode_sample};
 pub struct RecorderServiceOptions {
     /// The recorder's id in its liveliness token and acknowledgements.
     pub id: String,
+    /// [`Role::Recorder`]: a recorder, which the plant waits for in lockstep and which
+    /// acknowledges each tick; [`Role::Live`]: a live view, which only watches (the plant
+    /// never waits for it, so a slow viewer cannot slow the fleet).
+    pub role: Role,
     /// Robots of the fleet (every state of a tick is expected; samples of other robots are
     /// recorded but do not count).
     pub robot_ids: BTreeSet<String>,
@@ -40,6 +44,31 @@ pub struct RecorderServiceOptions {
 
 /// Opens the recording for a run that started at the given Unix-epoch nanoseconds.
 pub type OpenRecording = Box<dyn FnOnce(u64) -> Result<Recorder, RecordError> + Send>;
+
+/// Where the service puts each sample it receives: a [`Recording`], or a live view.
+pub trait SampleSink {
+    /// Takes one sample that arrived at `wall_now`. A [`RecordError::is_sample_error`]
+    /// concerns that sample alone; any other error ends the service.
+    fn record(&mut self, sample: Sample<'_>, wall_now: Instant) -> Result<(), RecordError>;
+    /// Called about every 250 ms: flush what is due.
+    fn idle(&mut self, wall_now: Instant) -> Result<(), RecordError>;
+    /// The run is over (or the service stops): close everything, say what was taken.
+    fn finish(self) -> Result<Summary, RecordError>;
+}
+
+impl SampleSink for Recording {
+    fn record(&mut self, sample: Sample<'_>, wall_now: Instant) -> Result<(), RecordError> {
+        Recording::record(self, sample, wall_now)
+    }
+
+    fn idle(&mut self, wall_now: Instant) -> Result<(), RecordError> {
+        Recording::idle(self, wall_now)
+    }
+
+    fn finish(self) -> Result<Summary, RecordError> {
+        Recording::finish(self)
+    }
+}
 
 /// The recording the service writes to: open from the start when the run's start is
 /// given, or opened at the first sample otherwise.
@@ -112,7 +141,9 @@ impl Recording {
     }
 }
 
-fn unix_now_ns() -> u64 {
+/// The wall clock, Unix-epoch nanoseconds (0 before 1970, saturated after 2554).
+#[must_use]
+pub fn unix_now_ns() -> u64 {
     SystemTime::now()
         .duration_since(SystemTime::UNIX_EPOCH)
         .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
@@ -195,17 +226,17 @@ pub fn probe_writable(dir: &std::path::Path, id: &str) -> Result<()> {
 /// file properly and returns its summary. A recording that cannot be written (a full
 /// disk) is ended as far as it can be, a `recorder-failed` event says why, and the error
 /// is returned.
-pub async fn run(
+pub async fn run<S: SampleSink>(
     session: Session,
     keys: FleetKeys,
-    mut recorder: Recording,
+    mut recorder: S,
     options: RecorderServiceOptions,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<Summary> {
     crate::presence::refuse_duplicate(
         &session,
         &keys,
-        Role::Recorder,
+        options.role,
         crate::presence::Identities::These(&[options.id.as_str()]),
     )
     .await?;
@@ -237,10 +268,12 @@ pub async fn run(
     let mut event_pub = MessagePublisher::<v1::FleetEvent>::declare(&session, keys.events()).await?;
     let _token = session
         .liveliness()
-        .declare_token(keys.alive(Role::Recorder, &options.id))
+        .declare_token(keys.alive(options.role, &options.id))
         .await
         .map_err(|e| anyhow!("liveliness token: {e}"))?;
-    info!(id = options.id, "recorder up");
+    info!(id = options.id, role = options.role.as_str(), "up");
+    // Only a recorder acknowledges ticks and tells the fleet when it fails.
+    let recording = options.role == Role::Recorder;
     let robot_count = options.robot_ids.len();
     let mut ticks: TickAssembly<TickCounts> = TickAssembly::new(ClockRules::default(), options.run);
     let mut log = Throttle::new(Duration::from_secs(1));
@@ -440,7 +473,7 @@ pub async fn run(
                 break;
             }
             ticks.complete(k);
-            if lockstep {
+            if lockstep && recording {
                 let sequence = ack.take_sequence();
                 ack.put(&v1::RecorderAck { recorder_id: options.id.clone(), tick: k, sequence }).await?;
             }
@@ -452,7 +485,7 @@ pub async fn run(
         (Ok(()), Err(e)) => Some(format!("cannot finish the recording: {}", with_causes(e))),
         _ => None,
     };
-    if let Some(cause) = &failure {
+    if let Some(cause) = failure.as_ref().filter(|_| recording) {
         // Tell the fleet (and any other recorder) before leaving.
         let mut event = v1::FleetEvent::about(
             v1::FleetEventKind::RecorderFailed,
@@ -466,6 +499,9 @@ pub async fn run(
             warn!(error = %e, "cannot publish the recorder-failed event");
         }
         error!(cause, "recording failed");
+    }
+    if let Some(cause) = failure.as_ref().filter(|_| !recording) {
+        error!(cause, "live view failed");
     }
     let summary = finished.map_err(|e| anyhow!("cannot finish the recording: {}", with_causes(&e)));
     outcome?;

@@ -205,6 +205,14 @@ pub fn rights(ids: &FleetIdentities) -> Vec<Rights> {
                     strings(&["analysis/rms"]),
                     vec![format!("alive/analysis/{id}")],
                 ),
+                // The live view forwards Foxglove's service calls: it reads and changes the
+                // formation and stops and resumes the fleet, but cannot drive the leader.
+                Role::Live => (
+                    vec![],
+                    strings(&["formation", "formation/current", "robot/*/formation", "control/*"]),
+                    vec![],
+                    vec!["alive/live/live".to_owned()],
+                ),
                 Role::Operator => (
                     vec![teleop.clone()],
                     strings(&[

@@ -124,6 +124,10 @@ pub struct UpArgs {
     /// Run without a recorder.
     #[arg(long)]
     no_record: bool,
+    /// Serve the fleet live to the Foxglove app (`flotilla-live`) on ADDR (default
+    /// 127.0.0.1:8765): Open connection → Foxglove WebSocket → ws://ADDR.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    live: Option<std::net::SocketAddr>,
     /// The fleet's PKI folder (`flotilla pki init`). Default: a throwaway PKI made for the
     /// run (in the temp dir, where the other commands of this fleet find it), removed at the
     /// end.
@@ -159,6 +163,7 @@ impl UpArgs {
             log_dir: None,
             record_dir: PathBuf::from("recordings"),
             no_record: true,
+            live: None,
             pki: None,
             insecure: !secure,
             transport: flotilla_fleet::args::SecureTransport::Quic,
@@ -698,6 +703,7 @@ struct Binaries {
     leader: PathBuf,
     follower: PathBuf,
     recorder: Option<PathBuf>,
+    live: Option<PathBuf>,
 }
 
 /// A local fleet launched as child processes: the plant first, then the controllers.
@@ -715,6 +721,8 @@ pub struct LocalFleet {
     /// The followers each follower process hosts: one group per process.
     follower_groups: Vec<Vec<String>>,
     record_dir: Option<PathBuf>,
+    /// The live view's arguments (it runs when its binary is in `binaries`).
+    live_args: Vec<String>,
     /// The PKI made for this run alone, removed with the fleet (after its peers stopped).
     _throwaway_pki: Option<Throwaway>,
 }
@@ -813,6 +821,21 @@ fn check_port(port: u16, scheme: &str) -> Result<u16> {
     }
 }
 
+/// Checks that the live view will be able to listen on `addr`.
+fn check_live_address(addr: std::net::SocketAddr) -> Result<()> {
+    match std::net::TcpListener::bind(addr) {
+        Ok(_) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::AddrInUse => {
+            bail!(
+                "--live {addr}: the address is taken (address already in use): give another, e.g. --live 127.0.0.1:8766"
+            )
+        }
+        Err(e) => {
+            Err(anyhow!(e)).with_context(|| format!("--live {addr}: the live view cannot listen there"))
+        }
+    }
+}
+
 /// Checks that the recorder will be able to write into `dir` (created if missing).
 fn check_record_dir(dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir)
@@ -844,9 +867,13 @@ impl LocalFleet {
             leader: sibling("flotilla-leader")?,
             follower: sibling("flotilla-follower")?,
             recorder: if args.no_record { None } else { Some(sibling("flotilla-recorder")?) },
+            live: if args.live.is_some() { Some(sibling("flotilla-live")?) } else { None },
         };
         let scheme = if args.insecure { "tcp" } else { args.transport.scheme() };
         let port = check_port(args.port, scheme)?;
+        if let Some(addr) = args.live {
+            check_live_address(addr)?;
+        }
         let record_dir = (!args.no_record).then(|| args.record_dir.clone());
         if let Some(dir) = &record_dir {
             check_record_dir(dir)?;
@@ -882,6 +909,13 @@ impl LocalFleet {
         }
         if !args.no_record {
             plant_args.push("--wait-for-recorder".to_owned());
+        }
+        // The live view takes the run from the plant: the fleet, its security and the link.
+        let mut live_args = vec!["--fleet".to_owned(), args.fleet.clone()];
+        live_args.extend(security.args());
+        live_args.extend(["--connect".to_owned(), endpoint.clone()]);
+        if let Some(addr) = args.live {
+            live_args.extend(["--bind".to_owned(), addr.to_string()]);
         }
         let mut peer_args = common;
         peer_args.extend(["--connect".to_owned(), endpoint.clone()]);
@@ -954,6 +988,7 @@ impl LocalFleet {
             peer_args,
             follower_groups,
             record_dir,
+            live_args,
             _throwaway_pki: throwaway_pki,
         };
         // "Up" means the plant's liveliness token is there, not merely a process started.
@@ -1016,6 +1051,9 @@ impl LocalFleet {
             a.extend(self.peer_args.iter().cloned());
             a.extend(["--out".to_owned(), dir.display().to_string()]);
             self.crew.spawn(recorder, &a, "recorder", "the recorder", Part::Recorder, logs)?;
+        }
+        if let Some(live) = &self.binaries.live {
+            self.crew.spawn(live, &self.live_args, "live", "the live view", Part::Controller, logs)?;
         }
         let (leader, follower) = (&self.binaries.leader, &self.binaries.follower);
         self.crew.spawn(leader, &self.peer_args, "leader", "the leader", Part::Controller, logs)?;
@@ -1152,6 +1190,9 @@ pub async fn run(args: UpArgs) -> Result<()> {
                     "recording to {}/ (open it in Foxglove with deploy/foxglove/flotilla-layout.json)",
                     args.record_dir.display()
                 );
+            }
+            if let Some(addr) = args.live {
+                say!("live in Foxglove: Open connection → Foxglove WebSocket → ws://{addr}");
             }
             (supervise(&mut fleet, &mut signals, &progress).await, Some(subscribers))
         }

@@ -27,6 +27,8 @@ pub enum Role {
     Recorder,
     /// The live analysis.
     Analysis,
+    /// The live view: a Foxglove WebSocket server showing the fleet as it runs.
+    Live,
     /// The operator's CLI (or any operator client).
     Operator,
     /// A Zenoh router linking the peers of one host to the other hosts' routers
@@ -36,13 +38,14 @@ pub enum Role {
 
 impl Role {
     /// Every role, in the manifest's order.
-    pub const ALL: [Role; 8] = [
+    pub const ALL: [Role; 9] = [
         Role::Plant,
         Role::Leader,
         Role::Follower,
         Role::Followers,
         Role::Recorder,
         Role::Analysis,
+        Role::Live,
         Role::Operator,
         Role::Router,
     ];
@@ -57,6 +60,7 @@ impl Role {
             Role::Followers => "followers",
             Role::Recorder => "recorder",
             Role::Analysis => "analysis",
+            Role::Live => "live",
             Role::Operator => "operator",
             Role::Router => "router",
         }
@@ -154,6 +158,12 @@ impl Identity {
     #[must_use]
     pub fn analysis() -> Self {
         Self::fixed(Role::Analysis)
+    }
+
+    /// `live/live`.
+    #[must_use]
+    pub fn live() -> Self {
+        Self::fixed(Role::Live)
     }
 
     /// `operator/operator`.
@@ -303,6 +313,7 @@ where
         Identity::followers(),
         Identity::recorder(),
         Identity::analysis(),
+        Identity::live(),
         Identity::operator(),
     ];
     for f in followers {

@@ -43,6 +43,7 @@
 
 mod channels;
 pub mod error;
+pub mod feed;
 pub mod gaps;
 pub mod limits;
 pub mod recorder;
@@ -52,6 +53,7 @@ mod sink;
 
 pub use channels::WORLD_FRAME;
 pub use error::RecordError;
+pub use feed::{Feed, FeedMessage, MESSAGE_ENCODING, check_sample};
 pub use recorder::{
     AttachmentFile, FILE_METADATA, GAPS_METADATA, LIBRARY, RUN_METADATA, Recorder, RecorderOptions,
     RunMetadata, Sample, Summary, TOML_MEDIA_TYPE, rotated_path,

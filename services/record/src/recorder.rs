@@ -18,15 +18,14 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use flotilla_proto::v1;
-use foxglove::Encode;
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, Compression, WriteOptions, Writer};
 use prost::Message as _;
 
-use crate::channels::{Kind, PROTOBUF, check_robot_id};
+use crate::channels::Kind;
 use crate::error::RecordError;
+use crate::feed::{Feed, FeedMessage, MESSAGE_ENCODING, check_sample};
 use crate::gaps::SequenceTracker;
-use crate::scene::{self, FleetScene};
 use crate::sink::FileSink;
 
 /// Name of the metadata record describing the run (scenario, formation, gains, …).
@@ -173,7 +172,7 @@ pub enum Sample<'a> {
 }
 
 impl Sample<'_> {
-    fn kind(&self) -> Kind {
+    pub(crate) fn kind(&self) -> Kind {
         match self {
             Self::State(_) => Kind::State,
             Self::Command(_) => Kind::Command,
@@ -185,7 +184,7 @@ impl Sample<'_> {
         }
     }
 
-    fn robot_id(&self) -> &str {
+    pub(crate) fn robot_id(&self) -> &str {
         match self {
             Self::State(m) => &m.robot_id,
             Self::Command(m) => &m.robot_id,
@@ -196,7 +195,7 @@ impl Sample<'_> {
         }
     }
 
-    fn sequence(&self) -> u64 {
+    pub(crate) fn sequence(&self) -> u64 {
         match self {
             Self::State(m) => m.sequence,
             Self::Command(m) => m.sequence,
@@ -220,16 +219,18 @@ impl Sample<'_> {
         }
     }
 
-    fn encode(&self) -> Vec<u8> {
-        match self {
-            Self::State(m) => m.encode_to_vec(),
-            Self::Command(m) => m.encode_to_vec(),
-            Self::Error(m) => m.encode_to_vec(),
-            Self::Estimate(m) => m.encode_to_vec(),
-            Self::Measurement(m) => m.encode_to_vec(),
-            Self::Clock(m) => m.encode_to_vec(),
-            Self::Event(m) => m.encode_to_vec(),
-        }
+    /// Appends the sample, protobuf-encoded, to `buf`.
+    pub(crate) fn encode_into(&self, buf: &mut Vec<u8>) {
+        // Encoding into a Vec cannot fail: it grows as needed.
+        let _ = match self {
+            Self::State(m) => m.encode(buf),
+            Self::Command(m) => m.encode(buf),
+            Self::Error(m) => m.encode(buf),
+            Self::Estimate(m) => m.encode(buf),
+            Self::Measurement(m) => m.encode(buf),
+            Self::Clock(m) => m.encode(buf),
+            Self::Event(m) => m.encode(buf),
+        };
     }
 
     /// The topic the sample is recorded on: `/robot/<id>/state`, …, `/clock`.
@@ -298,10 +299,9 @@ pub struct Recorder {
     file_index: u32,
     summary: Summary,
     sequences: BTreeMap<String, SequenceTracker>,
-    scene: FleetScene,
+    feed: Feed,
     last_log_time: u64,
     last_flush: Option<Instant>,
-    buf: Vec<u8>,
 }
 
 impl std::fmt::Debug for Recorder {
@@ -335,7 +335,7 @@ impl Recorder {
     pub fn create(options: RecorderOptions, metadata: RunMetadata) -> Result<Self, RecordError> {
         options.validate()?;
         let mut recorder = Self {
-            scene: FleetScene::new(options.trail_points),
+            feed: Feed::new(options.scene_every_ticks, options.trail_points),
             options,
             metadata,
             file: None,
@@ -344,7 +344,6 @@ impl Recorder {
             sequences: BTreeMap::new(),
             last_log_time: 0,
             last_flush: None,
-            buf: Vec::new(),
         };
         recorder.open_file()?;
         Ok(recorder)
@@ -368,41 +367,18 @@ impl Recorder {
     /// A sample without a valid time or robot id is refused with
     /// [`RecordError::InvalidSample`] and nothing is written.
     pub fn record(&mut self, sample: Sample<'_>, wall_now: Instant) -> Result<(), RecordError> {
-        let kind = sample.kind();
-        let robot = sample.robot_id();
-        let invalid = |reason: String| RecordError::InvalidSample { topic: sample.topic(), reason };
-        if kind.per_robot() {
-            check_robot_id(robot).map_err(invalid)?;
-        }
-        let sim_ns = sample.sim_time_ns().map_err(invalid)?;
+        let sim_ns = check_sample(&sample)?;
         // A late sample is clamped: log times never go back within a file.
         let time = self.options.run_start_ns.saturating_add(sim_ns).max(self.last_log_time);
         self.last_log_time = time;
 
         self.rotate_if_due(time)?;
 
-        let data = sample.encode();
-        self.write(kind, robot, Some(sample.sequence()), time, &data)?;
-        match sample {
-            Sample::State(state) => {
-                self.scene.observe_state(state);
-                self.write_foxglove(Kind::Tf, "", time, &scene::transforms(state, time))?;
-                self.write_foxglove(Kind::Pose, robot, time, &scene::pose_in_frame(state, time))?;
-            }
-            Sample::Error(error) => self.scene.observe_error(error),
-            Sample::Clock(clock) => {
-                let every = self.options.scene_every_ticks;
-                if every > 0 && (clock.tick % every == 0 || clock.finished) {
-                    let update = self.scene.update(time);
-                    self.write_foxglove(Kind::Scene, "", time, &update)?;
-                }
-            }
-            // Events also go to Foxglove's Log panel, in plain words.
-            Sample::Event(event) => {
-                self.write_foxglove(Kind::Log, "", time, &scene::log_entry(event, time))?
-            }
-            Sample::Command(_) | Sample::Estimate(_) | Sample::Measurement(_) => {}
-        }
+        // The feed is lent out while its messages are written (they borrow from it).
+        let mut feed = std::mem::replace(&mut self.feed, Feed::new(0, 0));
+        let written = feed.messages(sample, time, |m| self.write(&m));
+        self.feed = feed;
+        written?;
         self.flush_if_due(wall_now)
     }
 
@@ -533,43 +509,31 @@ impl Recorder {
         Ok(())
     }
 
-    /// The channel of `kind` (for `robot`) in the open file, created on first use.
-    fn channel(&mut self, kind: Kind, robot: &str) -> Result<(String, &mut ChannelEntry), RecordError> {
-        let topic = kind.topic(robot);
+    /// The channel of `message` (on `topic`) in the open file, created on first use.
+    fn channel(&mut self, message: &FeedMessage<'_>, topic: &str) -> Result<&mut ChannelEntry, RecordError> {
         let (first, index) = (&self.options.path, self.file_index);
         let file = self.file.as_mut().ok_or_else(|| no_file(first, index))?;
-        if !file.channels.contains_key(&topic) {
-            let (name, data) = kind.schema()?;
+        if !file.channels.contains_key(topic) {
+            let (name, data) = message.schema()?;
             let schema = file
                 .writer
-                .add_schema(name, PROTOBUF, &data)
+                .add_schema(name, MESSAGE_ENCODING, &data)
                 .map_err(file.mcap_error(format!("write schema {name}")))?;
-            let mut metadata = BTreeMap::new();
-            if kind.per_robot() {
-                metadata.insert("robot_id".to_owned(), robot.to_owned());
-            }
             let id = file
                 .writer
-                .add_channel(schema, &topic, PROTOBUF, &metadata)
+                .add_channel(schema, topic, MESSAGE_ENCODING, &message.channel_metadata())
                 .map_err(file.mcap_error(format!("write channel {topic}")))?;
-            file.channels.insert(topic.clone(), ChannelEntry { id, next_sequence: 0 });
+            file.channels.insert(topic.to_owned(), ChannelEntry { id, next_sequence: 0 });
         }
-        let entry = file.channels.get_mut(&topic).ok_or_else(|| RecordError::MissingSchema(topic.clone()))?;
-        Ok((topic, entry))
+        file.channels.get_mut(topic).ok_or_else(|| RecordError::MissingSchema(topic.to_owned()))
     }
 
     /// Writes one message: a flotilla one (`sequence` given, and checked) or a derived one.
-    fn write(
-        &mut self,
-        kind: Kind,
-        robot: &str,
-        sequence: Option<u64>,
-        time: u64,
-        data: &[u8],
-    ) -> Result<(), RecordError> {
-        let (topic, channel) = self.channel(kind, robot)?;
+    fn write(&mut self, message: &FeedMessage<'_>) -> Result<(), RecordError> {
+        let topic = message.topic();
+        let channel = self.channel(message, &topic)?;
         let channel_id = channel.id;
-        let mcap_sequence = match sequence {
+        let mcap_sequence = match message.sequence {
             // The MCAP header has 32 bits; the flotilla number wraps into it.
             Some(s) => (s & u64::from(u32::MAX)) as u32,
             None => {
@@ -578,15 +542,16 @@ impl Recorder {
                 s
             }
         };
+        let time = message.log_time;
         let header =
             MessageHeader { channel_id, sequence: mcap_sequence, log_time: time, publish_time: time };
         let (first, index) = (&self.options.path, self.file_index);
         let file = self.file.as_mut().ok_or_else(|| no_file(first, index))?;
         file.writer
-            .write_to_known_channel(&header, data)
+            .write_to_known_channel(&header, message.data)
             .map_err(file.mcap_error(format!("write message on {topic}")))?;
         file.first_log_time.get_or_insert(time);
-        if let Some(sequence) = sequence.filter(|_| kind.sequenced()) {
+        if let Some(sequence) = message.sequence.filter(|_| message.sequenced()) {
             let tracker = self.sequences.entry(topic.clone()).or_default();
             let missing = tracker.observe(sequence);
             let restarts = tracker.restarts;
@@ -599,25 +564,6 @@ impl Recorder {
         }
         *self.summary.messages.entry(topic).or_default() += 1;
         Ok(())
-    }
-
-    fn write_foxglove<M: Encode>(
-        &mut self,
-        kind: Kind,
-        robot: &str,
-        time: u64,
-        message: &M,
-    ) -> Result<(), RecordError> {
-        let mut buf = std::mem::take(&mut self.buf);
-        buf.clear();
-        let encoded = message.encode(&mut buf).map_err(|e| RecordError::Encode {
-            schema: kind.schema().map(|(name, _)| name).unwrap_or("foxglove"),
-            topic: kind.topic(robot),
-            reason: e.to_string(),
-        });
-        let written = encoded.and_then(|()| self.write(kind, robot, None, time, &buf));
-        self.buf = buf;
-        written
     }
 }
 
