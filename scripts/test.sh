@@ -29,9 +29,10 @@ fi
 # The end-to-end tests drive the fleet from a stock Zenoh client: the Python package of
 # the same version as the zenoh crate.
 # The recordings are checked with an independent MCAP reader: the Python mcap packages.
+# The live view is checked by a Foxglove WebSocket client: the Python websockets package.
 want_python() { python3 -c "import importlib.metadata as m, sys; sys.exit(m.version('$1') != '$2')" 2>/dev/null; }
 missing=()
-for pkg in eclipse-zenoh==1.10.2 mcap==1.6.0 mcap-protobuf-support==0.6.0; do
+for pkg in eclipse-zenoh==1.10.2 mcap==1.6.0 mcap-protobuf-support==0.6.0 websockets==15.0.1; do
   want_python "${pkg%%==*}" "${pkg##*==}" || missing+=("$pkg")
 done
 if [ ${#missing[@]} -gt 0 ]; then

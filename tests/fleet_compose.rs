@@ -107,7 +107,8 @@ async fn compose_fleet_end_to_end() {
         observed.lock().unwrap().errors,
         fleet.logs()
     );
-    let services = ["plant", "leader", "follower-f1", "follower-f2", "follower-f3", "recorder", "analysis"];
+    let services =
+        ["plant", "leader", "follower-f1", "follower-f2", "follower-f3", "recorder", "analysis", "live"];
     let deadline = Instant::now() + Duration::from_secs(60);
     for service in services {
         while fleet.inspect(service, "{{.State.Health.Status}}") != "healthy" {
@@ -124,6 +125,22 @@ async fn compose_fleet_end_to_end() {
     let live: Vec<&str> =
         rms["followers"].as_array().unwrap().iter().map(|f| f["id"].as_str().unwrap()).collect();
     assert_eq!(live, FOLLOWERS, "{rms}");
+    // So does the live view, to a Foxglove client on the host.
+    let url = format!("ws://127.0.0.1:{}", fleet.live_port);
+    let view = blocking(move || {
+        let script = workspace_root().join("tests/python/live_client.py");
+        let mut command = Command::new("python3");
+        command.arg(script).args(["--url", &url, "--read-only", "--samples", "3"]);
+        run_with_timeout(&mut command, Duration::from_secs(90))
+    })
+    .await;
+    let report = String::from_utf8_lossy(&view.stdout);
+    assert!(
+        view.status.success() && report.contains("/robot/f3/error"),
+        "the live view: {report}\n{}\n{}",
+        String::from_utf8_lossy(&view.stderr),
+        fleet.logs()
+    );
     eprintln!("formed and healthy after {:.1} s", started.elapsed().as_secs_f64());
 
     // 2. Refusals through the published port; the fleet ticks on through all of them.

@@ -3,9 +3,10 @@
 
 Connects with subprotocol ``foxglove.sdk.v1``, reads the server's info, channel and service
 advertisements, subscribes to ``/tf`` and ``/robot/<robot>/error``, decodes samples of both
-with the protobuf descriptors the channels advertise, then calls ``/formation/set`` (a
-shape change, which must be taken) and ``/formation/set`` with a spacing the fleet refuses
-(which must come back as the fleet's refusal), and ``/formation/get``.
+with the protobuf descriptors the channels advertise, then (unless ``--read-only``) calls
+``/formation/set`` (a shape change, which must be taken) and ``/formation/set`` with a
+spacing the fleet refuses (which must come back as the fleet's refusal), and
+``/formation/get``.
 
 Prints one JSON document on stdout: the topics, their schemas, samples decoded, and each
 call's outcome, for the Rust test to check. Exits 1 with a message on any protocol error.
@@ -132,6 +133,7 @@ def main():
     ap.add_argument("--timeout", type=float, default=30.0)
     ap.add_argument("--shape", default="line")
     ap.add_argument("--spacing", type=float, default=0.3)
+    ap.add_argument("--read-only", action="store_true", help="call no service")
     args = ap.parse_args()
 
     live = Live(args.url, args.timeout)
@@ -146,10 +148,12 @@ def main():
         lambda: all(len(live.samples.get(t, [])) >= args.samples for t in wanted),
         f"{args.samples} samples on each of {wanted}",
     )
-    changed = live.call(1, "/formation/set", {"shape": args.shape, "spacing": args.spacing})
-    refused = live.call(2, "/formation/set", {"shape": args.shape, "spacing": -1})
-    after = live.call(3, "/formation/get", {})
-    unknown = live.call(4, "/formation/get", {"robot": "nobody"})
+    calls = {}
+    if not args.read_only:
+        calls["set"] = list(live.call(1, "/formation/set", {"shape": args.shape, "spacing": args.spacing}))
+        calls["refused"] = list(live.call(2, "/formation/set", {"shape": args.shape, "spacing": -1}))
+        calls["get"] = list(live.call(3, "/formation/get", {}))
+        calls["unknown"] = list(live.call(4, "/formation/get", {"robot": "nobody"}))
     live.ws.close()
 
     errors = [s for _, s in live.samples[error_topic]]
@@ -166,7 +170,7 @@ def main():
         ],
         "tf_children": sorted({t.child_frame_id for m in tfs for t in m.transforms}),
         "log_times_increase": all(a <= b for (a, _), (b, _) in zip(live.samples[error_topic], live.samples[error_topic][1:])),
-        "calls": {"set": list(changed), "refused": list(refused), "get": list(after), "unknown": list(unknown)},
+        "calls": calls,
     }
     print(json.dumps(report))
 

@@ -46,6 +46,9 @@ pub struct ComposeFleet {
     pub fleet: String,
     /// The plant's port published on the host's loopback.
     pub port: u16,
+    /// The live view's Foxglove WebSocket port published on the host's loopback (compose
+    /// files with a `live` service).
+    pub live_port: u16,
     /// The compose file, relative to the workspace.
     file: &'static str,
     /// Settings beyond the common ones (FLOTILLA_MODE, FLOTILLA_TICKS, …).
@@ -95,6 +98,7 @@ impl ComposeFleet {
             image,
             fleet: fleet.to_owned(),
             port: free_port(),
+            live_port: free_port(),
             file,
             settings: settings.iter().map(|(k, v)| ((*k).to_owned(), (*v).to_owned())).collect(),
             record_dir: tempfile::tempdir().unwrap(),
@@ -121,6 +125,7 @@ impl ComposeFleet {
             .env("FLOTILLA_IMAGE", &self.image)
             .env("FLOTILLA_FLEET", &self.fleet)
             .env("FLOTILLA_PORT", self.port.to_string())
+            .env("FLOTILLA_LIVE_PORT", self.live_port.to_string())
             .env("FLOTILLA_RECORD_DIR", self.record_dir.path())
             .env("FLOTILLA_OPERATOR_PKI", self.operator_pki.path());
         run_with_timeout(&mut command, Duration::from_secs(180))

@@ -6,7 +6,10 @@
 //! - `<robot>.tum`: TUM RGB-D trajectory format, `timestamp tx ty tz qx qy qz qw` (space
 //!   separated, no header): the simulated time in seconds, `z = 0` and the unit
 //!   quaternion of the heading about z, `(0, 0, sin θ/2, cos θ/2)`;
-//! - `<follower>_waypoints.csv`: header `t,x,y,theta`, the waypoint of each error sample.
+//! - `<follower>_waypoints.csv`: header `t,x,y,theta`, the waypoint of each error sample;
+//! - `<follower>_waypoints.tum`: the same waypoints as TUM, at the same times as the
+//!   follower's own `<follower>.tum`, so `evo_ape tum f1_waypoints.tum f1.tum` gives the
+//!   follower's tracking error with no conversion.
 //!
 //! Lines are written as messages are read: memory does not grow with the file.
 
@@ -105,6 +108,7 @@ impl Visitor for Writers {
             Some("t,x,y,theta"),
             &format!("{t},{},{},{}", w.x, w.y, w.theta),
         );
+        self.line(&format!("{id}_waypoints.tum"), None, &tum_line(t, w.x, w.y, w.theta));
     }
 }
 

@@ -25,6 +25,7 @@ fn export_writes_csv_tum_and_waypoints() {
         expected.push(format!("{id}.tum"));
         if id != "leader" {
             expected.push(format!("{id}_waypoints.csv"));
+            expected.push(format!("{id}_waypoints.tum"));
         }
     }
     expected.sort();
@@ -58,6 +59,22 @@ fn export_writes_csv_tum_and_waypoints() {
     assert!((yaw - first_csv[3]).abs() < 1e-12);
     let waypoints = std::fs::read_to_string(out.join("run/f1_waypoints.csv")).unwrap();
     assert_eq!(waypoints.lines().count(), ticks + 1);
+    // The waypoints as TUM, stamped as the follower's own trajectory (what `evo_ape tum
+    // f1_waypoints.tum f1.tum` associates), each the CSV's waypoint.
+    let waypoints_tum = std::fs::read_to_string(out.join("run/f1_waypoints.tum")).unwrap();
+    let f1_tum = std::fs::read_to_string(out.join("run/f1.tum")).unwrap();
+    let stamps = |text: &str| -> Vec<String> {
+        text.lines().map(|l| l.split(' ').next().unwrap().to_owned()).collect()
+    };
+    assert_eq!(stamps(&waypoints_tum), stamps(&f1_tum));
+    for (tum, csv) in waypoints_tum.lines().zip(waypoints.lines().skip(1)) {
+        let tum: Vec<f64> = tum.split(' ').map(|f| f.parse().unwrap()).collect();
+        let csv: Vec<f64> = csv.split(',').map(|f| f.parse().unwrap()).collect();
+        // TUM stamps carry nanoseconds; positions every digit.
+        assert!((tum[0] - csv[0]).abs() < 1e-9, "{tum:?} {csv:?}");
+        assert_eq!((tum[1], tum[2]), (csv[1], csv[2]));
+        assert!((2.0 * tum[6].atan2(tum[7]) - csv[3]).abs() < 1e-12);
+    }
 
     // The binary, on the same file.
     let out2 = dir.path().join("out2");

@@ -19,8 +19,8 @@ use anyhow::{Context as _, Result, anyhow, bail};
 use clap::Parser;
 use flotilla_fleet::recorder::{self, RecorderServiceOptions};
 use flotilla_fleet::{CommonArgs, FleetKeys, args::service_main, keys::Role, run_info};
-use foxglove::websocket::Capability;
 use foxglove::websocket::service::{Request, Service, ServiceSchema};
+use foxglove::websocket::{Capability, ServerListener};
 use foxglove::{Context, WebSocketServer};
 use tracing::info;
 
@@ -91,12 +91,27 @@ fn services(session: &zenoh::Session, keys: &FleetKeys) -> Vec<Service> {
         .collect()
 }
 
+/// Counts the Foxglove clients connected, for the loop that watches the fleet only while
+/// someone looks.
+struct Clients(tokio::sync::watch::Sender<usize>);
+
+impl ServerListener for Clients {
+    fn on_client_connect(&self) {
+        self.0.send_modify(|n| *n += 1);
+    }
+
+    fn on_client_disconnect(&self) {
+        self.0.send_modify(|n| *n = n.saturating_sub(1));
+    }
+}
+
 async fn serve(prepared: Prepared) -> Result<()> {
     let Prepared { zenoh_config, keys, bind, start_timeout, backlog } = prepared;
     let session = flotilla_fleet::args::open(zenoh_config).await?;
     let fleet_run = run_info::fetch(&session, &keys, start_timeout).await?;
     let config = &fleet_run.config;
     let context = Context::new();
+    let (clients, mut watching) = tokio::sync::watch::channel(0usize);
     let server = WebSocketServer::new()
         .name(format!("flotilla {}", keys.fleet()))
         .bind(bind.ip().to_string(), bind.port())
@@ -104,6 +119,7 @@ async fn serve(prepared: Prepared) -> Result<()> {
         .supported_encodings(["json"])
         .services(services(&session, &keys))
         .message_backlog_size(backlog)
+        .listener(Arc::new(Clients(clients)))
         .context(&context)
         .start()
         .await
@@ -111,6 +127,7 @@ async fn serve(prepared: Prepared) -> Result<()> {
     // The port actually bound (`--bind 127.0.0.1:0` picks a free one), for whoever started us.
     println!("live view on ws://{}:{}", bind.ip(), server.port());
     info!(address = %bind.ip(), port = server.port(), "serving Foxglove over WebSocket");
+    let server = Arc::new(server);
     let options = RecorderServiceOptions {
         id: Role::Live.as_str().to_owned(),
         role: Role::Live,
@@ -119,11 +136,30 @@ async fn serve(prepared: Prepared) -> Result<()> {
         estimates: false,
         ack_timeout: Duration::from_secs(2),
     };
-    let view = LiveView::new(Arc::clone(&context), server);
-    let summary =
-        recorder::run(session, keys, view, options, std::future::pending()).await.context("live view")?;
-    let total: u64 = summary.messages.values().sum();
-    info!(messages = total, "run finished");
+    // The fleet is subscribed to only while a client is connected: a live view nobody looks
+    // at costs the fleet nothing but its session.
+    loop {
+        watching.wait_for(|n| *n > 0).await.context("the WebSocket server's listener is gone")?;
+        info!("a Foxglove client connected: watching the fleet");
+        let view = LiveView::new(Arc::clone(&context), Arc::clone(&server));
+        let mut left = watching.clone();
+        let nobody = async move {
+            let _ = left.wait_for(|n| *n == 0).await;
+        };
+        let summary = recorder::run(session.clone(), keys.clone(), view, options.clone(), nobody)
+            .await
+            .context("live view")?;
+        let total: u64 = summary.messages.values().sum();
+        if *watching.borrow() == 0 {
+            info!(messages = total, "no client left: not watching the fleet");
+            continue;
+        }
+        info!(messages = total, "run finished");
+        break;
+    }
+    if let Some(server) = Arc::into_inner(server) {
+        drop(server.stop());
+    }
     Ok(())
 }
 

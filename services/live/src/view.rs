@@ -3,7 +3,9 @@
 //! Foxglove layout shows a file and a running fleet alike.
 //!
 //! The server keeps a bounded backlog per client and drops what a slow client cannot take:
-//! a viewer never holds the fleet back (the plant does not wait for this peer at all).
+//! a viewer never holds the fleet back (the plant does not wait for this peer at all). A
+//! view lives for one watch, while clients are connected; the server and its channels
+//! outlive it.
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
@@ -20,7 +22,7 @@ const TRAIL_POINTS: usize = 100;
 /// Samples in, Foxglove channels out.
 pub struct LiveView {
     context: Arc<Context>,
-    server: WebSocketServerHandle,
+    server: Arc<WebSocketServerHandle>,
     channels: HashMap<String, Arc<RawChannel>>,
     feed: Feed,
     /// Unix-epoch nanoseconds of simulated `t = 0`, placed by the first sample (the wall
@@ -33,7 +35,7 @@ pub struct LiveView {
 impl LiveView {
     /// A view serving its channels through `server`, whose context is `context`.
     #[must_use]
-    pub fn new(context: Arc<Context>, server: WebSocketServerHandle) -> Self {
+    pub fn new(context: Arc<Context>, server: Arc<WebSocketServerHandle>) -> Self {
         Self {
             context,
             server,
@@ -53,6 +55,12 @@ impl LiveView {
         message: &FeedMessage<'_>,
     ) -> Result<(), RecordError> {
         let topic = message.topic();
+        // A channel of an earlier watch is still in the context (and advertised).
+        if !channels.contains_key(&topic)
+            && let Some(channel) = context.get_channel_by_topic(&topic)
+        {
+            channels.insert(topic.clone(), channel);
+        }
         let channel = match channels.get(&topic) {
             Some(channel) => channel,
             None => {
@@ -98,8 +106,8 @@ impl SampleSink for LiveView {
         Ok(())
     }
 
+    /// The server stays up (it outlives each watch); what this watch showed.
     fn finish(self) -> Result<Summary, RecordError> {
-        drop(self.server.stop());
         Ok(Summary { messages: self.messages, ..Summary::default() })
     }
 }

@@ -133,18 +133,16 @@ fn up_args(preset: &str, fleet: &str, mode: &str, ticks: u64, security: Option<S
     }
 }
 
-async fn lockstep_ticks_per_second(
-    preset: &str,
-    ticks: u64,
-    security: Option<SecureTransport>,
-) -> Result<(f64, u64)> {
-    let args = up_args(preset, "bench-lockstep", "lockstep", ticks, security);
-    let (mut fleet, _, _) = LocalFleet::plant(&args).await?;
-    let session = fleet.session().clone();
-    let keys = FleetKeys::new("bench-lockstep").map_err(anyhow::Error::msg)?;
-    let marks: Arc<Mutex<Vec<(u64, Instant)>>> = Arc::default();
+/// Each clock of fleet `fleet` as `session` sees it, with the instant it came, for as long
+/// as the subscriber returned lives.
+pub async fn clock_marks(
+    session: &zenoh::Session,
+    fleet: &str,
+) -> Result<(ClockMarks, zenoh::pubsub::Subscriber<()>)> {
+    let keys = FleetKeys::new(fleet).map_err(anyhow::Error::msg)?;
+    let marks: ClockMarks = Arc::default();
     let m = Arc::clone(&marks);
-    let _clock = session
+    let subscriber = session
         .declare_subscriber(keys.clock())
         .callback(move |sample| {
             if let Ok(c) = decode_sample::<v1::Clock>(&sample)
@@ -156,6 +154,20 @@ async fn lockstep_ticks_per_second(
         })
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok((marks, subscriber))
+}
+
+/// Ticks and when their clocks came.
+pub type ClockMarks = Arc<Mutex<Vec<(u64, Instant)>>>;
+
+async fn lockstep_ticks_per_second(
+    preset: &str,
+    ticks: u64,
+    security: Option<SecureTransport>,
+) -> Result<(f64, u64)> {
+    let args = up_args(preset, "bench-lockstep", "lockstep", ticks, security);
+    let (mut fleet, _, _) = LocalFleet::plant(&args).await?;
+    let (marks, _clock) = clock_marks(fleet.session(), "bench-lockstep").await?;
     fleet.controllers()?;
     fleet.finish().await?;
     let marks = marks.lock().unwrap_or_else(std::sync::PoisonError::into_inner);

@@ -3,6 +3,7 @@
 //! commands talk to a running fleet through its key expressions.
 
 mod bench;
+mod bench_live;
 mod bench_scale;
 mod client;
 mod pki;
@@ -77,6 +78,9 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Measure the recorder: the rate it sustains with zero loss, and the file size.
     BenchRecord(bench::RecordBenchArgs),
+    /// Measure what the live view costs the fleet: lockstep ticks per second and
+    /// real-time delays without it, with it, and with a client on every channel.
+    BenchLive(bench_live::BenchLiveArgs),
     /// Measure how the fleet's cost grows with its size: lockstep, recorded and real-time
     /// runs per fleet size; tables, CSV, plots and the BENCHMARKS.md section.
     BenchScale(bench_scale::BenchScaleArgs),
@@ -132,6 +136,7 @@ fn main() -> ExitCode {
             Command::Bench(args) => bench::run(args).await,
             Command::BenchPong(args) => bench::pong(args).await,
             Command::BenchRecord(args) => bench::record_throughput(args).await,
+            Command::BenchLive(args) => bench_live::run(args).await,
             Command::BenchScale(args) => bench_scale::run(args).await,
             Command::Pki { action } => pki::run(action),
             Command::Router(args) => router::run(args).await,

@@ -170,6 +170,13 @@ impl UpArgs {
         }
     }
 
+    /// The same with a live view on `addr` (`--live ADDR`).
+    #[must_use]
+    pub fn with_live(mut self, addr: std::net::SocketAddr) -> Self {
+        self.live = Some(addr);
+        self
+    }
+
     /// The same over `transport` (a secure run's links: QUIC or TLS over TCP).
     #[must_use]
     pub fn over(mut self, transport: flotilla_fleet::args::SecureTransport) -> Self {
