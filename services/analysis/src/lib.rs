@@ -22,6 +22,7 @@ pub mod error;
 pub mod export;
 pub mod format;
 pub mod live;
+pub mod play;
 pub mod plot;
 pub mod reader;
 pub mod report;

@@ -49,6 +49,11 @@ pub trait Visitor {
     fn state(&mut self, _sample: &Stamped<RobotState>) {}
     /// One fleet event (a peer joined or left, a robot stopped, the formation changed, …).
     fn event(&mut self, _event: &v1::FleetEvent) {}
+    /// Every message of every channel, as recorded, in file order (before the typed calls
+    /// above for the same message): its topic, log time and bytes.
+    fn message(&mut self, _topic: &str, _log_time: u64, _data: &[u8]) {}
+    /// An attachment (the scenario's TOML).
+    fn attachment(&mut self, _name: &str, _media_type: &str, _data: &[u8]) {}
 }
 
 /// Where the reader stopped early in a file cut short.
@@ -260,6 +265,7 @@ pub fn read_recording(path: &Path, visitor: &mut impl Visitor) -> Result<ReadSum
                     Record::Message { header, data } => {
                         summary.messages += 1;
                         let Some((topic, name)) = channels.get(&header.channel_id) else { continue };
+                        visitor.message(name, header.log_time, &data);
                         let bad = |source| AnalysisError::BadMessage {
                             path: path.to_path_buf(),
                             topic: name.clone(),
@@ -294,6 +300,9 @@ pub fn read_recording(path: &Path, visitor: &mut impl Visitor) -> Result<ReadSum
                         }
                     }
                     Record::Metadata(metadata) => visitor.metadata(&metadata.name, &metadata.metadata),
+                    Record::Attachment { header, data, .. } => {
+                        visitor.attachment(&header.name, &header.media_type, &data);
+                    }
                     _ => {}
                 }
             }

@@ -31,6 +31,10 @@ pub struct RecorderServiceOptions {
     /// acknowledges each tick; [`Role::Live`]: a live view, which only watches (the plant
     /// never waits for it, so a slow viewer cannot slow the fleet).
     pub role: Role,
+    /// Whether the service checks that its identity is not live already and declares its
+    /// liveliness token itself ([`announce`]); false when the caller holds the token for
+    /// longer (the live view, across the watches it runs).
+    pub announce: bool,
     /// Robots of the fleet (every state of a tick is expected; samples of other robots are
     /// recorded but do not count).
     pub robot_ids: BTreeSet<String>,
@@ -222,6 +226,22 @@ pub fn probe_writable(dir: &std::path::Path, id: &str) -> Result<()> {
     outcome.map_err(|e| anyhow!("cannot write recordings into {}: {e}", dir.display()))
 }
 
+/// Joins the fleet as `role/id`: refuses to if that identity is already live, else
+/// declares its liveliness token (held until dropped).
+pub async fn announce(
+    session: &Session,
+    keys: &FleetKeys,
+    role: Role,
+    id: &str,
+) -> Result<zenoh::liveliness::LivelinessToken> {
+    crate::presence::refuse_duplicate(session, keys, role, crate::presence::Identities::These(&[id])).await?;
+    session
+        .liveliness()
+        .declare_token(keys.alive(role, id))
+        .await
+        .map_err(|e| anyhow!("liveliness token: {e}"))
+}
+
 /// Records until the plant's last clock (or until `shutdown` resolves), then finishes the
 /// file properly and returns its summary. A recording that cannot be written (a full
 /// disk) is ended as far as it can be, a `recorder-failed` event says why, and the error
@@ -233,13 +253,16 @@ pub async fn run<S: SampleSink>(
     options: RecorderServiceOptions,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<Summary> {
-    crate::presence::refuse_duplicate(
-        &session,
-        &keys,
-        options.role,
-        crate::presence::Identities::These(&[options.id.as_str()]),
-    )
-    .await?;
+    let identity = [options.id.as_str()];
+    if options.announce {
+        crate::presence::refuse_duplicate(
+            &session,
+            &keys,
+            options.role,
+            crate::presence::Identities::These(&identity),
+        )
+        .await?;
+    }
     // Every key it records, declared: see `wire::declare_route`.
     let robot_ids = options.robot_ids.iter().map(String::as_str);
     let kinds = ["state", "measurement", "cmd", "error", "estimate"];
@@ -266,11 +289,18 @@ pub async fn run<S: SampleSink>(
         session.declare_subscriber(keys.events()).await.map_err(|e| anyhow!("events subscriber: {e}"))?;
     let mut ack = MessagePublisher::<v1::RecorderAck>::declare(&session, keys.recorder_ack()).await?;
     let mut event_pub = MessagePublisher::<v1::FleetEvent>::declare(&session, keys.events()).await?;
-    let _token = session
-        .liveliness()
-        .declare_token(keys.alive(options.role, &options.id))
-        .await
-        .map_err(|e| anyhow!("liveliness token: {e}"))?;
+    // Declared once every subscriber is: a plant that waits for this token starts no tick
+    // this service would miss.
+    let _token = match options.announce {
+        true => Some(
+            session
+                .liveliness()
+                .declare_token(keys.alive(options.role, &options.id))
+                .await
+                .map_err(|e| anyhow!("liveliness token: {e}"))?,
+        ),
+        false => None,
+    };
     info!(id = options.id, role = options.role.as_str(), "up");
     // Only a recorder acknowledges ticks and tells the fleet when it fails.
     let recording = options.role == Role::Recorder;

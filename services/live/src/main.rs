@@ -110,6 +110,8 @@ async fn serve(prepared: Prepared) -> Result<()> {
     let session = flotilla_fleet::args::open(zenoh_config).await?;
     let fleet_run = run_info::fetch(&session, &keys, start_timeout).await?;
     let config = &fleet_run.config;
+    // Present from the start (a healthcheck asks for the token), watching or not.
+    let _token = recorder::announce(&session, &keys, Role::Live, Role::Live.as_str()).await?;
     let context = Context::new();
     let (clients, mut watching) = tokio::sync::watch::channel(0usize);
     let server = WebSocketServer::new()
@@ -131,6 +133,7 @@ async fn serve(prepared: Prepared) -> Result<()> {
     let options = RecorderServiceOptions {
         id: Role::Live.as_str().to_owned(),
         role: Role::Live,
+        announce: false,
         robot_ids: config.formation.robots().map(ToString::to_string).collect(),
         run: Some(fleet_run.description.run),
         estimates: false,

@@ -7,6 +7,7 @@ mod bench_live;
 mod bench_scale;
 mod client;
 mod pki;
+mod play;
 mod router;
 mod status;
 mod up;
@@ -74,6 +75,9 @@ enum Command {
         #[command(flatten)]
         common: CommonArgs,
     },
+    /// Put a recording back on the fleet's keys with its clock (standing in for the plant),
+    /// so live analysis, the live view and any subscriber run on the file.
+    Play(play::PlayArgs),
     /// Measure the fleet: Zenoh round trip, lockstep ticks per second, real-time delays.
     Bench(bench::BenchArgs),
     /// Measure the recorder: the rate it sustains with zero loss, and the file size.
@@ -137,6 +141,7 @@ fn main() -> ExitCode {
             Command::BenchPong(args) => bench::pong(args).await,
             Command::BenchRecord(args) => bench::record_throughput(args).await,
             Command::BenchLive(args) => bench_live::run(args).await,
+            Command::Play(args) => play::run(args).await,
             Command::BenchScale(args) => bench_scale::run(args).await,
             Command::Pki { action } => pki::run(action),
             Command::Router(args) => router::run(args).await,

@@ -259,6 +259,7 @@ fn recording_of(args: &RecordArgs, fleet_run: &FleetRun) -> Result<(Recording, R
     let service = RecorderServiceOptions {
         id: args.id.clone(),
         role: flotilla_fleet::keys::Role::Recorder,
+        announce: true,
         robot_ids: config.formation.robots().map(ToString::to_string).collect(),
         run: Some(run_index),
         estimates: method == Method::Ekf

@@ -1,0 +1,396 @@
+//! `play`: a recording put back on the fleet's Zenoh keys with its clock, so live analysis,
+//! the live view, a recorder and any subscriber run on a file as on a fleet.
+//!
+//! The player stands in for the plant: it answers `run` with the run the file's
+//! `flotilla.run` metadata and scenario attachment describe, waits (briefly) for someone to
+//! listen, then puts every recorded sample on its key in file order — each state on
+//! `robot/<id>/state` and, when the tick's clock comes, the tick's states as one `states`
+//! message, then the clock; commands, error samples, estimates, measurements and events on
+//! theirs — paced by the messages' log times divided by the speed. The Foxglove topics of
+//! the file (`/tf`, poses, the scene, `/log`) are derived by whoever shows them, so they are
+//! not put.
+//!
+//! The file is read twice, streaming: once for its metadata and attachment, once to play,
+//! through a bounded queue (memory does not grow with the file).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{Context, Result, anyhow, bail};
+use flotilla_core::sim::Method;
+use flotilla_fleet::FleetKeys;
+use flotilla_fleet::keys::Role;
+use flotilla_fleet::run_info::{self, RunDescription, ScenarioSource};
+use flotilla_fleet::wire::MessagePublisher;
+use flotilla_proto::{ClockMode, WireMessage, decode, v1};
+use tracing::{info, warn};
+
+use crate::reader::{Visitor, read_recording};
+
+/// How to play.
+#[derive(Debug, Clone)]
+pub struct PlayOptions {
+    /// Simulated seconds per wall-clock second (`f64::INFINITY`: as fast as the network takes).
+    pub speed: f64,
+    /// Peers to wait for before playing, by role (each role's liveliness token: a recorder
+    /// and a live analysis declare theirs once they subscribe); none: wait for any
+    /// subscriber of the error samples.
+    pub wait_for: Vec<Role>,
+    /// How long to wait for them before playing anyway.
+    pub wait_timeout: Duration,
+}
+
+/// What was played.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Played {
+    /// Messages put, by kind (`state`, `states`, `cmd`, `error`, `estimate`, `measurement`,
+    /// `clock`, `events`).
+    pub messages: BTreeMap<&'static str, u64>,
+    /// Clocks put: the ticks played.
+    pub ticks: u64,
+}
+
+/// One recorded sample, decoded, with its log time.
+enum Item {
+    State(v1::RobotState),
+    Command(v1::VelocityCommand),
+    Error(v1::TrackingErrorSample),
+    Estimate(v1::Estimate),
+    Measurement(v1::Measurement),
+    Clock(v1::Clock),
+    Event(v1::FleetEvent),
+}
+
+/// The run a file describes, from its `flotilla.run` metadata and scenario attachment.
+#[derive(Default)]
+struct FileRun {
+    run: Option<BTreeMap<String, String>>,
+    scenario: Option<(String, String)>,
+}
+
+impl Visitor for FileRun {
+    fn metadata(&mut self, name: &str, fields: &BTreeMap<String, String>) {
+        if name == flotilla_record::RUN_METADATA && self.run.is_none() {
+            self.run = Some(fields.clone());
+        }
+    }
+
+    fn attachment(&mut self, name: &str, media_type: &str, data: &[u8]) {
+        if media_type == flotilla_record::TOML_MEDIA_TYPE && self.scenario.is_none() {
+            self.scenario = Some((name.to_owned(), String::from_utf8_lossy(data).into_owned()));
+        }
+    }
+}
+
+/// The description of the run recorded in `path`, as its plant gave it.
+pub fn describe(path: &Path, keys: &FleetKeys) -> Result<RunDescription> {
+    let mut found = FileRun::default();
+    read_recording(path, &mut found)?;
+    let shown = path.display();
+    let run =
+        found.run.with_context(|| format!("{shown}: no `{}` metadata", flotilla_record::RUN_METADATA))?;
+    let (name, text) = found.scenario.with_context(|| format!("{shown}: no scenario attachment"))?;
+    let field =
+        |key: &str| run.get(key).with_context(|| format!("{shown}: `{key}` missing from the run metadata"));
+    let number = |key: &str| -> Result<u64> {
+        field(key)?
+            .parse()
+            .with_context(|| format!("{shown}: `{key}` in the run metadata is not a whole number"))
+    };
+    let method = field("method")?;
+    let method = Method::ALL
+        .into_iter()
+        .find(|m| m.as_str() == method)
+        .with_context(|| format!("{shown}: unknown method `{method}` in the run metadata"))?;
+    let mode = match field("clock_mode")?.as_str() {
+        "lockstep" => ClockMode::Lockstep,
+        "real-time" => ClockMode::RealTime,
+        other => bail!("{shown}: unknown clock_mode `{other}` in the run metadata"),
+    };
+    let source = run.get("scenario_source").cloned().unwrap_or(name);
+    let scenario = flotilla_scenario::parse(&text, &source)
+        .with_context(|| format!("{shown}: the attached scenario"))?;
+    let source = ScenarioSource { source, text, scenario };
+    let level = usize::try_from(number("noise_level")?).context("noise_level")?;
+    RunDescription::new(keys, &source, method, level, number("run")?, mode, number("total_ticks")?)
+}
+
+/// Sends the file's samples, decoded, into a bounded queue; the first bad message ends it.
+struct Feeder {
+    queue: tokio::sync::mpsc::Sender<(u64, Item)>,
+    failure: Option<String>,
+}
+
+impl Visitor for Feeder {
+    fn message(&mut self, topic: &str, log_time: u64, data: &[u8]) {
+        if self.failure.is_some() {
+            return;
+        }
+        let item = match item_of(topic, data) {
+            Ok(Some(item)) => item,
+            Ok(None) => return,
+            Err(e) => {
+                self.failure = Some(format!("{topic} at log time {log_time}: {e}"));
+                return;
+            }
+        };
+        if self.queue.blocking_send((log_time, item)).is_err() {
+            self.failure = Some("the player stopped".to_owned());
+        }
+    }
+}
+
+/// The sample a recorded message is, `None` for a topic not played.
+fn item_of(topic: &str, data: &[u8]) -> Result<Option<Item>> {
+    fn one<M: WireMessage>(data: &[u8]) -> Result<M> {
+        decode::<M>(data).map_err(|e| anyhow!("does not decode as {}: {e}", M::FULL_NAME))
+    }
+    let leaf = topic.strip_prefix("/robot/").and_then(|rest| rest.rsplit_once('/')).map(|(_, leaf)| leaf);
+    Ok(Some(match (topic, leaf) {
+        (_, Some("state")) => Item::State(one(data)?),
+        (_, Some("cmd")) => Item::Command(one(data)?),
+        (_, Some("error")) => Item::Error(one(data)?),
+        (_, Some("estimate")) => Item::Estimate(one(data)?),
+        (_, Some("measurement")) => Item::Measurement(one(data)?),
+        ("/clock", _) => Item::Clock(one(data)?),
+        ("/events", _) => Item::Event(one(data)?),
+        _ => return Ok(None),
+    }))
+}
+
+/// Publishers per robot of one kind, declared on first use (robots are the file's, whose
+/// reader admits a bounded number).
+struct PerRobot<M> {
+    key: fn(&FleetKeys, &str) -> String,
+    publishers: BTreeMap<String, MessagePublisher<M>>,
+}
+
+impl<M: WireMessage> PerRobot<M> {
+    fn new(key: fn(&FleetKeys, &str) -> String) -> Self {
+        Self { key, publishers: BTreeMap::new() }
+    }
+
+    async fn put(
+        &mut self,
+        session: &zenoh::Session,
+        keys: &FleetKeys,
+        robot: &str,
+        message: &M,
+    ) -> Result<()> {
+        if !self.publishers.contains_key(robot) {
+            let publisher = MessagePublisher::declare(session, (self.key)(keys, robot)).await?;
+            self.publishers.insert(robot.to_owned(), publisher);
+        }
+        match self.publishers.get(robot) {
+            Some(publisher) => publisher.put(message).await,
+            None => Ok(()),
+        }
+    }
+}
+
+/// Plays `path` on fleet `keys` through `session` (which should listen where the
+/// subscribers connect), as [`PlayOptions`] say.
+pub async fn play(
+    session: &zenoh::Session,
+    keys: &FleetKeys,
+    path: &Path,
+    options: &PlayOptions,
+) -> Result<Played> {
+    if options.speed.is_nan() || options.speed <= 0.0 {
+        bail!("the speed must be positive (inf: as fast as possible), got {}", options.speed);
+    }
+    let description = {
+        let (path, keys) = (path.to_path_buf(), keys.clone());
+        tokio::task::spawn_blocking(move || describe(&path, &keys)).await.map_err(|e| anyhow!("{e}"))??
+    };
+    info!(
+        scenario = description.scenario,
+        method = description.method.as_str(),
+        level = description.level,
+        run = description.run,
+        "playing {}",
+        path.display()
+    );
+    let _run = run_info::declare_queryable(session, keys, &description).await?;
+    let states = MessagePublisher::<v1::FleetState>::declare(session, keys.states()).await?;
+    let clock = MessagePublisher::<v1::Clock>::declare(session, keys.clock()).await?;
+    let events = MessagePublisher::<v1::FleetEvent>::declare(session, keys.events()).await?;
+    let mut robot_states = PerRobot::<v1::RobotState>::new(FleetKeys::state);
+    let mut commands = PerRobot::<v1::VelocityCommand>::new(FleetKeys::cmd);
+    let mut errors = PerRobot::<v1::TrackingErrorSample>::new(FleetKeys::error);
+    let mut estimates = PerRobot::<v1::Estimate>::new(FleetKeys::estimate);
+    let mut measurements = PerRobot::<v1::Measurement>::new(FleetKeys::measurement);
+    wait_for_listeners(session, keys, &description, options).await;
+
+    let (queue, mut items) = tokio::sync::mpsc::channel(4096);
+    let reading: tokio::task::JoinHandle<Result<()>> = {
+        let path: PathBuf = path.to_path_buf();
+        tokio::task::spawn_blocking(move || {
+            let mut feeder = Feeder { queue, failure: None };
+            read_recording(&path, &mut feeder)?;
+            feeder.failure.map_or(Ok(()), |f| Err(anyhow!("{}: {f}", path.display())))
+        })
+    };
+    let mut played = Played::default();
+    let mut count = |kind: &'static str| *played.messages.entry(kind).or_default() += 1;
+    let mut tick_states: Vec<v1::RobotState> = Vec::new();
+    let mut states_sequence = 0u64;
+    let mut start: Option<(u64, tokio::time::Instant)> = None;
+    let mut ticks = 0u64;
+    let mut pending_clock: Option<v1::Clock> = None;
+    let robots = flotilla_fleet::run_info::FleetRun::parse(&description.to_json()?, keys.fleet())
+        .map(|r| r.config.formation.robots().count())
+        .unwrap_or(0);
+    let whole =
+        |states: &[v1::RobotState], tick: u64| states.iter().filter(|s| s.tick == tick).count() >= robots;
+    while let Some((log_time, item)) = items.recv().await {
+        let (first, began) = *start.get_or_insert((log_time, tokio::time::Instant::now()));
+        if options.speed.is_finite() {
+            let due = Duration::from_secs_f64(log_time.saturating_sub(first) as f64 / 1e9 / options.speed);
+            tokio::time::sleep_until(began + due).await;
+        }
+        match item {
+            Item::State(m) => {
+                robot_states.put(session, keys, &m.robot_id.clone(), &m).await?;
+                count("state");
+                let tick = m.tick;
+                tick_states.push(m);
+                // A clock held for its states goes once they are all there, or once a
+                // later tick's state shows that no more are coming.
+                if let Some(c) = pending_clock.take_if(|c| tick > c.tick || whole(&tick_states, c.tick)) {
+                    put_tick(&states, &clock, &mut tick_states, &mut states_sequence, &c, &mut count).await?;
+                    ticks += 1;
+                }
+            }
+            Item::Clock(c) => {
+                // A recorder writes a clock when it comes, which may be before its tick's
+                // states (keys are not ordered with each other); the plant sends the
+                // states first, and so does the player.
+                if let Some(earlier) = pending_clock.take() {
+                    put_tick(&states, &clock, &mut tick_states, &mut states_sequence, &earlier, &mut count)
+                        .await?;
+                    ticks += 1;
+                }
+                if whole(&tick_states, c.tick) {
+                    put_tick(&states, &clock, &mut tick_states, &mut states_sequence, &c, &mut count).await?;
+                    ticks += 1;
+                } else {
+                    pending_clock = Some(c);
+                }
+            }
+            Item::Command(m) => {
+                commands.put(session, keys, &m.robot_id.clone(), &m).await?;
+                count("cmd");
+            }
+            Item::Error(m) => {
+                errors.put(session, keys, &m.robot_id.clone(), &m).await?;
+                count("error");
+            }
+            Item::Estimate(m) => {
+                estimates.put(session, keys, &m.robot_id.clone(), &m).await?;
+                count("estimate");
+            }
+            Item::Measurement(m) => {
+                measurements.put(session, keys, &m.robot_id.clone(), &m).await?;
+                count("measurement");
+            }
+            Item::Event(e) => {
+                events.put(&e).await?;
+                count("events");
+            }
+        }
+    }
+    if let Some(c) = pending_clock.take() {
+        put_tick(&states, &clock, &mut tick_states, &mut states_sequence, &c, &mut count).await?;
+        ticks += 1;
+    }
+    reading.await.map_err(|e| anyhow!("{e}"))??;
+    played.ticks = ticks;
+    Ok(played)
+}
+
+/// Puts tick `c`'s states (taken out of `held`) as one `states` message, then the clock.
+async fn put_tick(
+    states: &MessagePublisher<v1::FleetState>,
+    clock: &MessagePublisher<v1::Clock>,
+    held: &mut Vec<v1::RobotState>,
+    sequence: &mut u64,
+    c: &v1::Clock,
+    count: &mut impl FnMut(&'static str),
+) -> Result<()> {
+    let (mine, later): (Vec<_>, Vec<_>) = std::mem::take(held).into_iter().partition(|s| s.tick == c.tick);
+    // States of earlier ticks than this clock's are not coming with a clock any more.
+    *held = later.into_iter().filter(|s| s.tick > c.tick).collect();
+    if !mine.is_empty() {
+        states.put(&flotilla_proto::convert::fleet_state(c.tick, *sequence, mine)).await?;
+        *sequence += 1;
+        count("states");
+    }
+    clock.put(c).await?;
+    count("clock");
+    Ok(())
+}
+
+/// Waits up to the options' timeout until every role of `wait_for` has a peer live (or,
+/// with none named, something subscribes to the error samples of the run's first follower),
+/// so what comes first is not lost.
+async fn wait_for_listeners(
+    session: &zenoh::Session,
+    keys: &FleetKeys,
+    run: &RunDescription,
+    options: &PlayOptions,
+) {
+    let deadline = tokio::time::Instant::now() + options.wait_timeout;
+    let late = || {
+        warn!(
+            waited_s = options.wait_timeout.as_secs_f64(),
+            "not everyone waited for is there: playing anyway"
+        );
+    };
+    if !options.wait_for.is_empty() {
+        let mut missing = options.wait_for.clone();
+        while !missing.is_empty() {
+            let mut still = Vec::new();
+            for role in missing {
+                let key = keys.alive(role, "*");
+                let found = flotilla_fleet::presence::live_tokens(
+                    session,
+                    &key,
+                    Duration::from_millis(200),
+                    1,
+                    |_| true,
+                )
+                .await
+                .unwrap_or_default();
+                if found.is_empty() {
+                    still.push(role);
+                }
+            }
+            missing = still;
+            if !missing.is_empty() {
+                if tokio::time::Instant::now() >= deadline {
+                    return late();
+                }
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+        }
+        info!("every peer waited for is there: playing");
+        return;
+    }
+    let first = flotilla_fleet::run_info::FleetRun::parse(&run.to_json().unwrap_or_default(), keys.fleet())
+        .ok()
+        .and_then(|r| r.config.formation.followers().first().map(|f| f.id.to_string()));
+    let Some(first) = first else { return };
+    let Ok(probe) = MessagePublisher::<v1::TrackingErrorSample>::on_demand(session, keys.error(&first)).await
+    else {
+        return;
+    };
+    while !probe.wanted() {
+        if tokio::time::Instant::now() >= deadline {
+            return late();
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    info!("a subscriber is there: playing");
+}

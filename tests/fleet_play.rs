@@ -1,0 +1,119 @@
+//! `flotilla play`: a lockstep recording put back on the fleet's keys feeds the live analysis
+//! (`flotilla-analysis serve`), whose figures equal the batch report of the file, and a
+//! recorder, whose new file holds every sample of the first.
+
+#![allow(clippy::unwrap_used)] // test: a panic is the failure report
+
+use std::process::Command;
+use std::time::Duration;
+
+use flotilla_e2e::fleet::{Fleet, get_text};
+use flotilla_e2e::recording::{mcap_files, read_mcap};
+use flotilla_e2e::{binary, run_with_timeout, wait_until};
+use serde_json::Value;
+
+const TICKS: u64 = 800;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_played_recording_feeds_the_live_analysis_and_a_recorder() {
+    // The recording: the paper's fleet, lockstep, as `flotilla up` makes it.
+    let dir = tempfile::tempdir().unwrap();
+    let original_dir = dir.path().join("original");
+    let up_fleet = format!("play-src-{}", std::process::id());
+    let up = run_with_timeout(
+        Command::new(binary("flotilla")).args([
+            "up",
+            "--preset",
+            "paper-fit",
+            "--ticks",
+            &TICKS.to_string(),
+            "--fleet",
+            &up_fleet,
+            "--port",
+            "0",
+            "--insecure",
+            "--record-dir",
+            original_dir.to_str().unwrap(),
+        ]),
+        Duration::from_secs(300),
+    );
+    assert!(up.status.success(), "flotilla up: {}", String::from_utf8_lossy(&up.stderr));
+    let original = mcap_files(&original_dir).pop().unwrap();
+
+    // Played on another fleet's keys, to a live analysis and a recorder.
+    let mut fleet = Fleet::new("play", "preset:paper-fit", &[]);
+    let replayed_dir = fleet.dir().join("replayed");
+    let endpoint = fleet.endpoint();
+    let play_args: Vec<String> = [
+        "play",
+        original.to_str().unwrap(),
+        "--fleet",
+        &fleet.name,
+        "--listen",
+        &endpoint,
+        "--insecure",
+        "--speed",
+        "10",
+        "--wait",
+        "60",
+        "--wait-for",
+        "analysis,recorder",
+        "--hold",
+        "60",
+    ]
+    .map(str::to_owned)
+    .to_vec();
+    fleet.spawn("play", "flotilla", &play_args);
+    let wait_udp = false;
+    wait_until(Duration::from_secs(30), "the player to listen", || {
+        flotilla_e2e::port_is_bound(fleet.port, wait_udp) || !fleet.is_running("play")
+    });
+    fleet.analysis();
+    fleet.recorder(&["--out", replayed_dir.to_str().unwrap()]);
+    wait_until(Duration::from_secs(120), "the player to play the file", || {
+        fleet.log("play").contains("played ") || !fleet.is_running("play")
+    });
+    let played = fleet.log("play");
+    assert!(played.contains(&format!("{} ticks", TICKS + 1)), "{}", fleet.logs());
+    assert!(played.contains("every peer waited for is there"), "{played}");
+    assert!(
+        fleet.wait("recorder", Duration::from_secs(60)),
+        "the recorder did not finish:\n{}",
+        fleet.logs()
+    );
+
+    // The live analysis of the played file equals the batch report of the file.
+    let session = flotilla_e2e::fleet::client(&fleet).await;
+    let live_key = format!("flotilla/{}/analysis/rms", fleet.name);
+    let live: Value = serde_json::from_str(&get_text(&session, &live_key, None).await).unwrap();
+    let out = run_with_timeout(
+        Command::new(binary("flotilla-analysis")).args(["report", "--format", "json"]).arg(&original),
+        Duration::from_secs(60),
+    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let batch: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let group = &batch["groups"][0];
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs().max(1e-300);
+    for id in ["f1", "f2", "f3"] {
+        let b = group["followers"].as_array().unwrap().iter().find(|f| f["id"] == id).unwrap();
+        let l = live["followers"].as_array().unwrap().iter().find(|f| f["id"] == id).unwrap();
+        assert_eq!(b["samples"], l["samples"], "{id}: {live}");
+        assert_eq!(l["gaps"], 0, "{id}: {live}");
+        for axis in ["x", "y", "theta_deg"] {
+            let (bv, lv) = (b["per_run"][axis].as_f64().unwrap(), l["rms"][axis].as_f64().unwrap());
+            assert!(close(lv, bv), "{id} {axis}: live {lv} vs batch {bv}");
+        }
+    }
+    assert_eq!(live["run"]["scenario"], "paper-fit", "{live}");
+
+    // The recorder's file of the played run holds every flotilla sample of the original.
+    let replayed = mcap_files(&replayed_dir).pop().unwrap();
+    let (a, b) = (read_mcap(&original).unwrap(), read_mcap(&replayed).unwrap());
+    for (topic, count) in a["messages"].as_object().unwrap() {
+        if topic == "/events" || topic == "/log" {
+            continue; // each fleet has its own peers joining
+        }
+        assert_eq!(&b["messages"][topic], count, "{topic}: original {a} replayed {b}");
+    }
+    assert_eq!(a["rms"], b["rms"]);
+}
