@@ -80,7 +80,7 @@ pub fn summary(s: &Value, rate: Option<f64>) -> String {
         let (role, id) = peer.split_once('/').unwrap_or((peer, ""));
         roles.entry(role).or_default().push(id);
     }
-    let order = ["plant", "leader", "follower", "recorder", "analysis", "operator", "router"];
+    let order = ["plant", "leader", "follower", "recorder", "analysis", "live", "operator", "router"];
     let mut parts = Vec::new();
     for role in order.iter().copied().chain(roles.keys().copied().filter(|r| !order.contains(r))) {
         if let Some(ids) = roles.get(role) {
