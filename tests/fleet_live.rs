@@ -125,6 +125,15 @@ async fn foxglove_client_sees_the_fleet_live_and_changes_its_formation() {
     assert!(read.status.success(), "{}", String::from_utf8_lossy(&read.stderr));
     let recorded: Value = serde_json::from_slice(&read.stdout).unwrap();
     let recorded: BTreeSet<String> = recorded["messages"].as_object().unwrap().keys().cloned().collect();
+    // A real-time recording is not replayed in-process (timing decided what each tick
+    // applied): refused, saying why.
+    let replayed = run_with_timeout(
+        Command::new(flotilla_e2e::binary("flotilla")).arg("replay").arg(&file),
+        Duration::from_secs(60),
+    );
+    let why = String::from_utf8_lossy(&replayed.stderr);
+    assert_eq!(replayed.status.code(), Some(2), "{why}");
+    assert!(why.contains("recorded in real-time") && why.contains("only lockstep"), "{why}");
     let missing: Vec<_> = topics.difference(&recorded).collect();
     assert!(missing.is_empty(), "live topics not in the recording: {missing:?} (recorded {recorded:?})");
 }

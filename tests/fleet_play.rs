@@ -1,6 +1,8 @@
 //! `flotilla play`: a lockstep recording put back on the fleet's keys feeds the live analysis
 //! (`flotilla-analysis serve`), whose figures equal the batch report of the file, and a
-//! recorder, whose new file holds every sample of the first.
+//! recorder, whose new file holds every sample of the first. `flotilla replay`: the same
+//! recording re-simulated from the file alone is identical to it; altered by one bit, the
+//! first divergence is named.
 
 #![allow(clippy::unwrap_used)] // test: a panic is the failure report
 
@@ -8,7 +10,7 @@ use std::process::Command;
 use std::time::Duration;
 
 use flotilla_e2e::fleet::{Fleet, get_text};
-use flotilla_e2e::recording::{mcap_files, read_mcap};
+use flotilla_e2e::recording::{mcap_files, read_mcap, rewrite};
 use flotilla_e2e::{binary, run_with_timeout, wait_until};
 use serde_json::Value;
 
@@ -39,6 +41,7 @@ async fn a_played_recording_feeds_the_live_analysis_and_a_recorder() {
     );
     assert!(up.status.success(), "flotilla up: {}", String::from_utf8_lossy(&up.stderr));
     let original = mcap_files(&original_dir).pop().unwrap();
+    replay_finds_it_identical_and_names_a_change(&original, dir.path());
 
     // Played on another fleet's keys, to a live analysis and a recorder.
     let mut fleet = Fleet::new("play", "preset:paper-fit", &[]);
@@ -116,4 +119,53 @@ async fn a_played_recording_feeds_the_live_analysis_and_a_recorder() {
         assert_eq!(&b["messages"][topic], count, "{topic}: original {a} replayed {b}");
     }
     assert_eq!(a["rms"], b["rms"]);
+}
+
+/// `flotilla replay` on the lockstep recording `original`: identical; on a copy with one
+/// state moved by one bit (one unit in the last place), the first divergence, with both
+/// values.
+fn replay_finds_it_identical_and_names_a_change(original: &std::path::Path, dir: &std::path::Path) {
+    let replay = |file: &std::path::Path| {
+        let out = run_with_timeout(
+            Command::new(binary("flotilla")).arg("replay").arg(file),
+            Duration::from_secs(120),
+        );
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let (code, stdout, stderr) = replay(original);
+    // Every robot's state at ticks 0..=TICKS and every follower's error at 0..TICKS.
+    let samples = 4 * (TICKS + 1) + 3 * TICKS;
+    assert_eq!(code, Some(0), "{stdout}{stderr}");
+    assert!(
+        stdout.starts_with(&format!("identical: {samples} samples ({TICKS} ticks re-simulated)")),
+        "{stdout}"
+    );
+
+    let altered = dir.join("altered.mcap");
+    let mut moved = None;
+    rewrite(original, &altered, |state| {
+        if state.robot_id == "f2"
+            && state.tick == 123
+            && let Some(pose) = state.pose.as_mut()
+        {
+            let bumped = f64::from_bits(pose.x.to_bits() + 1);
+            moved = Some((pose.x, bumped));
+            pose.x = bumped;
+        }
+    });
+    let (was, now) = moved.unwrap();
+    let (code, stdout, _) = replay(&altered);
+    assert_eq!(code, Some(1), "{stdout}");
+    assert_eq!(
+        stdout.trim(),
+        format!("diverged: /robot/f2/state at tick 123, pose.x: recorded {now:?}, re-simulated {was:?}"),
+    );
+    // The rewriting itself changes nothing else: an unaltered copy replays identically.
+    let copied = dir.join("copied.mcap");
+    rewrite(original, &copied, |_| {});
+    assert_eq!(replay(&copied).0, Some(0));
 }

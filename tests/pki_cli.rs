@@ -17,7 +17,7 @@ use std::time::Duration;
 use flotilla_e2e::{binary, run_with_timeout};
 
 /// The paper's identities as ROLE/ID, in the manifest's order.
-const PAPER: [&str; 9] = [
+const PAPER: [&str; 10] = [
     "plant/plant",
     "leader/leader",
     "follower/f1",
@@ -26,6 +26,7 @@ const PAPER: [&str; 9] = [
     "followers/all",
     "recorder/recorder",
     "analysis/analysis",
+    "live/live",
     "operator/operator",
 ];
 
@@ -93,7 +94,10 @@ fn init_makes_the_paper_fleets_ca_keys_and_certificates() {
     let o = init(&dir, &[]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = stdout(&o);
-    assert!(out.starts_with(&format!("fleet `demo`: a CA and 9 identities in {}\n", dir.display())), "{out}");
+    assert!(
+        out.starts_with(&format!("fleet `demo`: a CA and 10 identities in {}\n", dir.display())),
+        "{out}"
+    );
 
     let mut expected = vec!["ca.crt".to_owned(), "ca.key".to_owned(), "fleet.json".to_owned()];
     for identity in PAPER {
@@ -326,7 +330,7 @@ fn init_keep_is_idempotent_adds_what_the_scenario_adds_and_writes_bundles() {
     let bundles = tmp.path().join("bundles");
     let keep = ["--keep", "--bundles", bundles.to_str().unwrap()];
     let first = stdout(&init(&dir, &keep));
-    assert!(first.contains("a CA and 9 identities"), "{first}");
+    assert!(first.contains("a CA and 10 identities"), "{first}");
     let made = snapshot(&dir);
     // Again, as a restarted one-shot service: nothing changes, the bundles are the same.
     let bundle_f1 = snapshot(&bundles.join("follower-f1"));

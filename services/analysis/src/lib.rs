@@ -25,6 +25,8 @@ pub mod live;
 pub mod play;
 pub mod plot;
 pub mod reader;
+pub mod recorded_run;
+pub mod replay;
 pub mod report;
 pub mod series;
 

@@ -17,16 +17,16 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use anyhow::{Context, Result, anyhow, bail};
-use flotilla_core::sim::Method;
+use anyhow::{Result, anyhow, bail};
 use flotilla_fleet::FleetKeys;
 use flotilla_fleet::keys::Role;
 use flotilla_fleet::run_info::{self, RunDescription, ScenarioSource};
 use flotilla_fleet::wire::MessagePublisher;
-use flotilla_proto::{ClockMode, WireMessage, decode, v1};
+use flotilla_proto::{WireMessage, decode, v1};
 use tracing::{info, warn};
 
 use crate::reader::{Visitor, read_recording};
+use crate::recorded_run::RecordedRun;
 
 /// How to play.
 #[derive(Debug, Clone)]
@@ -62,58 +62,14 @@ enum Item {
     Event(v1::FleetEvent),
 }
 
-/// The run a file describes, from its `flotilla.run` metadata and scenario attachment.
-#[derive(Default)]
-struct FileRun {
-    run: Option<BTreeMap<String, String>>,
-    scenario: Option<(String, String)>,
-}
-
-impl Visitor for FileRun {
-    fn metadata(&mut self, name: &str, fields: &BTreeMap<String, String>) {
-        if name == flotilla_record::RUN_METADATA && self.run.is_none() {
-            self.run = Some(fields.clone());
-        }
-    }
-
-    fn attachment(&mut self, name: &str, media_type: &str, data: &[u8]) {
-        if media_type == flotilla_record::TOML_MEDIA_TYPE && self.scenario.is_none() {
-            self.scenario = Some((name.to_owned(), String::from_utf8_lossy(data).into_owned()));
-        }
-    }
-}
-
 /// The description of the run recorded in `path`, as its plant gave it.
 pub fn describe(path: &Path, keys: &FleetKeys) -> Result<RunDescription> {
-    let mut found = FileRun::default();
+    let mut found = RecordedRun::default();
     read_recording(path, &mut found)?;
-    let shown = path.display();
-    let run =
-        found.run.with_context(|| format!("{shown}: no `{}` metadata", flotilla_record::RUN_METADATA))?;
-    let (name, text) = found.scenario.with_context(|| format!("{shown}: no scenario attachment"))?;
-    let field =
-        |key: &str| run.get(key).with_context(|| format!("{shown}: `{key}` missing from the run metadata"));
-    let number = |key: &str| -> Result<u64> {
-        field(key)?
-            .parse()
-            .with_context(|| format!("{shown}: `{key}` in the run metadata is not a whole number"))
-    };
-    let method = field("method")?;
-    let method = Method::ALL
-        .into_iter()
-        .find(|m| m.as_str() == method)
-        .with_context(|| format!("{shown}: unknown method `{method}` in the run metadata"))?;
-    let mode = match field("clock_mode")?.as_str() {
-        "lockstep" => ClockMode::Lockstep,
-        "real-time" => ClockMode::RealTime,
-        other => bail!("{shown}: unknown clock_mode `{other}` in the run metadata"),
-    };
-    let source = run.get("scenario_source").cloned().unwrap_or(name);
-    let scenario = flotilla_scenario::parse(&text, &source)
-        .with_context(|| format!("{shown}: the attached scenario"))?;
-    let source = ScenarioSource { source, text, scenario };
-    let level = usize::try_from(number("noise_level")?).context("noise_level")?;
-    RunDescription::new(keys, &source, method, level, number("run")?, mode, number("total_ticks")?)
+    let facts = found.resolve(path)?;
+    let source =
+        ScenarioSource { source: facts.scenario_source, text: facts.scenario_toml, scenario: facts.scenario };
+    RunDescription::new(keys, &source, facts.method, facts.level, facts.run, facts.mode, facts.total_ticks)
 }
 
 /// Sends the file's samples, decoded, into a bounded queue; the first bad message ends it.

@@ -8,6 +8,9 @@
 //! tick stays incomplete for longer than the acknowledgement timeout (a controller died
 //! mid-tick), the recorder acknowledges it anyway and logs what was missing; the file's
 //! gap counts (from sequence numbers) say what was lost.
+//!
+//! The same loop feeds the live view (`flotilla-live`): it takes any [`SampleSink`], and as
+//! [`Role::Live`] it acknowledges nothing and the plant never waits for it.
 
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant, SystemTime};

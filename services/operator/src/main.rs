@@ -8,6 +8,7 @@ mod bench_scale;
 mod client;
 mod pki;
 mod play;
+mod replay;
 mod router;
 mod status;
 mod up;
@@ -78,6 +79,13 @@ enum Command {
     /// Put a recording back on the fleet's keys with its clock (standing in for the plant),
     /// so live analysis, the live view and any subscriber run on the file.
     Play(play::PlayArgs),
+    /// Re-simulate a lockstep recording in-process from the file alone and compare every
+    /// state and error sample with it, bit for bit: "identical: N samples" (exit 0), or the
+    /// first divergence (exit 1).
+    Replay {
+        /// The recording (.mcap).
+        file: std::path::PathBuf,
+    },
     /// Measure the fleet: Zenoh round trip, lockstep ticks per second, real-time delays.
     Bench(bench::BenchArgs),
     /// Measure the recorder: the rate it sustains with zero loss, and the file size.
@@ -118,6 +126,11 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     flotilla_fleet::args::init_cli_tracing(cli.verbose);
+    // Replay is pure computation: no runtime, its own exit codes.
+    let command = match cli.command {
+        Command::Replay { file } => return replay::run(&file),
+        other => other,
+    };
     let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
         Ok(r) => r,
         Err(e) => {
@@ -126,7 +139,7 @@ fn main() -> ExitCode {
         }
     };
     let outcome = runtime.block_on(async move {
-        match cli.command {
+        match command {
             Command::Up(args) => up::run(args).await,
             Command::Formation { action } => client::formation(action).await,
             Command::Status { json, common } => status::run(&common, json).await,
@@ -142,6 +155,8 @@ fn main() -> ExitCode {
             Command::BenchRecord(args) => bench::record_throughput(args).await,
             Command::BenchLive(args) => bench_live::run(args).await,
             Command::Play(args) => play::run(args).await,
+            // Answered above, before the runtime started.
+            Command::Replay { .. } => Ok(()),
             Command::BenchScale(args) => bench_scale::run(args).await,
             Command::Pki { action } => pki::run(action),
             Command::Router(args) => router::run(args).await,

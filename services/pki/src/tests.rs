@@ -95,7 +95,7 @@ fn verify_with_webpki(ca_der: &[u8], leaf_der: &[u8], at: SystemTime, names: &[&
 }
 
 #[test]
-fn the_paper_fleet_has_nine_identities_in_order() {
+fn the_paper_fleet_has_ten_identities_in_order() {
     let names: Vec<String> = paper().iter().map(ToString::to_string).collect();
     assert_eq!(
         names,
@@ -108,6 +108,7 @@ fn the_paper_fleet_has_nine_identities_in_order() {
             "followers/all",
             "recorder/recorder",
             "analysis/analysis",
+            "live/live",
             "operator/operator"
         ]
     );
@@ -355,7 +356,7 @@ fn reissue_adds_a_robot_only_when_asked() {
         err.to_string(),
         format!(
             "identity follower/f4 is not in {}/fleet.json (it holds plant/plant, leader/leader, follower/f1, \
-             follower/f2, follower/f3, followers/all, recorder/recorder, analysis/analysis, operator/operator); \
+             follower/f2, follower/f3, followers/all, recorder/recorder, analysis/analysis, live/live, operator/operator); \
              to issue a new identity, such as a new robot, give --add",
             dir.display()
         )

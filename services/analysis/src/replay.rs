@@ -1,0 +1,218 @@
+//! `replay`: re-simulates a recorded lockstep run in-process from the file alone (its
+//! scenario attachment and `flotilla.run` metadata) and compares every recorded state and
+//! error sample with the re-simulation, bit for bit.
+//!
+//! A lockstep fleet equals the in-process simulation (`tests/fleet_lockstep.rs`), so a
+//! recording of one replays identically unless something changed it. What the in-process
+//! simulation cannot play yet is refused by name: real-time recordings (which command a
+//! tick applied depends on timing there), and runs whose events record a formation change,
+//! a stopped robot or a lost leader.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use flotilla_core::control::ErrorPosture;
+use flotilla_core::rng::SeedTree;
+use flotilla_core::sim::{FleetSim, FollowerSample, RobotState};
+use flotilla_proto::{ClockMode, Stamped, TrackingError, v1};
+
+use crate::reader::{Visitor, read_recording};
+use crate::recorded_run::RecordedRun;
+
+/// Where a recording first differs from its re-simulation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Divergence {
+    /// The channel: `/robot/<id>/state` or `/robot/<id>/error`.
+    pub channel: String,
+    /// The tick.
+    pub tick: u64,
+    /// The field: `pose.x`, `velocity.v`, `error.x_e`, `waypoint.theta`, … or `the sample`
+    /// when the file has none for that tick.
+    pub field: &'static str,
+    /// The file's value (`None`: the sample is missing).
+    pub recorded: Option<f64>,
+    /// The re-simulation's value.
+    pub simulated: f64,
+}
+
+impl std::fmt::Display for Divergence {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.recorded {
+            Some(recorded) => write!(
+                f,
+                "{} at tick {}, {}: recorded {recorded:?}, re-simulated {:?}",
+                self.channel, self.tick, self.field, self.simulated
+            ),
+            None => write!(
+                f,
+                "{} at tick {}: the recording has no sample, the re-simulation has one",
+                self.channel, self.tick
+            ),
+        }
+    }
+}
+
+/// The outcome of a replay.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Replayed {
+    /// Every sample equal, bit for bit.
+    Identical {
+        /// Samples compared (states and error samples).
+        samples: u64,
+        /// Ticks re-simulated.
+        ticks: u64,
+    },
+    /// The first difference, in tick order, robots in the formation's order.
+    Diverged(Divergence),
+}
+
+#[derive(Default)]
+struct Recorded {
+    run: RecordedRun,
+    states: BTreeMap<(u64, String), RobotState>,
+    errors: BTreeMap<(u64, String), TrackingError>,
+    /// Events the in-process simulation cannot play: (tick, what).
+    unsupported: Vec<(u64, String)>,
+}
+
+impl Visitor for Recorded {
+    fn metadata(&mut self, name: &str, fields: &BTreeMap<String, String>) {
+        self.run.metadata(name, fields);
+    }
+
+    fn attachment(&mut self, name: &str, media_type: &str, data: &[u8]) {
+        self.run.attachment(name, media_type, data);
+    }
+
+    fn state(&mut self, sample: &Stamped<RobotState>) {
+        self.states.insert((sample.stamp.tick, sample.stamp.robot_id.to_string()), sample.value);
+    }
+
+    fn error(&mut self, sample: &Stamped<TrackingError>) {
+        self.errors.insert((sample.stamp.tick, sample.stamp.robot_id.to_string()), sample.value.clone());
+    }
+
+    fn event(&mut self, event: &v1::FleetEvent) {
+        use v1::FleetEventKind as K;
+        let kind = K::try_from(event.kind).unwrap_or(K::Unspecified);
+        if matches!(kind, K::FormationChanged | K::RobotStopped | K::RobotResumed)
+            && self.unsupported.len() < 8
+        {
+            self.unsupported.push((event.tick, event.describe()));
+        }
+    }
+}
+
+/// Replays the lockstep recording `path`; an error says why it cannot be replayed.
+pub fn replay(path: &Path) -> Result<Replayed> {
+    let shown = path.display();
+    let mut recorded = Recorded::default();
+    let summary = read_recording(path, &mut recorded)?;
+    if let Some(cut) = &summary.truncated {
+        bail!("{shown} is cut short ({}): repair it with `flotilla-recorder recover` first", cut.reason);
+    }
+    let facts = recorded.run.resolve(path)?;
+    if facts.mode != ClockMode::Lockstep {
+        bail!(
+            "{shown} was recorded in real-time: which command each tick applied depends on timing there; only \
+             lockstep recordings are replayed (a per-component replay of real-time ones is not built yet)"
+        );
+    }
+    if let Some((tick, what)) = recorded.unsupported.first() {
+        bail!(
+            "{shown}: its events record what the in-process simulation cannot replay yet, first at tick {tick}: {what}"
+        );
+    }
+    let (scenario, method, level, ticks) = (&facts.scenario, facts.method, facts.level, facts.total_ticks);
+    if ticks == 0 {
+        bail!("{shown}: an unbounded run (total_ticks 0) has no end to replay to");
+    }
+    let mut config =
+        scenario.sim_config(method, level).with_context(|| format!("{shown}: the run's configuration"))?;
+    config.ticks = ticks;
+    let ids: Vec<String> = config.formation.robots().map(ToString::to_string).collect();
+    let mut sim = FleetSim::new(&config, &SeedTree::new(scenario.seed), facts.run)
+        .map_err(|e| anyhow::anyhow!("{shown}: the run does not configure: {e}"))?;
+    let mut compare = Compare { recorded: &recorded, ids: &ids, first: None, samples: 0 };
+    sim.run(&mut |k: u64, states: &[RobotState], followers: &[FollowerSample]| {
+        compare.tick(k, states, followers)
+    });
+    compare.tick(ticks, sim.states(), &[]);
+    Ok(match compare.first {
+        Some(d) => Replayed::Diverged(d),
+        None => Replayed::Identical { samples: compare.samples, ticks },
+    })
+}
+
+struct Compare<'a> {
+    recorded: &'a Recorded,
+    ids: &'a [String],
+    first: Option<Divergence>,
+    samples: u64,
+}
+
+impl Compare<'_> {
+    fn tick(&mut self, k: u64, states: &[RobotState], followers: &[FollowerSample]) {
+        if self.first.is_some() {
+            return;
+        }
+        for (id, state) in self.ids.iter().zip(states) {
+            let channel = || format!("/robot/{id}/state");
+            let Some(got) = self.recorded.states.get(&(k, id.clone())) else {
+                return self.diverge(channel(), k, "the sample", None, state.pose.x);
+            };
+            let fields = [
+                ("pose.x", got.pose.x, state.pose.x),
+                ("pose.y", got.pose.y, state.pose.y),
+                ("pose.theta", got.pose.theta, state.pose.theta),
+                ("velocity.v", got.velocity.v, state.velocity.v),
+                ("velocity.omega", got.velocity.omega, state.velocity.omega),
+            ];
+            if !self.same(channel, k, &fields) {
+                return;
+            }
+        }
+        for (id, sample) in self.ids.iter().skip(1).zip(followers) {
+            let channel = || format!("/robot/{id}/error");
+            let Some(got) = self.recorded.errors.get(&(k, id.clone())) else {
+                return self.diverge(channel(), k, "the sample", None, sample.error.x);
+            };
+            let (e, w): (&ErrorPosture, _) = (&got.error, &got.waypoint);
+            let fields = [
+                ("error.x_e", e.x, sample.error.x),
+                ("error.y_e", e.y, sample.error.y),
+                ("error.theta_e", e.theta, sample.error.theta),
+                ("waypoint.x", w.x, sample.waypoint.x),
+                ("waypoint.y", w.y, sample.waypoint.y),
+                ("waypoint.theta", w.theta, sample.waypoint.theta),
+            ];
+            if !self.same(channel, k, &fields) {
+                return;
+            }
+        }
+    }
+
+    /// Whether every field is equal bit for bit; records the first that is not.
+    fn same(&mut self, channel: impl Fn() -> String, k: u64, fields: &[(&'static str, f64, f64)]) -> bool {
+        for &(field, recorded, simulated) in fields {
+            if recorded.to_bits() != simulated.to_bits() {
+                self.diverge(channel(), k, field, Some(recorded), simulated);
+                return false;
+            }
+        }
+        self.samples += 1;
+        true
+    }
+
+    fn diverge(
+        &mut self,
+        channel: String,
+        tick: u64,
+        field: &'static str,
+        recorded: Option<f64>,
+        simulated: f64,
+    ) {
+        self.first = Some(Divergence { channel, tick, field, recorded, simulated });
+    }
+}
