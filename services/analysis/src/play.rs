@@ -184,8 +184,14 @@ pub async fn play(
         let path: PathBuf = path.to_path_buf();
         tokio::task::spawn_blocking(move || {
             let mut feeder = Feeder { queue, failure: None };
-            read_recording(&path, &mut feeder)?;
-            feeder.failure.map_or(Ok(()), |f| Err(anyhow!("{}: {f}", path.display())))
+            let summary = read_recording(&path, &mut feeder)?;
+            if let Some(f) = feeder.failure {
+                bail!("{}: {f}", path.display());
+            }
+            if let Some(cut) = summary.truncated {
+                warn!(file = %path.display(), reason = cut.reason, "the file is cut short: played what it holds");
+            }
+            Ok(())
         })
     };
     let mut played = Played::default();

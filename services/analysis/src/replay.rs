@@ -128,6 +128,12 @@ pub fn replay(path: &Path) -> Result<Replayed> {
     if ticks == 0 {
         bail!("{shown}: an unbounded run (total_ticks 0) has no end to replay to");
     }
+    if ticks > flotilla_record::limits::MAX_TICK {
+        bail!(
+            "{shown}: total_ticks {ticks} is beyond what a recording may hold ({})",
+            flotilla_record::limits::MAX_TICK
+        );
+    }
     let mut config =
         scenario.sim_config(method, level).with_context(|| format!("{shown}: the run's configuration"))?;
     config.ticks = ticks;
@@ -135,9 +141,13 @@ pub fn replay(path: &Path) -> Result<Replayed> {
     let mut sim = FleetSim::new(&config, &SeedTree::new(scenario.seed), facts.run)
         .map_err(|e| anyhow::anyhow!("{shown}: the run does not configure: {e}"))?;
     let mut compare = Compare { recorded: &recorded, ids: &ids, first: None, samples: 0 };
-    sim.run(&mut |k: u64, states: &[RobotState], followers: &[FollowerSample]| {
-        compare.tick(k, states, followers)
-    });
+    // Step by step, stopping at the first divergence: a file that ends early (or claims
+    // more ticks than it holds) costs one tick past its last sample, not the whole claim.
+    while !sim.is_done() && compare.first.is_none() {
+        sim.step(&mut |k: u64, states: &[RobotState], followers: &[FollowerSample]| {
+            compare.tick(k, states, followers)
+        });
+    }
     compare.tick(ticks, sim.states(), &[]);
     Ok(match compare.first {
         Some(d) => Replayed::Diverged(d),

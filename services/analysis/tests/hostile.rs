@@ -158,3 +158,71 @@ fn fuzz_report_with_seeded_mutations_of_a_real_recording() {
     }
     assert!(ok > 0 && failed > 0, "the mutations reach both outcomes: {ok} ok, {failed} failed");
 }
+
+/// `replay` of files that cannot be replayed: each refused with the file and the reason,
+/// never a run of the tick count a file claims.
+#[test]
+fn replay_refuses_what_it_cannot_replay_and_says_why() {
+    use flotilla_analysis::replay::replay;
+    let dir = tempfile::tempdir().unwrap();
+    let bare = dir.path().join("bare.mcap");
+    one_sample_at(&bare, 1);
+    let error = replay(&bare).unwrap_err().to_string();
+    assert!(error.contains("bare.mcap") && error.contains("no scenario attachment"), "{error}");
+
+    let toml = flotilla_scenario::presets::text("paper-fit").unwrap();
+    let claim = |path: &Path, fields: &[(&str, &str)]| {
+        let mut run: BTreeMap<String, String> = [
+            ("method", "stable-tracking"),
+            ("noise_level", "0"),
+            ("run", "0"),
+            ("clock_mode", "lockstep"),
+            ("total_ticks", "100"),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_owned(), v.to_owned()))
+        .collect();
+        for (k, v) in fields {
+            run.insert((*k).to_owned(), (*v).to_owned());
+        }
+        let metadata = RunMetadata::new(run).with_scenario_toml("paper-fit.toml", toml);
+        let mut recorder =
+            Recorder::create(RecorderOptions::new(path, common::RUN_START_NS), metadata).unwrap();
+        // One error sample of f1 at tick 5: a recording's channels, none of tick 0.
+        let error = v1::TrackingErrorSample {
+            robot_id: "f1".into(),
+            leader_id: "leader".into(),
+            tick: 5,
+            sequence: 0,
+            sim_time: Some(prost_types::Duration { seconds: 0, nanos: 50_000_000 }),
+            waypoint: Some(v1::Pose2D { x: 0.0, y: 0.0, theta: 0.0 }),
+            error: Some(v1::ErrorPosture { x_e: 0.5, y_e: 0.0, theta_e: 0.0 }),
+            world_error: Some(v1::WorldError { dx: 0.0, dy: 0.0, dtheta: 0.0 }),
+            controller: v1::Controller::StableTracking as i32,
+        };
+        recorder.record(Sample::Error(&error), Instant::now()).unwrap();
+        recorder.finish().unwrap();
+    };
+    for (fields, expected) in [
+        (vec![("total_ticks", "1000000000000")], "beyond what a recording may hold"),
+        (vec![("total_ticks", "0")], "unbounded run"),
+        (vec![("clock_mode", "real-time")], "recorded in real-time"),
+        (vec![("method", "pid")], "unknown method `pid`"),
+        (vec![("noise_level", "x")], "`noise_level` in the run metadata is not a whole number"),
+    ] {
+        let path = dir.path().join("claim.mcap");
+        let _ = std::fs::remove_file(&path);
+        claim(&path, &fields);
+        let error = format!("{:#}", replay(&path).unwrap_err());
+        assert!(error.contains(expected), "{fields:?}: {error}");
+    }
+    // A file that claims 100 ticks and holds no state: the first sample it lacks, at once.
+    let path = dir.path().join("empty.mcap");
+    claim(&path, &[]);
+    match replay(&path) {
+        Ok(flotilla_analysis::replay::Replayed::Diverged(d)) => {
+            assert_eq!((d.channel.as_str(), d.tick, d.recorded), ("/robot/leader/state", 0, None));
+        }
+        other => panic!("{other:?}"),
+    }
+}
