@@ -1,7 +1,8 @@
 //! Formation changes from a stock Zenoh client: the Python `eclipse-zenoh` package, with
 //! nothing of Flotilla's installed, reads the formation of a running lockstep fleet,
 //! sends bad requests (each refused with a message, the formation unchanged), changes one
-//! follower and then the whole shape; the followers converge to the new shape.
+//! follower and then the whole shape; the followers converge to the new shape, and the
+//! run's recording, two formation changes and all, replays identically (`flotilla replay`).
 
 #![allow(clippy::unwrap_used)] // test: a panic is the failure report
 
@@ -24,7 +25,9 @@ const TICKS: u64 = 4000;
 async fn python_client_changes_the_formation_and_followers_converge() {
     let scenario = workspace_root().join("tests/scenarios/formation-change.toml");
     let mut fleet = Fleet::new("formation", scenario.to_str().unwrap(), &[]);
-    fleet.plant(&["--paused", "--ticks", &TICKS.to_string()]);
+    fleet.plant(&["--paused", "--ticks", &TICKS.to_string(), "--expect-recorders", "1"]);
+    let records = fleet.dir().join("recordings");
+    fleet.recorder(&["--out", records.to_str().unwrap()]);
     fleet.leader(&[]);
     fleet.followers(&[]);
     let session = client(&fleet).await;
@@ -108,6 +111,22 @@ async fn python_client_changes_the_formation_and_followers_converge() {
         let last = at(TICKS - 1, id);
         assert!(norm(last) < 0.01, "{id} converged: {last:?}");
     }
+    // The recording of the run, with its two changes, replays identically from the file.
+    assert!(
+        fleet.wait("recorder", Duration::from_secs(60)),
+        "the recorder did not finish:\n{}",
+        fleet.logs()
+    );
+    let file = flotilla_e2e::recording::mcap_files(&records).pop().unwrap();
+    let replay = run_with_timeout(
+        Command::new(flotilla_e2e::binary("flotilla")).arg("replay").arg(&file),
+        Duration::from_secs(120),
+    );
+    let said =
+        format!("{}{}", String::from_utf8_lossy(&replay.stdout), String::from_utf8_lossy(&replay.stderr));
+    assert_eq!(replay.status.code(), Some(0), "{said}");
+    let samples = 4 * (TICKS + 1) + 3 * TICKS;
+    assert!(said.starts_with(&format!("identical: {samples} samples")), "{said}");
     // The robots stand in a line abreast 0.3 m apart: f1 right, f2 left, f3 further right.
     let states = last_states.lock().unwrap();
     let leader = states["leader"].pose;

@@ -169,3 +169,73 @@ fn replay_finds_it_identical_and_names_a_change(original: &std::path::Path, dir:
     rewrite(original, &copied, |_| {});
     assert_eq!(replay(&copied).0, Some(0));
 }
+
+/// `flotilla replay` of a lockstep run with two formation changes and a follower lost for
+/// good (its process killed: the plant holds its robot from then on): identical.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_run_with_formation_changes_and_a_lost_follower_replays_identically() {
+    const RUN_TICKS: u64 = 3000;
+    let mut fleet = Fleet::new("replay", "preset:paper-fit", &[]);
+    let records = fleet.dir().join("recordings");
+    let ticks = RUN_TICKS.to_string();
+    fleet.plant(&["--paused", "--ticks", &ticks, "--expect-recorders", "1", "--lockstep-timeout-ms", "300"]);
+    fleet.recorder(&["--out", records.to_str().unwrap()]);
+    fleet.leader(&[]);
+    fleet.followers(&[]);
+    let session = flotilla_e2e::fleet::client(&fleet).await;
+    let keys = flotilla_fleet::FleetKeys::new(&fleet.name).unwrap();
+    let finished = flotilla_e2e::fleet::Finish::watch(&session, &keys).await;
+    get_text(&session, &format!("{}/control/resume", keys.root()), None).await;
+    let status = format!("{}/control/status", keys.root());
+    let reach = |tick: u64| {
+        let (session, status) = (session.clone(), status.clone());
+        async move {
+            for _ in 0..1200 {
+                let s: Value = serde_json::from_str(&get_text(&session, &status, None).await).unwrap();
+                if s["tick"].as_u64().unwrap() >= tick {
+                    return;
+                }
+                tokio::time::sleep(Duration::from_millis(25)).await;
+            }
+            panic!("the fleet never reached tick {tick}");
+        }
+    };
+    reach(300).await;
+    let line = get_text(&session, &format!("{}?shape=line;spacing=0.3", keys.formation()), None).await;
+    assert!(line.contains("\"epoch\":1"), "{line}");
+    reach(800).await;
+    let one = get_text(&session, &format!("{}?d=0.25;beta=0.7", keys.robot_formation("f2")), None).await;
+    assert!(one.contains("\"distance\":0.25"), "{one}");
+    reach(1300).await;
+    fleet.kill("f3");
+    finished.wait(&fleet, Duration::from_secs(180)).await;
+    assert!(
+        fleet.wait("recorder", Duration::from_secs(60)),
+        "the recorder did not finish:\n{}",
+        fleet.logs()
+    );
+    let file = mcap_files(&records).pop().unwrap();
+
+    let report = run_with_timeout(
+        Command::new(binary("flotilla-analysis")).args(["report", "--format", "json"]).arg(&file),
+        Duration::from_secs(60),
+    );
+    let report: Value = serde_json::from_slice(&report.stdout).unwrap();
+    let events: Vec<String> = report["files"][0]["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| format!("{} {}", e["kind"].as_str().unwrap(), e["subject"].as_str().unwrap()))
+        .collect();
+    assert_eq!(events.iter().filter(|e| e.starts_with("formation-changed")).count(), 2, "{events:?}");
+    assert!(events.iter().any(|e| e == "robot-stopped f3"), "{events:?}");
+
+    let out =
+        run_with_timeout(Command::new(binary("flotilla")).arg("replay").arg(&file), Duration::from_secs(120));
+    let said = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert_eq!(out.status.code(), Some(0), "{said}");
+    assert!(
+        said.starts_with("identical: ") && said.contains(&format!("({RUN_TICKS} ticks re-simulated)")),
+        "{said}"
+    );
+}

@@ -3,10 +3,20 @@
 //! error sample with the re-simulation, bit for bit.
 //!
 //! A lockstep fleet equals the in-process simulation (`tests/fleet_lockstep.rs`), so a
-//! recording of one replays identically unless something changed it. What the in-process
-//! simulation cannot play yet is refused by name: real-time recordings (which command a
-//! tick applied depends on timing there), and runs whose events record a formation change,
-//! a stopped robot or a lost leader.
+//! recording of one replays identically unless something changed it, including what only
+//! the fleet's loops used to do:
+//!
+//! - **formation changes**: each formation-changed event carries the new formation, and
+//!   each recorded clock names the epoch in force; at the first tick whose clock names a
+//!   new epoch every follower takes that epoch's place and gains
+//!   ([`FleetSim::set_follower`]), as the fleet's followers do;
+//! - **robots held still** when their controller is lost: from the robot-stopped event to
+//!   the robot-resumed one, the re-simulation holds the robot as the plant did
+//!   ([`FleetSim::step_holding`]), and a held follower's missing error samples are not
+//!   counted as divergences.
+//!
+//! Refused by name: real-time recordings (which command a tick applied depends on timing
+//! there), and an EKF follower resumed after a stop (its restarted filter is not replayed).
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -74,7 +84,18 @@ struct Recorded {
     errors: BTreeMap<(u64, String), TrackingError>,
     /// Events the in-process simulation cannot play: (tick, what).
     unsupported: Vec<(u64, String)>,
+    /// The formation of each epoch a formation-changed event carried.
+    formations: BTreeMap<u64, v1::Formation>,
+    /// The formation epoch each recorded clock names, by tick.
+    epochs: BTreeMap<u64, u64>,
+    /// A clock that does not decode: (log time, why).
+    bad_clock: Option<(u64, String)>,
+    /// Robots stopped and resumed: (the event's tick, robot, stopped).
+    holds: Vec<(u64, String, bool)>,
 }
+
+/// Stop and resume events kept (each a robot and a tick): more is not a run to replay.
+const MAX_HOLDS: usize = 100_000;
 
 impl Visitor for Recorded {
     fn metadata(&mut self, name: &str, fields: &BTreeMap<String, String>) {
@@ -96,10 +117,36 @@ impl Visitor for Recorded {
     fn event(&mut self, event: &v1::FleetEvent) {
         use v1::FleetEventKind as K;
         let kind = K::try_from(event.kind).unwrap_or(K::Unspecified);
-        if matches!(kind, K::FormationChanged | K::RobotStopped | K::RobotResumed)
-            && self.unsupported.len() < 8
-        {
-            self.unsupported.push((event.tick, event.describe()));
+        match kind {
+            K::FormationChanged => match &event.formation {
+                Some(f) => {
+                    self.formations.entry(event.formation_epoch).or_insert_with(|| f.clone());
+                }
+                None if self.unsupported.len() < 8 => self.unsupported.push((
+                    event.tick,
+                    format!(
+                        "{} (the event does not carry the formation: a recording older than replay)",
+                        event.describe()
+                    ),
+                )),
+                None => {}
+            },
+            K::RobotStopped | K::RobotResumed if self.holds.len() < MAX_HOLDS => {
+                self.holds.push((event.tick, event.subject.clone(), kind == K::RobotStopped));
+            }
+            _ => {}
+        }
+    }
+
+    fn message(&mut self, topic: &str, log_time: u64, data: &[u8]) {
+        if topic != "/clock" || self.bad_clock.is_some() {
+            return;
+        }
+        match flotilla_proto::decode::<v1::Clock>(data) {
+            Ok(clock) => {
+                self.epochs.insert(clock.tick, clock.formation_epoch);
+            }
+            Err(e) => self.bad_clock = Some((log_time, e.to_string())),
         }
     }
 }
@@ -140,13 +187,65 @@ pub fn replay(path: &Path) -> Result<Replayed> {
     let ids: Vec<String> = config.formation.robots().map(ToString::to_string).collect();
     let mut sim = FleetSim::new(&config, &SeedTree::new(scenario.seed), facts.run)
         .map_err(|e| anyhow::anyhow!("{shown}: the run does not configure: {e}"))?;
-    let mut compare = Compare { recorded: &recorded, ids: &ids, first: None, samples: 0 };
+    let mut compare = Compare { recorded: &recorded, ids: &ids, held: Vec::new(), first: None, samples: 0 };
+    if let Some((log_time, why)) = &recorded.bad_clock {
+        bail!("{shown}: a /clock message at log time {log_time} does not decode: {why}");
+    }
+    // The ticks at which the clocks name a new epoch, each with that epoch's formation.
+    let mut switches: Vec<(u64, u64, flotilla_proto::FormationSettings)> = Vec::new();
+    let mut held = 0u64;
+    for (&tick, &epoch) in &recorded.epochs {
+        if epoch == held {
+            continue;
+        }
+        let formation = recorded.formations.get(&epoch).with_context(|| {
+            format!("{shown}: the clock of tick {tick} names formation epoch {epoch}, whose formation the file does not hold")
+        })?;
+        let settings = flotilla_proto::FormationSettings::try_from(formation.clone())
+            .with_context(|| format!("{shown}: the formation of epoch {epoch}"))?;
+        switches.push((tick, epoch, settings));
+        held = epoch;
+    }
+    // A robot-stopped event is stamped with the tick after the step that first held the
+    // robot (the plant publishes it with its next tick); a robot-resumed one with the tick
+    // after the first step that moved it again.
+    let resumed_ekf = facts.method == flotilla_core::sim::Method::Ekf && recorded.holds.iter().any(|h| !h.2);
+    if resumed_ekf {
+        bail!(
+            "{shown}: an EKF follower's robot was resumed after a stop, and a restarted EKF's filter is not \
+             replayed yet"
+        );
+    }
+    let mut holds: Vec<(u64, usize, bool)> = Vec::new();
+    for (tick, robot, stopped) in &recorded.holds {
+        let index = ids.iter().position(|id| id == robot).with_context(|| {
+            format!("{shown}: a stop or resume event names `{robot}`, not a robot of the run")
+        })?;
+        holds.push((tick.saturating_sub(1), index, *stopped));
+    }
+    holds.sort_by_key(|h| h.0);
+    let mut holds = holds.into_iter().peekable();
+    let mut held = vec![false; ids.len()];
+    let mut switches = switches.into_iter().peekable();
     // Step by step, stopping at the first divergence: a file that ends early (or claims
     // more ticks than it holds) costs one tick past its last sample, not the whole claim.
     while !sim.is_done() && compare.first.is_none() {
-        sim.step(&mut |k: u64, states: &[RobotState], followers: &[FollowerSample]| {
-            compare.tick(k, states, followers)
-        });
+        while let Some((_, epoch, settings)) = switches.next_if(|(tick, _, _)| *tick <= sim.tick()) {
+            for follower in settings.followers() {
+                sim.set_follower(&follower.slot, follower.tracking)
+                    .with_context(|| format!("{shown}: the formation of epoch {epoch}"))?;
+            }
+        }
+        while let Some((_, index, stopped)) = holds.next_if(|(step, _, _)| *step <= sim.tick()) {
+            held[index] = stopped;
+        }
+        compare.held.clone_from(&held);
+        sim.step_holding(
+            &mut |k: u64, states: &[RobotState], followers: &[FollowerSample]| {
+                compare.tick(k, states, followers)
+            },
+            &held,
+        );
     }
     compare.tick(ticks, sim.states(), &[]);
     Ok(match compare.first {
@@ -158,6 +257,9 @@ pub fn replay(path: &Path) -> Result<Replayed> {
 struct Compare<'a> {
     recorded: &'a Recorded,
     ids: &'a [String],
+    /// Robots held still in the step being compared: a follower whose controller is lost
+    /// sends no error sample then.
+    held: Vec<bool>,
     first: Option<Divergence>,
     samples: u64,
 }
@@ -183,9 +285,12 @@ impl Compare<'_> {
                 return;
             }
         }
-        for (id, sample) in self.ids.iter().skip(1).zip(followers) {
+        for (i, (id, sample)) in self.ids.iter().skip(1).zip(followers).enumerate() {
             let channel = || format!("/robot/{id}/error");
             let Some(got) = self.recorded.errors.get(&(k, id.clone())) else {
+                if self.held.get(i + 1).copied().unwrap_or(false) {
+                    continue;
+                }
                 return self.diverge(channel(), k, "the sample", None, sample.error.x);
             };
             let (e, w): (&ErrorPosture, _) = (&got.error, &got.waypoint);

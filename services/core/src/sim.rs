@@ -192,6 +192,10 @@ pub enum SimConfigError {
         /// What is wrong.
         reason: &'static str,
     },
+    /// A formation change names a follower or leader the run does not have (or makes a
+    /// follower follow itself).
+    #[error("formation change: `{0}` is not a robot of this run that can take that place")]
+    UnknownRobot(String),
     /// A robot's start pose overflows (a huge start offset, compounded down a chain).
     #[error("robot `{robot}` would start at a non-finite pose ({x}, {y}, {theta}): start offsets too large")]
     BadStart {
@@ -656,6 +660,8 @@ pub struct FleetSim {
     tick: u64,
     leader_motion: LeaderMotion,
     plant: Plant,
+    /// Every robot, leader first, in the order of `states()`.
+    ids: Vec<String>,
     /// Per follower: index of the robot it follows.
     leaders: Vec<usize>,
     followers: Vec<FollowerController>,
@@ -705,6 +711,7 @@ impl FleetSim {
             leader_motion: config.leader_motion,
             commands: vec![Velocity::ZERO; names.len()],
             samples: vec![placeholder; followers.len()],
+            ids: names.iter().map(|n| (*n).to_owned()).collect(),
             leaders,
             followers,
             plant,
@@ -729,6 +736,28 @@ impl FleetSim {
         self.plant.states()
     }
 
+    /// Changes follower `slot.id`'s place and tracking law from the current tick on, as a
+    /// distributed follower does at the first tick whose clock names a new formation
+    /// epoch: the robot it follows, its desired distance and bearing, its gains and limits.
+    /// Nothing changes when either robot is not one of the run's (or the follower would
+    /// follow itself).
+    pub fn set_follower(
+        &mut self,
+        slot: &FollowerSlot,
+        tracking: StableTracking,
+    ) -> Result<(), SimConfigError> {
+        let position = |id: &str| self.ids.iter().position(|r| r == id);
+        let unknown = |id: &str| SimConfigError::UnknownRobot(id.to_owned());
+        let robot = position(slot.id.as_str()).filter(|&p| p > 0).ok_or_else(|| unknown(slot.id.as_str()))?;
+        let leader = position(slot.leader.as_str())
+            .filter(|&p| p != robot)
+            .ok_or_else(|| unknown(slot.leader.as_str()))?;
+        self.leaders[robot - 1] = leader;
+        self.followers[robot - 1].set_geometry(slot.distance, slot.bearing);
+        self.followers[robot - 1].set_tracking(tracking);
+        Ok(())
+    }
+
     /// The plant, for its actuator counts and outcomes ([`Plant::actuator_counts`]).
     #[must_use]
     pub fn plant(&self) -> &Plant {
@@ -737,6 +766,13 @@ impl FleetSim {
 
     /// Runs one tick: commands, the sink, then the plant step.
     pub fn step(&mut self, sink: &mut impl SampleSink) {
+        self.step_holding(sink, &[]);
+    }
+
+    /// As [`FleetSim::step`], with robot `i` held still where `held[i]` (its controller
+    /// lost: [`Plant::step_holding`]), as a fleet's plant holds a robot whose controller
+    /// stopped answering. The controllers are still run (their commands are ignored).
+    pub fn step_holding(&mut self, sink: &mut impl SampleSink, held: &[bool]) {
         let k = self.tick;
         self.commands[0] = self.leader_motion.command_at(k as f64 * self.dt);
         for (i, follower) in self.followers.iter_mut().enumerate() {
@@ -753,7 +789,7 @@ impl FleetSim {
             self.samples[i] = sample;
         }
         sink.on_tick(k, self.plant.states(), &self.samples);
-        self.plant.step(&self.commands);
+        self.plant.step_holding(&self.commands, held);
         self.tick += 1;
     }
 
@@ -810,6 +846,44 @@ mod tests {
             initial_sigma_xy: 0.001,
             initial_sigma_theta: 0.001,
         })
+    }
+
+    #[test]
+    fn a_formation_change_and_a_held_robot_take_effect_from_the_tick_they_are_made() {
+        let config = config(Localisation::TruePose, 0.01);
+        let seeds = SeedTree::new(7);
+        let mut changed = FleetSim::new(&config, &seeds, 0).unwrap();
+        let mut same = FleetSim::new(&config, &seeds, 0).unwrap();
+        let errors = |sim: &mut FleetSim, held: &[bool]| {
+            let mut e = Vec::new();
+            sim.step_holding(
+                &mut |_, _: &[RobotState], f: &[FollowerSample]| e = f.iter().map(|x| x.error).collect(),
+                held,
+            );
+            e
+        };
+        for _ in 0..10 {
+            assert_eq!(errors(&mut changed, &[]), errors(&mut same, &[]));
+        }
+        let slot = config.formation.followers()[1].clone();
+        let moved = FollowerSlot { distance: slot.distance + 0.5, ..slot.clone() };
+        changed.set_follower(&moved, config.followers[1].tracking).unwrap();
+        let (a, b) = (errors(&mut changed, &[]), errors(&mut same, &[]));
+        assert_eq!(a[0], b[0], "the other followers are unchanged");
+        let moved_by = (a[1].x - b[1].x).hypot(a[1].y - b[1].y);
+        assert!((moved_by - 0.5).abs() < 0.01, "the slot moved 0.5 m: {:?} {:?}", a[1], b[1]);
+        // A held robot stays exactly where it is, at zero velocity.
+        let before = changed.states()[2];
+        errors(&mut changed, &[false, false, true, false]);
+        assert_eq!(changed.states()[2].pose, before.pose);
+        assert_eq!(changed.states()[2].velocity, Velocity::ZERO);
+        // Unknown robots, and a follower following itself, are refused and change nothing.
+        let ghost = FollowerSlot { id: crate::formation::RobotId::new("ghost"), ..slot.clone() };
+        assert!(changed.set_follower(&ghost, config.followers[1].tracking).is_err());
+        let itself = FollowerSlot { leader: slot.id.clone(), ..slot.clone() };
+        assert!(changed.set_follower(&itself, config.followers[1].tracking).is_err());
+        let leader = FollowerSlot { id: crate::formation::RobotId::new("leader"), ..slot };
+        assert!(changed.set_follower(&leader, config.followers[1].tracking).is_err());
     }
 
     fn collect(config: &SimConfig, run: u64) -> Vec<(u64, Vec<RobotState>, Vec<ErrorPosture>)> {

@@ -1036,7 +1036,13 @@ async fn formation_query(
                     if result.is_ok() {
                         let detail = change_detail(robot, params);
                         s.event(v1::FleetEventKind::FormationChanged, "", "", detail);
-                        let entry = (s.book.epoch(), s.book.to_proto());
+                        let formation = s.book.to_proto();
+                        // The whole new formation rides on its event: a recording holds every
+                        // formation of its run (`flotilla replay`).
+                        if let Some(event) = s.events.last_mut() {
+                            event.formation = Some(formation.clone());
+                        }
+                        let entry = (s.book.epoch(), formation);
                         s.history.push_back(entry);
                         while s.history.len() > HISTORY {
                             s.history.pop_front();
