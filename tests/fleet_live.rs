@@ -125,15 +125,42 @@ async fn foxglove_client_sees_the_fleet_live_and_changes_its_formation() {
     assert!(read.status.success(), "{}", String::from_utf8_lossy(&read.stderr));
     let recorded: Value = serde_json::from_slice(&read.stdout).unwrap();
     let recorded: BTreeSet<String> = recorded["messages"].as_object().unwrap().keys().cloned().collect();
-    // A real-time recording is not replayed in-process (timing decided what each tick
-    // applied): refused, saying why.
+    // The real-time recording (with the live view's formation change in it) replays per
+    // component: every plant step and every controller tick, bit for bit.
     let replayed = run_with_timeout(
         Command::new(flotilla_e2e::binary("flotilla")).arg("replay").arg(&file),
         Duration::from_secs(60),
     );
-    let why = String::from_utf8_lossy(&replayed.stderr);
-    assert_eq!(replayed.status.code(), Some(2), "{why}");
-    assert!(why.contains("recorded in real-time") && why.contains("only lockstep"), "{why}");
+    let said =
+        format!("{}{}", String::from_utf8_lossy(&replayed.stdout), String::from_utf8_lossy(&replayed.stderr));
+    assert_eq!(replayed.status.code(), Some(0), "{said}");
+    assert!(said.starts_with("identical: ") && said.contains("per component"), "{said}");
+    // One applied velocity moved by one unit in the last place: that plant step is named.
+    let altered = fleet.dir().join("altered.mcap");
+    let mut moved = None;
+    flotilla_e2e::recording::rewrite(&file, &altered, |state| {
+        if state.robot_id == "f1"
+            && state.tick == 200
+            && let Some(pose) = state.pose.as_mut()
+        {
+            let bumped = f64::from_bits(pose.y.to_bits() + 1);
+            moved = Some((pose.y, bumped));
+            pose.y = bumped;
+        }
+    });
+    let (_, now) = moved.unwrap();
+    let replayed = run_with_timeout(
+        Command::new(flotilla_e2e::binary("flotilla")).arg("replay").arg(&altered),
+        Duration::from_secs(60),
+    );
+    let said = String::from_utf8_lossy(&replayed.stdout);
+    assert_eq!(replayed.status.code(), Some(1), "{said}");
+    assert!(
+        said.starts_with(&format!(
+            "diverged: /robot/f1/state at tick 200, pose.y: recorded {now:?}, re-simulated "
+        )),
+        "{said}"
+    );
     let missing: Vec<_> = topics.difference(&recorded).collect();
     assert!(missing.is_empty(), "live topics not in the recording: {missing:?} (recorded {recorded:?})");
 }

@@ -15,8 +15,13 @@
 //!   ([`FleetSim::step_holding`]), and a held follower's missing error samples are not
 //!   counted as divergences.
 //!
-//! Refused by name: real-time recordings (which command a tick applied depends on timing
-//! there), and an EKF follower resumed after a stop (its restarted filter is not replayed).
+//! A real-time recording, where which command a tick applied depended on timing, is
+//! replayed per component ([`per_component`]): the plant re-integrated from what each
+//! recorded state says was applied, each controller re-run on the recorded states.
+//!
+//! Refused by name: an EKF follower resumed after a stop (its restarted filter is not
+//! replayed), and real-time recordings of EKF followers (their filters were fed what
+//! timing chose).
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -25,7 +30,7 @@ use anyhow::{Context, Result, bail};
 use flotilla_core::control::ErrorPosture;
 use flotilla_core::rng::SeedTree;
 use flotilla_core::sim::{FleetSim, FollowerSample, RobotState};
-use flotilla_proto::{ClockMode, Stamped, TrackingError, v1};
+use flotilla_proto::{ClockMode, FormationSettings, Stamped, TrackingError, v1};
 
 use crate::reader::{Visitor, read_recording};
 use crate::recorded_run::RecordedRun;
@@ -68,10 +73,14 @@ impl std::fmt::Display for Divergence {
 pub enum Replayed {
     /// Every sample equal, bit for bit.
     Identical {
-        /// Samples compared (states and error samples).
+        /// Samples compared (states and error samples; per component, also commands).
         samples: u64,
-        /// Ticks re-simulated.
+        /// Ticks re-simulated (per component: the last tick compared).
         ticks: u64,
+        /// A real-time recording, replayed per component: each plant step re-integrated
+        /// from what the next state says was applied, each controller re-run on the
+        /// recorded states.
+        per_component: bool,
     },
     /// The first difference, in tick order, robots in the formation's order.
     Diverged(Divergence),
@@ -92,10 +101,16 @@ struct Recorded {
     bad_clock: Option<(u64, String)>,
     /// Robots stopped and resumed: (the event's tick, robot, stopped).
     holds: Vec<(u64, String, bool)>,
+    /// Every command by (tick, robot): (v, ω).
+    commands: BTreeMap<(u64, String), (f64, f64)>,
+    /// Ticks whose clock says the fleet leader was absent (followers brake).
+    leader_absent: std::collections::BTreeSet<u64>,
 }
 
 /// Stop and resume events kept (each a robot and a tick): more is not a run to replay.
 const MAX_HOLDS: usize = 100_000;
+/// Commands kept: every follower's at every tick of the largest run the reader admits.
+const MAX_COMMANDS: usize = 50_000_000;
 
 impl Visitor for Recorded {
     fn metadata(&mut self, name: &str, fields: &BTreeMap<String, String>) {
@@ -139,19 +154,53 @@ impl Visitor for Recorded {
     }
 
     fn message(&mut self, topic: &str, log_time: u64, data: &[u8]) {
+        if topic.starts_with("/robot/") && topic.ends_with("/cmd") {
+            // Commands matter only per component; one that does not decode is not compared.
+            if let Ok(cmd) = flotilla_proto::decode::<v1::VelocityCommand>(data)
+                && let Some(v) = cmd.command
+                && self.commands.len() < MAX_COMMANDS
+            {
+                self.commands.insert((cmd.tick, cmd.robot_id), (v.v, v.omega));
+            }
+            return;
+        }
         if topic != "/clock" || self.bad_clock.is_some() {
             return;
         }
         match flotilla_proto::decode::<v1::Clock>(data) {
             Ok(clock) => {
                 self.epochs.insert(clock.tick, clock.formation_epoch);
+                if clock.leader_absent {
+                    self.leader_absent.insert(clock.tick);
+                }
             }
             Err(e) => self.bad_clock = Some((log_time, e.to_string())),
         }
     }
 }
 
-/// Replays the lockstep recording `path`; an error says why it cannot be replayed.
+/// The ticks at which the recorded clocks name a new formation epoch, each with that
+/// epoch's formation (from its formation-changed event).
+fn switches(recorded: &Recorded, shown: &str) -> Result<Vec<(u64, u64, FormationSettings)>> {
+    let mut switches = Vec::new();
+    let mut held = 0u64;
+    for (&tick, &epoch) in &recorded.epochs {
+        if epoch == held {
+            continue;
+        }
+        let formation = recorded.formations.get(&epoch).with_context(|| {
+            format!("{shown}: the clock of tick {tick} names formation epoch {epoch}, whose formation the file does not hold")
+        })?;
+        let settings = FormationSettings::try_from(formation.clone())
+            .with_context(|| format!("{shown}: the formation of epoch {epoch}"))?;
+        switches.push((tick, epoch, settings));
+        held = epoch;
+    }
+    Ok(switches)
+}
+
+/// Replays the recording `path` (a lockstep one whole, a real-time one per component); an
+/// error says why it cannot be replayed.
 pub fn replay(path: &Path) -> Result<Replayed> {
     let shown = path.display();
     let mut recorded = Recorded::default();
@@ -160,11 +209,12 @@ pub fn replay(path: &Path) -> Result<Replayed> {
         bail!("{shown} is cut short ({}): repair it with `flotilla-recorder recover` first", cut.reason);
     }
     let facts = recorded.run.resolve(path)?;
+    if let Some((log_time, why)) = &recorded.bad_clock {
+        bail!("{shown}: a /clock message at log time {log_time} does not decode: {why}");
+    }
+    let switches = switches(&recorded, &shown.to_string())?;
     if facts.mode != ClockMode::Lockstep {
-        bail!(
-            "{shown} was recorded in real-time: which command each tick applied depends on timing there; only \
-             lockstep recordings are replayed (a per-component replay of real-time ones is not built yet)"
-        );
+        return per_component(&shown.to_string(), &recorded, &facts, switches);
     }
     if let Some((tick, what)) = recorded.unsupported.first() {
         bail!(
@@ -188,24 +238,6 @@ pub fn replay(path: &Path) -> Result<Replayed> {
     let mut sim = FleetSim::new(&config, &SeedTree::new(scenario.seed), facts.run)
         .map_err(|e| anyhow::anyhow!("{shown}: the run does not configure: {e}"))?;
     let mut compare = Compare { recorded: &recorded, ids: &ids, held: Vec::new(), first: None, samples: 0 };
-    if let Some((log_time, why)) = &recorded.bad_clock {
-        bail!("{shown}: a /clock message at log time {log_time} does not decode: {why}");
-    }
-    // The ticks at which the clocks name a new epoch, each with that epoch's formation.
-    let mut switches: Vec<(u64, u64, flotilla_proto::FormationSettings)> = Vec::new();
-    let mut held = 0u64;
-    for (&tick, &epoch) in &recorded.epochs {
-        if epoch == held {
-            continue;
-        }
-        let formation = recorded.formations.get(&epoch).with_context(|| {
-            format!("{shown}: the clock of tick {tick} names formation epoch {epoch}, whose formation the file does not hold")
-        })?;
-        let settings = flotilla_proto::FormationSettings::try_from(formation.clone())
-            .with_context(|| format!("{shown}: the formation of epoch {epoch}"))?;
-        switches.push((tick, epoch, settings));
-        held = epoch;
-    }
     // A robot-stopped event is stamped with the tick after the step that first held the
     // robot (the plant publishes it with its next tick); a robot-resumed one with the tick
     // after the first step that moved it again.
@@ -250,7 +282,7 @@ pub fn replay(path: &Path) -> Result<Replayed> {
     compare.tick(ticks, sim.states(), &[]);
     Ok(match compare.first {
         Some(d) => Replayed::Diverged(d),
-        None => Replayed::Identical { samples: compare.samples, ticks },
+        None => Replayed::Identical { samples: compare.samples, ticks, per_component: false },
     })
 }
 
@@ -330,4 +362,134 @@ impl Compare<'_> {
     ) {
         self.first = Some(Divergence { channel, tick, field, recorded, simulated });
     }
+}
+
+/// A real-time recording replayed per component: which command a tick applied depended on
+/// timing, so the fleet is not re-simulated whole. Instead
+/// - the plant: each robot's step from tick `k` to `k + 1` is re-integrated from the state
+///   at `k` and the velocity the state at `k + 1` says was applied, and must give that
+///   state's pose bit for bit;
+/// - each controller is re-run on the recorded states of each tick it sent an error sample
+///   for, with the formation of the epoch the tick's clock names, and must give that error
+///   sample (error posture, waypoint) and command bit for bit (not the commands of ticks
+///   the fleet leader was absent: the followers were braking then).
+fn per_component(
+    shown: &str,
+    recorded: &Recorded,
+    facts: &crate::recorded_run::RunFacts,
+    switches: Vec<(u64, u64, FormationSettings)>,
+) -> Result<Replayed> {
+    use flotilla_core::formation::FollowerSlot;
+    use flotilla_core::sim::{FollowerController, Localisation};
+    let config = facts
+        .scenario
+        .sim_config(facts.method, facts.level)
+        .with_context(|| format!("{shown}: the run's configuration"))?;
+    if config.followers.iter().any(|f| matches!(f.localisation, Localisation::Ekf(_))) {
+        bail!(
+            "{shown} was recorded in real-time with EKF followers: a per-component replay covers the plant and \
+             stable-tracking controllers; an EKF's filter (fed by the measurements timing chose) is not replayed yet"
+        );
+    }
+    let diverged =
+        |channel: String, tick: u64, field: &'static str, recorded: Option<f64>, simulated: f64| {
+            Ok(Replayed::Diverged(Divergence { channel, tick, field, recorded, simulated }))
+        };
+    let mut samples = 0u64;
+    let mut last = 0u64;
+    // The plant.
+    for ((k, robot), state) in &recorded.states {
+        let Some(next) = recorded.states.get(&(k + 1, robot.clone())) else { continue };
+        let (sin, cos) = state.pose.theta.sin_cos();
+        let pose = config.integrator.step_with_trig(&state.pose, sin, cos, next.velocity, config.dt);
+        for (field, got, want) in [
+            ("pose.x", next.pose.x, pose.x),
+            ("pose.y", next.pose.y, pose.y),
+            ("pose.theta", next.pose.theta, pose.theta),
+        ] {
+            if got.to_bits() != want.to_bits() {
+                return diverged(format!("/robot/{robot}/state"), k + 1, field, Some(got), want);
+            }
+        }
+        samples += 1;
+        last = last.max(k + 1);
+    }
+    // The controllers, in tick order, each with the formation its tick's clock names.
+    let seeds = SeedTree::new(facts.scenario.seed);
+    let mut followers: Vec<(FollowerSlot, FollowerController)> = config
+        .formation
+        .followers()
+        .iter()
+        .zip(&config.followers)
+        .map(|(slot, fc)| {
+            let controller = FollowerController::new(
+                slot,
+                fc,
+                &Default::default(),
+                config.integrator,
+                config.dt,
+                &seeds,
+                facts.run,
+            );
+            (slot.clone(), controller)
+        })
+        .collect();
+    let mut switches = switches.into_iter().peekable();
+    let mut ticks: Vec<u64> = recorded.errors.keys().map(|(k, _)| *k).collect();
+    ticks.dedup();
+    for k in ticks {
+        while let Some((_, _, settings)) = switches.next_if(|(tick, _, _)| *tick <= k) {
+            for f in settings.followers() {
+                if let Some((slot, controller)) = followers.iter_mut().find(|(slot, _)| slot.id == f.slot.id)
+                {
+                    *slot = f.slot.clone();
+                    controller.set_geometry(f.slot.distance, f.slot.bearing);
+                    controller.set_tracking(f.tracking);
+                }
+            }
+        }
+        for (slot, controller) in &mut followers {
+            let id = slot.id.to_string();
+            let Some(got) = recorded.errors.get(&(k, id.clone())) else { continue };
+            let (Some(own), Some(leader)) =
+                (recorded.states.get(&(k, id.clone())), recorded.states.get(&(k, slot.leader.to_string())))
+            else {
+                continue; // the file lacks a state the follower had: nothing to compare with
+            };
+            let sample = controller.on_tick(k, leader, own, own.pose.theta.sin_cos(), None);
+            let channel = || format!("/robot/{id}/error");
+            for (field, got, want) in [
+                ("error.x_e", got.error.x, sample.error.x),
+                ("error.y_e", got.error.y, sample.error.y),
+                ("error.theta_e", got.error.theta, sample.error.theta),
+                ("waypoint.x", got.waypoint.x, sample.waypoint.x),
+                ("waypoint.y", got.waypoint.y, sample.waypoint.y),
+                ("waypoint.theta", got.waypoint.theta, sample.waypoint.theta),
+            ] {
+                if got.to_bits() != want.to_bits() {
+                    return diverged(channel(), k, field, Some(got), want);
+                }
+            }
+            samples += 1;
+            if let Some(&(v, omega)) = recorded.commands.get(&(k, id.clone()))
+                && !recorded.leader_absent.contains(&k)
+            {
+                for (field, got, want) in
+                    [("command.v", v, sample.command.v), ("command.omega", omega, sample.command.omega)]
+                {
+                    if got.to_bits() != want.to_bits() {
+                        return diverged(format!("/robot/{id}/cmd"), k, field, Some(got), want);
+                    }
+                }
+                samples += 1;
+            }
+            last = last.max(k);
+        }
+    }
+    if samples == 0 {
+        bail!(
+            "{shown}: nothing to compare: the file holds no two consecutive states of a robot, nor an error sample"
+        );
+    }
+    Ok(Replayed::Identical { samples, ticks: last, per_component: true })
 }

@@ -206,7 +206,7 @@ fn replay_refuses_what_it_cannot_replay_and_says_why() {
     for (fields, expected) in [
         (vec![("total_ticks", "1000000000000")], "beyond what a recording may hold"),
         (vec![("total_ticks", "0")], "unbounded run"),
-        (vec![("clock_mode", "real-time")], "recorded in real-time"),
+        (vec![("clock_mode", "real-time")], "nothing to compare"),
         (vec![("method", "pid")], "unknown method `pid`"),
         (vec![("noise_level", "x")], "`noise_level` in the run metadata is not a whole number"),
     ] {

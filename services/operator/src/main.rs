@@ -79,9 +79,9 @@ enum Command {
     /// Put a recording back on the fleet's keys with its clock (standing in for the plant),
     /// so live analysis, the live view and any subscriber run on the file.
     Play(play::PlayArgs),
-    /// Re-simulate a lockstep recording in-process from the file alone and compare every
-    /// state and error sample with it, bit for bit: "identical: N samples" (exit 0), or the
-    /// first divergence (exit 1).
+    /// Re-simulate a lockstep recording in-process from the file alone (a real-time one per
+    /// component) and compare every sample with it, bit for bit: "identical: N samples"
+    /// (exit 0), or the first divergence (exit 1).
     Replay {
         /// The recording (.mcap).
         file: std::path::PathBuf,

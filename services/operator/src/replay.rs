@@ -1,5 +1,5 @@
-//! `flotilla replay FILE.mcap`: re-simulates a recorded lockstep run from the file alone and
-//! compares every recorded state and error sample with it, bit for bit
+//! `flotilla replay FILE.mcap`: re-simulates a recorded lockstep run from the file alone (a
+//! real-time one per component) and compares every recorded sample with it, bit for bit
 //! ([`flotilla_analysis::replay`]).
 
 use std::io::Write as _;
@@ -13,10 +13,19 @@ use flotilla_analysis::replay::{Replayed, replay};
 pub fn run(file: &Path) -> ExitCode {
     let mut out = std::io::stdout();
     match replay(file) {
-        Ok(Replayed::Identical { samples, ticks }) => {
+        Ok(Replayed::Identical { samples, ticks, per_component: false }) => {
             let _ = writeln!(
                 out,
                 "identical: {samples} samples ({ticks} ticks re-simulated): {}",
+                file.display()
+            );
+            ExitCode::SUCCESS
+        }
+        Ok(Replayed::Identical { samples, ticks, per_component: true }) => {
+            let _ = writeln!(
+                out,
+                "identical: {samples} samples, per component (a real-time recording: every plant step \
+                 re-integrated, every controller re-run on the recorded states, up to tick {ticks}): {}",
                 file.display()
             );
             ExitCode::SUCCESS
