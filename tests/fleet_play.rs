@@ -170,10 +170,11 @@ fn replay_finds_it_identical_and_names_a_change(original: &std::path::Path, dir:
     assert_eq!(replay(&copied).0, Some(0));
 }
 
-/// `flotilla replay` of a lockstep run with two formation changes and a follower lost for
-/// good (its process killed: the plant holds its robot from then on): identical.
+/// `flotilla replay` of a lockstep run with two formation changes, a follower lost for good
+/// (its process killed: the plant holds its robot from then on) and then the fleet leader
+/// (held too, and the followers brake to a stop): identical.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_run_with_formation_changes_and_a_lost_follower_replays_identically() {
+async fn a_run_with_formation_changes_a_lost_follower_and_a_lost_leader_replays_identically() {
     const RUN_TICKS: u64 = 3000;
     let mut fleet = Fleet::new("replay", "preset:paper-fit", &[]);
     let records = fleet.dir().join("recordings");
@@ -208,6 +209,9 @@ async fn a_run_with_formation_changes_and_a_lost_follower_replays_identically() 
     assert!(one.contains("\"distance\":0.25"), "{one}");
     reach(1300).await;
     fleet.kill("f3");
+    // Then the fleet leader: the plant holds it, and the followers brake to a stop.
+    reach(2000).await;
+    fleet.kill("leader");
     finished.wait(&fleet, Duration::from_secs(180)).await;
     assert!(
         fleet.wait("recorder", Duration::from_secs(60)),
@@ -229,6 +233,7 @@ async fn a_run_with_formation_changes_and_a_lost_follower_replays_identically() 
         .collect();
     assert_eq!(events.iter().filter(|e| e.starts_with("formation-changed")).count(), 2, "{events:?}");
     assert!(events.iter().any(|e| e == "robot-stopped f3"), "{events:?}");
+    assert!(events.iter().any(|e| e == "robot-stopped leader"), "{events:?}");
 
     let out =
         run_with_timeout(Command::new(binary("flotilla")).arg("replay").arg(&file), Duration::from_secs(120));

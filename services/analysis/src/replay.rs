@@ -13,7 +13,10 @@
 //! - **robots held still** when their controller is lost: from the robot-stopped event to
 //!   the robot-resumed one, the re-simulation holds the robot as the plant did
 //!   ([`FleetSim::step_holding`]), and a held follower's missing error samples are not
-//!   counted as divergences.
+//!   counted as divergences;
+//! - **braking when the fleet leader is lost**: on every tick whose clock says the leader
+//!   is absent, the followers brake from their last command as the fleet's do
+//!   ([`FleetSim::set_leader_absent`], over the followers' default 1 s).
 //!
 //! A real-time recording, where which command a tick applied depended on timing, is
 //! replayed per component ([`per_component`]): the plant re-integrated from what each
@@ -257,6 +260,9 @@ pub fn replay(path: &Path) -> Result<Replayed> {
     }
     holds.sort_by_key(|h| h.0);
     let mut holds = holds.into_iter().peekable();
+    // The followers' default `--brake-time` (1 s): a fleet run with another brakes
+    // differently, and the replay names the first tick where it shows.
+    let brake_ticks = (1.0 / config.dt).round() as u64;
     let mut held = vec![false; ids.len()];
     let mut switches = switches.into_iter().peekable();
     // Step by step, stopping at the first divergence: a file that ends early (or claims
@@ -271,6 +277,8 @@ pub fn replay(path: &Path) -> Result<Replayed> {
         while let Some((_, index, stopped)) = holds.next_if(|(step, _, _)| *step <= sim.tick()) {
             held[index] = stopped;
         }
+        // Followers brake while the tick's clock says the fleet leader is absent.
+        sim.set_leader_absent(recorded.leader_absent.contains(&sim.tick()), brake_ticks);
         compare.held.clone_from(&held);
         sim.step_holding(
             &mut |k: u64, states: &[RobotState], followers: &[FollowerSample]| {

@@ -667,6 +667,12 @@ pub struct FleetSim {
     followers: Vec<FollowerController>,
     commands: Vec<Velocity>,
     samples: Vec<FollowerSample>,
+    /// Whether the fleet leader is absent (its controller lost): followers brake.
+    leader_absent: bool,
+    /// Ticks over which a follower brakes from its last command to a stop.
+    brake_ticks: u64,
+    /// Per follower: ticks braked so far, and the command it braked from.
+    braking: Vec<(Option<u64>, Velocity)>,
 }
 
 impl FleetSim {
@@ -711,6 +717,9 @@ impl FleetSim {
             leader_motion: config.leader_motion,
             commands: vec![Velocity::ZERO; names.len()],
             samples: vec![placeholder; followers.len()],
+            leader_absent: false,
+            brake_ticks: (1.0 / config.dt).round() as u64,
+            braking: vec![(None, Velocity::ZERO); followers.len()],
             ids: names.iter().map(|n| (*n).to_owned()).collect(),
             leaders,
             followers,
@@ -758,6 +767,15 @@ impl FleetSim {
         Ok(())
     }
 
+    /// Whether the fleet leader is absent from the next tick on, as a fleet's clock says
+    /// when the leader's controller is lost: every follower then brakes from its last
+    /// command to a stop over `brake_ticks` ticks (1 s by default, the followers' default
+    /// `--brake-time`), and takes its own commands again once the leader is back.
+    pub fn set_leader_absent(&mut self, absent: bool, brake_ticks: u64) {
+        self.leader_absent = absent;
+        self.brake_ticks = brake_ticks;
+    }
+
     /// The plant, for its actuator counts and outcomes ([`Plant::actuator_counts`]).
     #[must_use]
     pub fn plant(&self) -> &Plant {
@@ -785,7 +803,18 @@ impl FleetSim {
                 self.plant.trig(i + 1),
                 measurement,
             );
-            self.commands[i + 1] = sample.command;
+            // As a fleet's follower brakes while its clock says the leader is absent.
+            let (braked, last) = &mut self.braking[i];
+            self.commands[i + 1] = if self.leader_absent {
+                let n = braked.get_or_insert(0);
+                *n = n.saturating_add(1);
+                let scale = 1.0 - (*n as f64 / self.brake_ticks.max(1) as f64).min(1.0);
+                Velocity::new(last.v * scale, last.omega * scale)
+            } else {
+                *braked = None;
+                *last = sample.command;
+                sample.command
+            };
             self.samples[i] = sample;
         }
         sink.on_tick(k, self.plant.states(), &self.samples);
@@ -884,6 +913,30 @@ mod tests {
         assert!(changed.set_follower(&itself, config.followers[1].tracking).is_err());
         let leader = FollowerSlot { id: crate::formation::RobotId::new("leader"), ..slot };
         assert!(changed.set_follower(&leader, config.followers[1].tracking).is_err());
+    }
+
+    #[test]
+    fn followers_brake_to_a_stop_while_the_leader_is_absent_and_drive_again_after() {
+        let config = config(Localisation::TruePose, 0.0);
+        let mut sim = FleetSim::new(&config, &SeedTree::new(7), 0).unwrap();
+        let mut step = |sim: &mut FleetSim| sim.step(&mut |_, _: &[RobotState], _: &[FollowerSample]| {});
+        for _ in 0..50 {
+            step(&mut sim);
+        }
+        let cruising = sim.states()[1].velocity;
+        assert!(cruising.v > 0.1, "{cruising:?}");
+        sim.set_leader_absent(true, 4);
+        let mut speeds = Vec::new();
+        for _ in 0..6 {
+            step(&mut sim);
+            speeds.push(sim.states()[1].velocity.v);
+        }
+        // 3/4, 2/4, 1/4 of the last command, then stopped (no noise in this run).
+        assert!(speeds.windows(2).take(3).all(|w| w[1] < w[0]), "{speeds:?}");
+        assert_eq!(&speeds[3..], &[0.0, 0.0, 0.0], "{speeds:?}");
+        sim.set_leader_absent(false, 4);
+        step(&mut sim);
+        assert!(sim.states()[1].velocity.v > 0.1, "driving again: {:?}", sim.states()[1].velocity);
     }
 
     fn collect(config: &SimConfig, run: u64) -> Vec<(u64, Vec<RobotState>, Vec<ErrorPosture>)> {
