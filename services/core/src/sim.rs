@@ -919,7 +919,7 @@ mod tests {
     fn followers_brake_to_a_stop_while_the_leader_is_absent_and_drive_again_after() {
         let config = config(Localisation::TruePose, 0.0);
         let mut sim = FleetSim::new(&config, &SeedTree::new(7), 0).unwrap();
-        let mut step = |sim: &mut FleetSim| sim.step(&mut |_, _: &[RobotState], _: &[FollowerSample]| {});
+        let step = |sim: &mut FleetSim| sim.step(&mut |_, _: &[RobotState], _: &[FollowerSample]| {});
         for _ in 0..50 {
             step(&mut sim);
         }
