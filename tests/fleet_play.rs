@@ -244,3 +244,29 @@ async fn a_run_with_formation_changes_a_lost_follower_and_a_lost_leader_replays_
         "{said}"
     );
 }
+
+/// `flotilla replay` of a real-time run of EKF followers, per component: the plant's steps
+/// re-integrated, each follower's filter fed the recorded measurements and its estimates,
+/// error samples and commands compared bit for bit.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_real_time_ekf_run_replays_per_component() {
+    let mut fleet = Fleet::new("replay-ekf", "preset:paper-fit", &["--method", "ekf"]);
+    let records = fleet.dir().join("recordings");
+    fleet.plant(&["--mode", "real-time", "--ticks", "400", "--expect-recorders", "1"]);
+    fleet.recorder(&["--out", records.to_str().unwrap()]);
+    fleet.leader(&[]);
+    fleet.followers(&[]);
+    assert!(
+        fleet.wait("recorder", Duration::from_secs(120)),
+        "the recorder did not finish:\n{}",
+        fleet.logs()
+    );
+    let file = mcap_files(&records).pop().unwrap();
+    let read = read_mcap(&file).unwrap();
+    assert!(read["messages"]["/robot/f1/estimate"].as_u64().unwrap() > 300, "{read}");
+    let out =
+        run_with_timeout(Command::new(binary("flotilla")).arg("replay").arg(&file), Duration::from_secs(120));
+    let said = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert_eq!(out.status.code(), Some(0), "{said}\n{}", fleet.logs());
+    assert!(said.starts_with("identical: ") && said.contains("per component"), "{said}");
+}

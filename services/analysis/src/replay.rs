@@ -23,8 +23,7 @@
 //! recorded state says was applied, each controller re-run on the recorded states.
 //!
 //! Refused by name: an EKF follower resumed after a stop (its restarted filter is not
-//! replayed), and real-time recordings of EKF followers (their filters were fed what
-//! timing chose).
+//! replayed).
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -108,6 +107,10 @@ struct Recorded {
     commands: BTreeMap<(u64, String), (f64, f64)>,
     /// Ticks whose clock says the fleet leader was absent (followers brake).
     leader_absent: std::collections::BTreeSet<u64>,
+    /// Every measurement the plant drew, by (tick, robot): what an EKF follower was fed.
+    measurements: BTreeMap<(u64, String), flotilla_core::ekf::StampedMeasurement>,
+    /// Every EKF estimate by (tick, robot): its pose.
+    estimates: BTreeMap<(u64, String), flotilla_core::Pose>,
 }
 
 /// Stop and resume events kept (each a robot and a tick): more is not a run to replay.
@@ -157,6 +160,30 @@ impl Visitor for Recorded {
     }
 
     fn message(&mut self, topic: &str, log_time: u64, data: &[u8]) {
+        // Measurements and estimates matter only per component (EKF followers); one that
+        // does not decode is not compared.
+        if topic.starts_with("/robot/") && topic.ends_with("/measurement") {
+            if let Ok(m) =
+                flotilla_proto::decode::<v1::Measurement>(data).map_err(|e| e.to_string()).and_then(|m| {
+                    Stamped::<flotilla_core::sensor::Measurement>::try_from(m).map_err(|e| e.to_string())
+                })
+                && self.measurements.len() < MAX_COMMANDS
+            {
+                let key = (m.stamp.tick, m.stamp.robot_id.to_string());
+                self.measurements.insert(key, flotilla_core::ekf::StampedMeasurement::from(&m));
+            }
+            return;
+        }
+        if topic.starts_with("/robot/") && topic.ends_with("/estimate") {
+            if let Ok(e) = flotilla_proto::decode::<v1::Estimate>(data)
+                .map_err(|e| e.to_string())
+                .and_then(|e| Stamped::<flotilla_core::ekf::Estimate>::try_from(e).map_err(|e| e.to_string()))
+                && self.estimates.len() < MAX_COMMANDS
+            {
+                self.estimates.insert((e.stamp.tick, e.stamp.robot_id.to_string()), e.value.pose);
+            }
+            return;
+        }
         if topic.starts_with("/robot/") && topic.ends_with("/cmd") {
             // Commands matter only per component; one that does not decode is not compared.
             if let Ok(cmd) = flotilla_proto::decode::<v1::VelocityCommand>(data)
@@ -378,9 +405,10 @@ impl Compare<'_> {
 ///   at `k` and the velocity the state at `k + 1` says was applied, and must give that
 ///   state's pose bit for bit;
 /// - each controller is re-run on the recorded states of each tick it sent an error sample
-///   for, with the formation of the epoch the tick's clock names, and must give that error
-///   sample (error posture, waypoint) and command bit for bit (not the commands of ticks
-///   the fleet leader was absent: the followers were braking then).
+///   for, with the formation of the epoch the tick's clock names (an EKF fed the
+///   measurement the plant drew for that tick), and must give that error sample (error
+///   posture, waypoint), estimate and command bit for bit (not the commands of ticks the
+///   fleet leader was absent: the followers were braking then).
 fn per_component(
     shown: &str,
     recorded: &Recorded,
@@ -388,17 +416,11 @@ fn per_component(
     switches: Vec<(u64, u64, FormationSettings)>,
 ) -> Result<Replayed> {
     use flotilla_core::formation::FollowerSlot;
-    use flotilla_core::sim::{FollowerController, Localisation};
+    use flotilla_core::sim::FollowerController;
     let config = facts
         .scenario
         .sim_config(facts.method, facts.level)
         .with_context(|| format!("{shown}: the run's configuration"))?;
-    if config.followers.iter().any(|f| matches!(f.localisation, Localisation::Ekf(_))) {
-        bail!(
-            "{shown} was recorded in real-time with EKF followers: a per-component replay covers the plant and \
-             stable-tracking controllers; an EKF's filter (fed by the measurements timing chose) is not replayed yet"
-        );
-    }
     let diverged =
         |channel: String, tick: u64, field: &'static str, recorded: Option<f64>, simulated: f64| {
             Ok(Replayed::Diverged(Divergence { channel, tick, field, recorded, simulated }))
@@ -424,39 +446,35 @@ fn per_component(
     }
     // The controllers, in tick order, each with the formation its tick's clock names.
     let seeds = SeedTree::new(facts.scenario.seed);
-    let mut followers: Vec<(FollowerSlot, FollowerController)> = config
-        .formation
-        .followers()
-        .iter()
-        .zip(&config.followers)
-        .map(|(slot, fc)| {
-            let controller = FollowerController::new(
-                slot,
-                fc,
-                &Default::default(),
-                config.integrator,
-                config.dt,
-                &seeds,
-                facts.run,
-            );
-            (slot.clone(), controller)
-        })
-        .collect();
+    // Each controller is made at the first tick it answered, from its robot's pose then, as
+    // a fleet's follower makes it (an EKF's first estimate is drawn around that pose).
+    let mut followers: Vec<(FollowerSlot, flotilla_core::sim::FollowerConfig, Option<FollowerController>)> =
+        config
+            .formation
+            .followers()
+            .iter()
+            .zip(&config.followers)
+            .map(|(slot, fc)| (slot.clone(), *fc, None))
+            .collect();
     let mut switches = switches.into_iter().peekable();
     let mut ticks: Vec<u64> = recorded.errors.keys().map(|(k, _)| *k).collect();
     ticks.dedup();
     for k in ticks {
         while let Some((_, _, settings)) = switches.next_if(|(tick, _, _)| *tick <= k) {
             for f in settings.followers() {
-                if let Some((slot, controller)) = followers.iter_mut().find(|(slot, _)| slot.id == f.slot.id)
+                if let Some((slot, follower_config, controller)) =
+                    followers.iter_mut().find(|(slot, _, _)| slot.id == f.slot.id)
                 {
                     *slot = f.slot.clone();
-                    controller.set_geometry(f.slot.distance, f.slot.bearing);
-                    controller.set_tracking(f.tracking);
+                    follower_config.tracking = f.tracking;
+                    if let Some(c) = controller {
+                        c.set_geometry(f.slot.distance, f.slot.bearing);
+                        c.set_tracking(f.tracking);
+                    }
                 }
             }
         }
-        for (slot, controller) in &mut followers {
+        for (slot, follower_config, controller) in &mut followers {
             let id = slot.id.to_string();
             let Some(got) = recorded.errors.get(&(k, id.clone())) else { continue };
             let (Some(own), Some(leader)) =
@@ -464,7 +482,31 @@ fn per_component(
             else {
                 continue; // the file lacks a state the follower had: nothing to compare with
             };
-            let sample = controller.on_tick(k, leader, own, own.pose.theta.sin_cos(), None);
+            let controller = controller.get_or_insert_with(|| {
+                FollowerController::new(
+                    slot,
+                    follower_config,
+                    &own.pose,
+                    config.integrator,
+                    config.dt,
+                    &seeds,
+                    facts.run,
+                )
+            });
+            let measurement = recorded.measurements.get(&(k, id.clone())).cloned();
+            let sample = controller.on_tick(k, leader, own, own.pose.theta.sin_cos(), measurement);
+            if let (Some(estimate), Some(got)) = (sample.estimate, recorded.estimates.get(&(k, id.clone()))) {
+                for (field, got, want) in [
+                    ("estimate.x", got.x, estimate.pose.x),
+                    ("estimate.y", got.y, estimate.pose.y),
+                    ("estimate.theta", got.theta, estimate.pose.theta),
+                ] {
+                    if got.to_bits() != want.to_bits() {
+                        return diverged(format!("/robot/{id}/estimate"), k, field, Some(got), want);
+                    }
+                }
+                samples += 1;
+            }
             let channel = || format!("/robot/{id}/error");
             for (field, got, want) in [
                 ("error.x_e", got.error.x, sample.error.x),
