@@ -270,3 +270,53 @@ async fn a_real_time_ekf_run_replays_per_component() {
     assert_eq!(out.status.code(), Some(0), "{said}\n{}", fleet.logs());
     assert!(said.starts_with("identical: ") && said.contains("per component"), "{said}");
 }
+
+/// `flotilla replay` of a lockstep run of EKF followers where one follower's process is
+/// killed and started again: its robot held meanwhile, then a new filter from its pose at
+/// the tick it answers again — identical.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_lockstep_ekf_run_with_a_restarted_follower_replays_identically() {
+    let mut fleet = Fleet::new("replay-restart", "preset:paper-fit", &["--method", "ekf"]);
+    let records = fleet.dir().join("recordings");
+    fleet.plant(&["--paused", "--ticks", "2500", "--expect-recorders", "1", "--lockstep-timeout-ms", "300"]);
+    fleet.recorder(&["--out", records.to_str().unwrap()]);
+    fleet.leader(&[]);
+    fleet.followers(&[]);
+    let session = flotilla_e2e::fleet::client(&fleet).await;
+    let keys = flotilla_fleet::FleetKeys::new(&fleet.name).unwrap();
+    let finished = flotilla_e2e::fleet::Finish::watch(&session, &keys).await;
+    get_text(&session, &format!("{}/control/resume", keys.root()), None).await;
+    let status = format!("{}/control/status", keys.root());
+    let at = |session: zenoh::Session, status: String| async move {
+        let s: Value = serde_json::from_str(&get_text(&session, &status, None).await).unwrap();
+        s["tick"].as_u64().unwrap()
+    };
+    while at(session.clone(), status.clone()).await < 500 {
+        tokio::time::sleep(Duration::from_millis(25)).await;
+    }
+    fleet.kill("f2");
+    let stopped_at = at(session.clone(), status.clone()).await;
+    while at(session.clone(), status.clone()).await < stopped_at + 300 {
+        tokio::time::sleep(Duration::from_millis(25)).await;
+    }
+    fleet.follower("f2", &[]);
+    finished.wait(&fleet, Duration::from_secs(180)).await;
+    assert!(
+        fleet.wait("recorder", Duration::from_secs(60)),
+        "the recorder did not finish:\n{}",
+        fleet.logs()
+    );
+    let file = mcap_files(&records).pop().unwrap();
+    let report = run_with_timeout(
+        Command::new(binary("flotilla-analysis")).args(["report", "--format", "json"]).arg(&file),
+        Duration::from_secs(60),
+    );
+    let report: Value = serde_json::from_slice(&report.stdout).unwrap();
+    let events = report["files"][0]["events"].to_string();
+    assert!(events.contains("robot-stopped") && events.contains("robot-resumed"), "{events}");
+    let out =
+        run_with_timeout(Command::new(binary("flotilla")).arg("replay").arg(&file), Duration::from_secs(120));
+    let said = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert_eq!(out.status.code(), Some(0), "{said}\n{}", fleet.logs());
+    assert!(said.starts_with("identical: ") && said.contains("(2500 ticks re-simulated)"), "{said}");
+}

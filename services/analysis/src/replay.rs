@@ -22,8 +22,9 @@
 //! replayed per component ([`per_component`]): the plant re-integrated from what each
 //! recorded state says was applied, each controller re-run on the recorded states.
 //!
-//! Refused by name: an EKF follower resumed after a stop (its restarted filter is not
-//! replayed).
+//! A follower resumed after a stop is a follower process started again: its controller
+//! is made anew from its robot's pose at that tick ([`FleetSim::restart_follower`]; an
+//! EKF's first estimate drawn afresh), as the restarted process makes it.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -271,13 +272,6 @@ pub fn replay(path: &Path) -> Result<Replayed> {
     // A robot-stopped event is stamped with the tick after the step that first held the
     // robot (the plant publishes it with its next tick); a robot-resumed one with the tick
     // after the first step that moved it again.
-    let resumed_ekf = facts.method == flotilla_core::sim::Method::Ekf && recorded.holds.iter().any(|h| !h.2);
-    if resumed_ekf {
-        bail!(
-            "{shown}: an EKF follower's robot was resumed after a stop, and a restarted EKF's filter is not \
-             replayed yet"
-        );
-    }
     let mut holds: Vec<(u64, usize, bool)> = Vec::new();
     for (tick, robot, stopped) in &recorded.holds {
         let index = ids.iter().position(|id| id == robot).with_context(|| {
@@ -303,6 +297,10 @@ pub fn replay(path: &Path) -> Result<Replayed> {
         }
         while let Some((_, index, stopped)) = holds.next_if(|(step, _, _)| *step <= sim.tick()) {
             held[index] = stopped;
+            // A follower moving again is a follower process started again: a new controller.
+            if !stopped && index > 0 {
+                sim.restart_follower(&ids[index]).with_context(|| format!("{shown}: a resume event"))?;
+            }
         }
         // Followers brake while the tick's clock says the fleet leader is absent.
         sim.set_leader_absent(recorded.leader_absent.contains(&sim.tick()), brake_ticks);
@@ -457,6 +455,16 @@ fn per_component(
             .map(|(slot, fc)| (slot.clone(), *fc, None))
             .collect();
     let mut switches = switches.into_iter().peekable();
+    // A follower moving again is a follower process started again: its controller is made
+    // anew at the first tick it answers from then on.
+    let mut restarts: Vec<(u64, String)> = recorded
+        .holds
+        .iter()
+        .filter(|h| !h.2)
+        .map(|(tick, robot, _)| (tick.saturating_sub(1), robot.clone()))
+        .collect();
+    restarts.sort();
+    let mut restarts = restarts.into_iter().peekable();
     let mut ticks: Vec<u64> = recorded.errors.keys().map(|(k, _)| *k).collect();
     ticks.dedup();
     for k in ticks {
@@ -472,6 +480,13 @@ fn per_component(
                         c.set_tracking(f.tracking);
                     }
                 }
+            }
+        }
+        while let Some((_, robot)) = restarts.next_if(|(tick, _)| *tick <= k) {
+            if let Some((_, _, controller)) =
+                followers.iter_mut().find(|(slot, _, _)| slot.id.as_str() == robot)
+            {
+                *controller = None;
             }
         }
         for (slot, follower_config, controller) in &mut followers {

@@ -673,6 +673,19 @@ pub struct FleetSim {
     brake_ticks: u64,
     /// Per follower: ticks braked so far, and the command it braked from.
     braking: Vec<(Option<u64>, Velocity)>,
+    /// What a follower's controller is made from again when it restarts: per follower its
+    /// place and configuration (kept current by [`FleetSim::set_follower`]), and the run's
+    /// randomness, integrator and step.
+    restart: Restart,
+}
+
+/// What [`FleetSim::restart_follower`] needs.
+struct Restart {
+    slots: Vec<FollowerSlot>,
+    configs: Vec<FollowerConfig>,
+    seeds: SeedTree,
+    run: u64,
+    integrator: Integrator,
 }
 
 impl FleetSim {
@@ -720,6 +733,13 @@ impl FleetSim {
             leader_absent: false,
             brake_ticks: (1.0 / config.dt).round() as u64,
             braking: vec![(None, Velocity::ZERO); followers.len()],
+            restart: Restart {
+                slots: config.formation.followers().to_vec(),
+                configs: config.followers.clone(),
+                seeds: *seeds,
+                run,
+                integrator: config.integrator,
+            },
             ids: names.iter().map(|n| (*n).to_owned()).collect(),
             leaders,
             followers,
@@ -764,6 +784,32 @@ impl FleetSim {
         self.leaders[robot - 1] = leader;
         self.followers[robot - 1].set_geometry(slot.distance, slot.bearing);
         self.followers[robot - 1].set_tracking(tracking);
+        self.restart.slots[robot - 1] = slot.clone();
+        self.restart.configs[robot - 1].tracking = tracking;
+        Ok(())
+    }
+
+    /// Makes follower `id`'s controller again from its robot's pose now, with its current
+    /// place and gains, and forgets its braking: what a fleet's follower process started
+    /// again does at its first tick (an EKF's first estimate drawn around that pose anew).
+    pub fn restart_follower(&mut self, id: &str) -> Result<(), SimConfigError> {
+        let robot = self
+            .ids
+            .iter()
+            .position(|r| r == id)
+            .filter(|&p| p > 0)
+            .ok_or_else(|| SimConfigError::UnknownRobot(id.to_owned()))?;
+        let r = &self.restart;
+        self.followers[robot - 1] = FollowerController::new(
+            &r.slots[robot - 1],
+            &r.configs[robot - 1],
+            &self.plant.states()[robot].pose,
+            r.integrator,
+            self.dt,
+            &r.seeds,
+            r.run,
+        );
+        self.braking[robot - 1] = (None, Velocity::ZERO);
         Ok(())
     }
 
