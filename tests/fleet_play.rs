@@ -121,25 +121,38 @@ async fn a_played_recording_feeds_the_live_analysis_and_a_recorder() {
     assert_eq!(a["rms"], b["rms"]);
 }
 
+/// `flotilla replay FILE`: its exit code, and what it said (stdout, then stderr).
+fn replay(file: &std::path::Path) -> (Option<i32>, String) {
+    let out =
+        run_with_timeout(Command::new(binary("flotilla")).arg("replay").arg(file), Duration::from_secs(120));
+    let said = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    (out.status.code(), said)
+}
+
+/// The events of recording `file` as `report` lists them: "kind subject".
+fn events_of(file: &std::path::Path) -> Vec<String> {
+    let out = run_with_timeout(
+        Command::new(binary("flotilla-analysis")).args(["report", "--format", "json"]).arg(file),
+        Duration::from_secs(60),
+    );
+    assert!(out.status.success(), "report: {}", String::from_utf8_lossy(&out.stderr));
+    let report: Value = serde_json::from_slice(&out.stdout).unwrap();
+    report["files"][0]["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| format!("{} {}", e["kind"].as_str().unwrap(), e["subject"].as_str().unwrap()))
+        .collect()
+}
+
 /// `flotilla replay` on the lockstep recording `original`: identical; on a copy with one
 /// state moved by one bit (one unit in the last place), the first divergence, with both
 /// values.
 fn replay_finds_it_identical_and_names_a_change(original: &std::path::Path, dir: &std::path::Path) {
-    let replay = |file: &std::path::Path| {
-        let out = run_with_timeout(
-            Command::new(binary("flotilla")).arg("replay").arg(file),
-            Duration::from_secs(120),
-        );
-        (
-            out.status.code(),
-            String::from_utf8_lossy(&out.stdout).into_owned(),
-            String::from_utf8_lossy(&out.stderr).into_owned(),
-        )
-    };
-    let (code, stdout, stderr) = replay(original);
+    let (code, stdout) = replay(original);
     // Every robot's state at ticks 0..=TICKS and every follower's error at 0..TICKS.
     let samples = 4 * (TICKS + 1) + 3 * TICKS;
-    assert_eq!(code, Some(0), "{stdout}{stderr}");
+    assert_eq!(code, Some(0), "{stdout}");
     assert!(
         stdout.starts_with(&format!("identical: {samples} samples ({TICKS} ticks re-simulated)")),
         "{stdout}"
@@ -158,7 +171,7 @@ fn replay_finds_it_identical_and_names_a_change(original: &std::path::Path, dir:
         }
     });
     let (was, now) = moved.unwrap();
-    let (code, stdout, _) = replay(&altered);
+    let (code, stdout) = replay(&altered);
     assert_eq!(code, Some(1), "{stdout}");
     assert_eq!(
         stdout.trim(),
@@ -220,25 +233,13 @@ async fn a_run_with_formation_changes_a_lost_follower_and_a_lost_leader_replays_
     );
     let file = mcap_files(&records).pop().unwrap();
 
-    let report = run_with_timeout(
-        Command::new(binary("flotilla-analysis")).args(["report", "--format", "json"]).arg(&file),
-        Duration::from_secs(60),
-    );
-    let report: Value = serde_json::from_slice(&report.stdout).unwrap();
-    let events: Vec<String> = report["files"][0]["events"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|e| format!("{} {}", e["kind"].as_str().unwrap(), e["subject"].as_str().unwrap()))
-        .collect();
+    let events = events_of(&file);
     assert_eq!(events.iter().filter(|e| e.starts_with("formation-changed")).count(), 2, "{events:?}");
     assert!(events.iter().any(|e| e == "robot-stopped f3"), "{events:?}");
     assert!(events.iter().any(|e| e == "robot-stopped leader"), "{events:?}");
 
-    let out =
-        run_with_timeout(Command::new(binary("flotilla")).arg("replay").arg(&file), Duration::from_secs(120));
-    let said = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert_eq!(out.status.code(), Some(0), "{said}");
+    let (code, said) = replay(&file);
+    assert_eq!(code, Some(0), "{said}");
     assert!(
         said.starts_with("identical: ") && said.contains(&format!("({RUN_TICKS} ticks re-simulated)")),
         "{said}"
@@ -264,10 +265,8 @@ async fn a_real_time_ekf_run_replays_per_component() {
     let file = mcap_files(&records).pop().unwrap();
     let read = read_mcap(&file).unwrap();
     assert!(read["messages"]["/robot/f1/estimate"].as_u64().unwrap() > 300, "{read}");
-    let out =
-        run_with_timeout(Command::new(binary("flotilla")).arg("replay").arg(&file), Duration::from_secs(120));
-    let said = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert_eq!(out.status.code(), Some(0), "{said}\n{}", fleet.logs());
+    let (code, said) = replay(&file);
+    assert_eq!(code, Some(0), "{said}\n{}", fleet.logs());
     assert!(said.starts_with("identical: ") && said.contains("per component"), "{said}");
 }
 
@@ -307,16 +306,10 @@ async fn a_lockstep_ekf_run_with_a_restarted_follower_replays_identically() {
         fleet.logs()
     );
     let file = mcap_files(&records).pop().unwrap();
-    let report = run_with_timeout(
-        Command::new(binary("flotilla-analysis")).args(["report", "--format", "json"]).arg(&file),
-        Duration::from_secs(60),
-    );
-    let report: Value = serde_json::from_slice(&report.stdout).unwrap();
-    let events = report["files"][0]["events"].to_string();
-    assert!(events.contains("robot-stopped") && events.contains("robot-resumed"), "{events}");
-    let out =
-        run_with_timeout(Command::new(binary("flotilla")).arg("replay").arg(&file), Duration::from_secs(120));
-    let said = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert_eq!(out.status.code(), Some(0), "{said}\n{}", fleet.logs());
+    let events = events_of(&file);
+    assert!(events.contains(&"robot-stopped f2".to_owned()), "{events:?}");
+    assert!(events.contains(&"robot-resumed f2".to_owned()), "{events:?}");
+    let (code, said) = replay(&file);
+    assert_eq!(code, Some(0), "{said}\n{}", fleet.logs());
     assert!(said.starts_with("identical: ") && said.contains("(2500 ticks re-simulated)"), "{said}");
 }

@@ -196,16 +196,13 @@ pub async fn play(
     };
     let mut played = Played::default();
     let mut count = |kind: &'static str| *played.messages.entry(kind).or_default() += 1;
-    let mut tick_states: Vec<v1::RobotState> = Vec::new();
     let mut states_sequence = 0u64;
     let mut start: Option<(u64, tokio::time::Instant)> = None;
     let mut ticks = 0u64;
-    let mut pending_clock: Option<v1::Clock> = None;
     let robots = flotilla_fleet::run_info::FleetRun::parse(&description.to_json()?, keys.fleet())
         .map(|r| r.config.formation.robots().count())
         .unwrap_or(0);
-    let whole =
-        |states: &[v1::RobotState], tick: u64| states.iter().filter(|s| s.tick == tick).count() >= robots;
+    let mut order = TickOrder::new(robots);
     while let Some((log_time, item)) = items.recv().await {
         let (first, began) = *start.get_or_insert((log_time, tokio::time::Instant::now()));
         if options.speed.is_finite() {
@@ -216,30 +213,12 @@ pub async fn play(
             Item::State(m) => {
                 robot_states.put(session, keys, &m.robot_id.clone(), &m).await?;
                 count("state");
-                let tick = m.tick;
-                tick_states.push(m);
-                // A clock held for its states goes once they are all there, or once a
-                // later tick's state shows that no more are coming.
-                if let Some(c) = pending_clock.take_if(|c| tick > c.tick || whole(&tick_states, c.tick)) {
-                    put_tick(&states, &clock, &mut tick_states, &mut states_sequence, &c, &mut count).await?;
-                    ticks += 1;
-                }
+                let ready = order.state(m);
+                ticks += put_ordered(&states, &clock, ready, &mut states_sequence, &mut count).await?;
             }
             Item::Clock(c) => {
-                // A recorder writes a clock when it comes, which may be before its tick's
-                // states (keys are not ordered with each other); the plant sends the
-                // states first, and so does the player.
-                if let Some(earlier) = pending_clock.take() {
-                    put_tick(&states, &clock, &mut tick_states, &mut states_sequence, &earlier, &mut count)
-                        .await?;
-                    ticks += 1;
-                }
-                if whole(&tick_states, c.tick) {
-                    put_tick(&states, &clock, &mut tick_states, &mut states_sequence, &c, &mut count).await?;
-                    ticks += 1;
-                } else {
-                    pending_clock = Some(c);
-                }
+                let ready = order.clock(c);
+                ticks += put_ordered(&states, &clock, ready, &mut states_sequence, &mut count).await?;
             }
             Item::Command(m) => {
                 commands.put(session, keys, &m.robot_id.clone(), &m).await?;
@@ -263,35 +242,112 @@ pub async fn play(
             }
         }
     }
-    if let Some(c) = pending_clock.take() {
-        put_tick(&states, &clock, &mut tick_states, &mut states_sequence, &c, &mut count).await?;
-        ticks += 1;
-    }
+    let rest = order.finish();
+    ticks += put_ordered(&states, &clock, rest, &mut states_sequence, &mut count).await?;
     reading.await.map_err(|e| anyhow!("{e}"))??;
     played.ticks = ticks;
     Ok(played)
 }
 
-/// Puts tick `c`'s states (taken out of `held`) as one `states` message, then the clock.
-async fn put_tick(
+/// What the player puts, in order: a tick's states as one message, or a clock.
+#[derive(Debug, Clone, PartialEq)]
+enum Ordered {
+    States(u64, Vec<v1::RobotState>),
+    Clock(v1::Clock),
+}
+
+/// Puts each tick's states before that tick's clock, as the plant sends them, whatever
+/// order the file holds them in: a recorder writes each as it comes, and keys are not
+/// ordered with each other (a clock may come before its tick's states, even after a later
+/// tick's clock). A tick's states go once all its robots' are there, or once a later tick's
+/// are (none are coming then), and a clock once its tick's states have gone.
+#[derive(Debug)]
+struct TickOrder {
+    robots: usize,
+    states: BTreeMap<u64, Vec<v1::RobotState>>,
+    clocks: BTreeMap<u64, v1::Clock>,
+    /// The latest tick whose states have gone.
+    done: Option<u64>,
+}
+
+impl TickOrder {
+    fn new(robots: usize) -> Self {
+        Self { robots, states: BTreeMap::new(), clocks: BTreeMap::new(), done: None }
+    }
+
+    fn state(&mut self, state: v1::RobotState) -> Vec<Ordered> {
+        let tick = state.tick;
+        if self.done.is_some_and(|d| tick <= d) {
+            // Too late for its tick's message (gone, partial): the per-robot key had it.
+            return Vec::new();
+        }
+        let held = self.states.entry(tick).or_default();
+        held.push(state);
+        if held.len() < self.robots {
+            return Vec::new();
+        }
+        self.release(tick)
+    }
+
+    fn clock(&mut self, clock: v1::Clock) -> Vec<Ordered> {
+        if self.done.is_some_and(|d| clock.tick <= d) {
+            return vec![Ordered::Clock(clock)];
+        }
+        self.clocks.insert(clock.tick, clock);
+        Vec::new()
+    }
+
+    /// Everything of ticks up to `through`, in tick order.
+    fn release(&mut self, through: u64) -> Vec<Ordered> {
+        let mut out = Vec::new();
+        let ticks: std::collections::BTreeSet<u64> = self
+            .states
+            .range(..=through)
+            .map(|(t, _)| *t)
+            .chain(self.clocks.range(..=through).map(|(t, _)| *t))
+            .collect();
+        for tick in ticks {
+            if let Some(states) = self.states.remove(&tick) {
+                out.push(Ordered::States(tick, states));
+            }
+            if let Some(clock) = self.clocks.remove(&tick) {
+                out.push(Ordered::Clock(clock));
+            }
+            self.done = Some(self.done.map_or(tick, |d| d.max(tick)));
+        }
+        out
+    }
+
+    /// Everything still held, in tick order (the end of the file).
+    fn finish(&mut self) -> Vec<Ordered> {
+        self.release(u64::MAX)
+    }
+}
+
+/// Puts `ready` in order; returns the clocks put.
+async fn put_ordered(
     states: &MessagePublisher<v1::FleetState>,
     clock: &MessagePublisher<v1::Clock>,
-    held: &mut Vec<v1::RobotState>,
+    ready: Vec<Ordered>,
     sequence: &mut u64,
-    c: &v1::Clock,
     count: &mut impl FnMut(&'static str),
-) -> Result<()> {
-    let (mine, later): (Vec<_>, Vec<_>) = std::mem::take(held).into_iter().partition(|s| s.tick == c.tick);
-    // States of earlier ticks than this clock's are not coming with a clock any more.
-    *held = later.into_iter().filter(|s| s.tick > c.tick).collect();
-    if !mine.is_empty() {
-        states.put(&flotilla_proto::convert::fleet_state(c.tick, *sequence, mine)).await?;
-        *sequence += 1;
-        count("states");
+) -> Result<u64> {
+    let mut clocks = 0;
+    for item in ready {
+        match item {
+            Ordered::States(tick, entries) => {
+                states.put(&flotilla_proto::convert::fleet_state(tick, *sequence, entries)).await?;
+                *sequence += 1;
+                count("states");
+            }
+            Ordered::Clock(c) => {
+                clock.put(&c).await?;
+                count("clock");
+                clocks += 1;
+            }
+        }
     }
-    clock.put(c).await?;
-    count("clock");
-    Ok(())
+    Ok(clocks)
 }
 
 /// Waits up to the options' timeout until every role of `wait_for` has a peer live (or,
@@ -337,6 +393,17 @@ async fn wait_for_listeners(
                 tokio::time::sleep(Duration::from_millis(50)).await;
             }
         }
+        // A peer's token can come before its subscriptions reach this session's
+        // publishers: wait, as long as there is time, until the clock has a subscriber.
+        if let Ok(probe) = MessagePublisher::<v1::Clock>::on_demand(session, keys.clock()).await {
+            while !probe.wanted() && tokio::time::Instant::now() < deadline {
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+        }
+        tokio::time::sleep(
+            Duration::from_millis(100).min(deadline.saturating_duration_since(tokio::time::Instant::now())),
+        )
+        .await;
         info!("every peer waited for is there: playing");
         return;
     }
@@ -355,4 +422,63 @@ async fn wait_for_listeners(
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     info!("a subscriber is there: playing");
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn state(robot: &str, tick: u64) -> v1::RobotState {
+        v1::RobotState { robot_id: robot.into(), tick, ..v1::RobotState::default() }
+    }
+
+    fn clock(tick: u64) -> v1::Clock {
+        v1::Clock { tick, ..v1::Clock::default() }
+    }
+
+    fn shape(out: &[Ordered]) -> Vec<String> {
+        out.iter()
+            .map(|o| match o {
+                Ordered::States(t, s) => format!("states {t} ({})", s.len()),
+                Ordered::Clock(c) => format!("clock {}", c.tick),
+            })
+            .collect()
+    }
+
+    #[test]
+    fn each_ticks_states_go_before_its_clock_whatever_the_file_order() {
+        let mut order = TickOrder::new(2);
+        let mut out = Vec::new();
+        // Clock 0 before its states; clock 1 before the states of 0 are complete.
+        out.extend(order.clock(clock(0)));
+        out.extend(order.state(state("a", 0)));
+        out.extend(order.clock(clock(1)));
+        out.extend(order.state(state("b", 0)));
+        out.extend(order.state(state("a", 1)));
+        out.extend(order.state(state("b", 1)));
+        // Tick 2 never gets b's state; tick 3's complete states release it, partial.
+        out.extend(order.state(state("a", 2)));
+        out.extend(order.clock(clock(2)));
+        out.extend(order.state(state("a", 3)));
+        out.extend(order.state(state("b", 3)));
+        // A clock of a tick already gone goes at once; a late state is dropped.
+        out.extend(order.clock(clock(3)));
+        out.extend(order.state(state("b", 2)));
+        out.extend(order.clock(clock(4)));
+        out.extend(order.finish());
+        assert_eq!(
+            shape(&out),
+            [
+                "states 0 (2)",
+                "clock 0",
+                "states 1 (2)",
+                "clock 1",
+                "states 2 (1)",
+                "clock 2",
+                "states 3 (2)",
+                "clock 3",
+                "clock 4"
+            ]
+        );
+    }
 }

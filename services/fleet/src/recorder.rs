@@ -229,6 +229,9 @@ pub fn probe_writable(dir: &std::path::Path, id: &str) -> Result<()> {
     outcome.map_err(|e| anyhow!("cannot write recordings into {}: {e}", dir.display()))
 }
 
+/// How long the end of a run waits with no sample arriving before the file is finished.
+const FINISH_QUIET: Duration = Duration::from_millis(200);
+
 /// Joins the fleet as `role/id`: refuses to if that identity is already live, else
 /// declares its liveliness token (held until dropped).
 pub async fn announce(
@@ -315,11 +318,16 @@ pub async fn run<S: SampleSink>(
     let mut finishing: Option<(u64, Instant)> = None;
     let mut first_tick: Option<u64> = None;
     let mut flush = tokio::time::interval(Duration::from_millis(250));
+    // When the last sample of any kind came: the run's end waits for a moment without any,
+    // so samples of the last ticks still queued behind the last clock are kept (keys are
+    // not ordered with each other, and a fast publisher can be ahead of this loop).
+    let mut last_sample = Instant::now();
     tokio::pin!(shutdown);
     let outcome: Result<()> = loop {
         tokio::select! {
             sample = fleet_states.recv_async() => {
                 let Ok(sample) = sample else { break Err(anyhow!("states subscriber closed")) };
+                last_sample = Instant::now();
                 let now = Instant::now();
                 let Some(message) = decode::<v1::FleetState>(&sample, &mut log) else { continue };
                 let tick = message.tick;
@@ -372,6 +380,7 @@ pub async fn run<S: SampleSink>(
             }
             sample = next_sample(&robots) => {
                 let Ok(sample) = sample else { break Err(anyhow!("robot subscriber closed")) };
+                last_sample = Instant::now();
                 let key = sample.key_expr().as_str();
                 let Some(robot) = keys.robot_of(sample.key_expr()).map(str::to_owned) else { continue };
                 let leaf = key.rsplit('/').next().unwrap_or("");
@@ -426,6 +435,7 @@ pub async fn run<S: SampleSink>(
             }
             sample = clock.recv_async() => {
                 let Ok(sample) = sample else { break Err(anyhow!("clock subscriber closed")) };
+                last_sample = Instant::now();
                 let Some(c) = decode::<v1::Clock>(&sample, &mut log) else { continue };
                 let tick = match ClockTick::try_from(c) {
                     Ok(t) => t,
@@ -460,6 +470,7 @@ pub async fn run<S: SampleSink>(
             }
             sample = events.recv_async() => {
                 let Ok(sample) = sample else { break Err(anyhow!("events subscriber closed")) };
+                last_sample = Instant::now();
                 if let Some(event) = decode::<v1::FleetEvent>(&sample, &mut log)
                     && let Err(e) = recorder.record(Sample::Event(&event), Instant::now())
                 {
@@ -479,7 +490,9 @@ pub async fn run<S: SampleSink>(
         }
         if let Some((last, since)) = finishing {
             let states = ticks.inputs(last).map_or(0, |t| t.states.len());
-            if states >= robot_count || since.elapsed() > options.ack_timeout {
+            if (states >= robot_count && last_sample.elapsed() >= FINISH_QUIET)
+                || since.elapsed() > options.ack_timeout
+            {
                 info!(tick = last, "run finished");
                 break Ok(());
             }
