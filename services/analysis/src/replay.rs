@@ -22,9 +22,9 @@
 //! replayed per component ([`per_component`]): the plant re-integrated from what each
 //! recorded state says was applied, each controller re-run on the recorded states.
 //!
-//! A follower resumed after a stop is a follower process started again: its controller
-//! is made anew from its robot's pose at that tick ([`FleetSim::restart_follower`]; an
-//! EKF's first estimate drawn afresh), as the restarted process makes it.
+//! A follower process that joins again after it left makes its controller anew from its
+//! robot's pose at the first tick it answers ([`FleetSim::restart_follower`]; an EKF's
+//! first estimate drawn afresh), and so does the replay.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -104,6 +104,8 @@ struct Recorded {
     bad_clock: Option<(u64, String)>,
     /// Robots stopped and resumed: (the event's tick, robot, stopped).
     holds: Vec<(u64, String, bool)>,
+    /// Follower processes leaving and joining: (the event's tick, robot, joined).
+    presence: Vec<(u64, String, bool)>,
     /// Every command by (tick, robot): (v, ω).
     commands: BTreeMap<(u64, String), (f64, f64)>,
     /// Ticks whose clock says the fleet leader was absent (followers brake).
@@ -155,6 +157,9 @@ impl Visitor for Recorded {
             },
             K::RobotStopped | K::RobotResumed if self.holds.len() < MAX_HOLDS => {
                 self.holds.push((event.tick, event.subject.clone(), kind == K::RobotStopped));
+            }
+            K::PeerLeft | K::PeerJoined if event.role == "follower" && self.presence.len() < MAX_HOLDS => {
+                self.presence.push((event.tick, event.subject.clone(), kind == K::PeerJoined));
             }
             _ => {}
         }
@@ -208,6 +213,26 @@ impl Visitor for Recorded {
             Err(e) => self.bad_clock = Some((log_time, e.to_string())),
         }
     }
+}
+
+/// When follower processes started again, as (tick, robot) in tick order: a follower that
+/// joins after it left makes a new controller at the first tick it answers (sends an
+/// error sample for) from its join on, whether or not the plant used that tick's command.
+fn restarts(recorded: &Recorded) -> Vec<(u64, String)> {
+    let mut left = std::collections::BTreeSet::new();
+    let mut restarts = Vec::new();
+    for (tick, robot, joined) in &recorded.presence {
+        if !joined {
+            left.insert(robot.clone());
+        } else if left.remove(robot)
+            && let Some(((first, _), _)) =
+                recorded.errors.range((*tick, robot.clone())..).find(|((_, id), _)| id == robot)
+        {
+            restarts.push((*first, robot.clone()));
+        }
+    }
+    restarts.sort();
+    restarts
 }
 
 /// The ticks at which the recorded clocks name a new formation epoch, each with that
@@ -281,6 +306,7 @@ pub fn replay(path: &Path) -> Result<Replayed> {
     }
     holds.sort_by_key(|h| h.0);
     let mut holds = holds.into_iter().peekable();
+    let mut restarts = restarts(&recorded).into_iter().peekable();
     // The followers' default `--brake-time` (1 s): a fleet run with another brakes
     // differently, and the replay names the first tick where it shows.
     let brake_ticks = (1.0 / config.dt).round() as u64;
@@ -297,10 +323,9 @@ pub fn replay(path: &Path) -> Result<Replayed> {
         }
         while let Some((_, index, stopped)) = holds.next_if(|(step, _, _)| *step <= sim.tick()) {
             held[index] = stopped;
-            // A follower moving again is a follower process started again: a new controller.
-            if !stopped && index > 0 {
-                sim.restart_follower(&ids[index]).with_context(|| format!("{shown}: a resume event"))?;
-            }
+        }
+        while let Some((_, robot)) = restarts.next_if(|(tick, _)| *tick <= sim.tick()) {
+            sim.restart_follower(&robot).with_context(|| format!("{shown}: a follower that joined again"))?;
         }
         // Followers brake while the tick's clock says the fleet leader is absent.
         sim.set_leader_absent(recorded.leader_absent.contains(&sim.tick()), brake_ticks);
@@ -455,16 +480,9 @@ fn per_component(
             .map(|(slot, fc)| (slot.clone(), *fc, None))
             .collect();
     let mut switches = switches.into_iter().peekable();
-    // A follower moving again is a follower process started again: its controller is made
-    // anew at the first tick it answers from then on.
-    let mut restarts: Vec<(u64, String)> = recorded
-        .holds
-        .iter()
-        .filter(|h| !h.2)
-        .map(|(tick, robot, _)| (tick.saturating_sub(1), robot.clone()))
-        .collect();
-    restarts.sort();
-    let mut restarts = restarts.into_iter().peekable();
+    // A follower process that joined again makes its controller anew at the first tick it
+    // answers from its join on.
+    let mut restarts = restarts(recorded).into_iter().peekable();
     let mut ticks: Vec<u64> = recorded.errors.keys().map(|(k, _)| *k).collect();
     ticks.dedup();
     for k in ticks {
