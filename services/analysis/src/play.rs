@@ -206,8 +206,19 @@ pub async fn play(
     while let Some((log_time, item)) = items.recv().await {
         let (first, began) = *start.get_or_insert((log_time, tokio::time::Instant::now()));
         if options.speed.is_finite() {
-            let due = Duration::from_secs_f64(log_time.saturating_sub(first) as f64 / 1e9 / options.speed);
-            tokio::time::sleep_until(began + due).await;
+            // A file's log times may span anything: a wait beyond what the clock can hold
+            // is refused rather than overflowed.
+            let wait = log_time.saturating_sub(first) as f64 / 1e9 / options.speed;
+            let Some(at) = Duration::try_from_secs_f64(wait).ok().and_then(|due| began.checked_add(due))
+            else {
+                bail!(
+                    "{}: log time {log_time} is {wait:.3e} s of playing after the first message at --speed {}: \
+                     too far to wait for (give a higher --speed, or inf)",
+                    path.display(),
+                    options.speed
+                );
+            };
+            tokio::time::sleep_until(at).await;
         }
         match item {
             Item::State(m) => {
