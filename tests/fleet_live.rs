@@ -104,6 +104,11 @@ async fn foxglove_client_sees_the_fleet_live_and_changes_its_formation() {
     assert!(changed(&calls["get"][1]), "{calls}");
     assert_eq!(calls["unknown"][0], "refused", "{calls}");
     assert!(calls["unknown"][1].as_str().unwrap().contains("nobody"), "{calls}");
+    assert_eq!(calls["malformed"][0], "refused", "{calls}");
+    assert!(
+        calls["malformed"][1].as_str().unwrap().contains("/formation/set: the request is not"),
+        "{calls}"
+    );
 
     // The fleet itself, asked over Zenoh by the operator: the shape the live view set.
     let session = session_as(&fleet, fleet.pki().unwrap(), "operator/operator").await;
@@ -135,20 +140,24 @@ async fn foxglove_client_sees_the_fleet_live_and_changes_its_formation() {
         format!("{}{}", String::from_utf8_lossy(&replayed.stdout), String::from_utf8_lossy(&replayed.stderr));
     assert_eq!(replayed.status.code(), Some(0), "{said}");
     assert!(said.starts_with("identical: ") && said.contains("per component"), "{said}");
-    // One applied velocity moved by one unit in the last place: that plant step is named.
+    // One pose (f1's 50th state in the file: how long the run lasted is timing's) moved by
+    // one unit in the last place: the plant step to it is named.
     let altered = fleet.dir().join("altered.mcap");
-    let mut moved = None;
+    let (mut seen, mut moved) = (0, None);
     flotilla_e2e::recording::rewrite(&file, &altered, |state| {
-        if state.robot_id == "f1"
-            && state.tick == 200
+        if state.robot_id != "f1" {
+            return;
+        }
+        seen += 1;
+        if seen == 50
             && let Some(pose) = state.pose.as_mut()
         {
             let bumped = f64::from_bits(pose.y.to_bits() + 1);
-            moved = Some((pose.y, bumped));
+            moved = Some((state.tick, bumped));
             pose.y = bumped;
         }
     });
-    let (_, now) = moved.unwrap();
+    let (tick, now) = moved.unwrap();
     let replayed = run_with_timeout(
         Command::new(flotilla_e2e::binary("flotilla")).arg("replay").arg(&altered),
         Duration::from_secs(60),
@@ -157,7 +166,7 @@ async fn foxglove_client_sees_the_fleet_live_and_changes_its_formation() {
     assert_eq!(replayed.status.code(), Some(1), "{said}");
     assert!(
         said.starts_with(&format!(
-            "diverged: /robot/f1/state at tick 200, pose.y: recorded {now:?}, re-simulated "
+            "diverged: /robot/f1/state at tick {tick}, pose.y: recorded {now:?}, re-simulated "
         )),
         "{said}"
     );

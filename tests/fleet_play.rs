@@ -121,6 +121,22 @@ async fn a_played_recording_feeds_the_live_analysis_and_a_recorder() {
     assert_eq!(a["rms"], b["rms"]);
 }
 
+/// Waits (up to 30 s) until fleet `keys`'s plant says it is at `tick` or later; the tick it
+/// says.
+async fn reach(session: &zenoh::Session, keys: &flotilla_fleet::FleetKeys, tick: u64) -> u64 {
+    let status = format!("{}/control/status", keys.root());
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    loop {
+        let s: Value = serde_json::from_str(&get_text(session, &status, None).await).unwrap();
+        let now = s["tick"].as_u64().unwrap();
+        if now >= tick {
+            return now;
+        }
+        assert!(std::time::Instant::now() < deadline, "the fleet never reached tick {tick} (at {now})");
+        tokio::time::sleep(Duration::from_millis(25)).await;
+    }
+}
+
 /// `flotilla replay FILE`: its exit code, and what it said (stdout, then stderr).
 fn replay(file: &std::path::Path) -> (Option<i32>, String) {
     let out =
@@ -200,30 +216,16 @@ async fn a_run_with_formation_changes_a_lost_follower_and_a_lost_leader_replays_
     let keys = flotilla_fleet::FleetKeys::new(&fleet.name).unwrap();
     let finished = flotilla_e2e::fleet::Finish::watch(&session, &keys).await;
     get_text(&session, &format!("{}/control/resume", keys.root()), None).await;
-    let status = format!("{}/control/status", keys.root());
-    let reach = |tick: u64| {
-        let (session, status) = (session.clone(), status.clone());
-        async move {
-            for _ in 0..1200 {
-                let s: Value = serde_json::from_str(&get_text(&session, &status, None).await).unwrap();
-                if s["tick"].as_u64().unwrap() >= tick {
-                    return;
-                }
-                tokio::time::sleep(Duration::from_millis(25)).await;
-            }
-            panic!("the fleet never reached tick {tick}");
-        }
-    };
-    reach(300).await;
+    reach(&session, &keys, 300).await;
     let line = get_text(&session, &format!("{}?shape=line;spacing=0.3", keys.formation()), None).await;
     assert!(line.contains("\"epoch\":1"), "{line}");
-    reach(800).await;
+    reach(&session, &keys, 800).await;
     let one = get_text(&session, &format!("{}?d=0.25;beta=0.7", keys.robot_formation("f2")), None).await;
     assert!(one.contains("\"distance\":0.25"), "{one}");
-    reach(1300).await;
+    reach(&session, &keys, 1300).await;
     fleet.kill("f3");
     // Then the fleet leader: the plant holds it, and the followers brake to a stop.
-    reach(2000).await;
+    reach(&session, &keys, 2000).await;
     fleet.kill("leader");
     finished.wait(&fleet, Duration::from_secs(180)).await;
     assert!(
@@ -285,19 +287,10 @@ async fn a_lockstep_ekf_run_with_a_restarted_follower_replays_identically() {
     let keys = flotilla_fleet::FleetKeys::new(&fleet.name).unwrap();
     let finished = flotilla_e2e::fleet::Finish::watch(&session, &keys).await;
     get_text(&session, &format!("{}/control/resume", keys.root()), None).await;
-    let status = format!("{}/control/status", keys.root());
-    let at = |session: zenoh::Session, status: String| async move {
-        let s: Value = serde_json::from_str(&get_text(&session, &status, None).await).unwrap();
-        s["tick"].as_u64().unwrap()
-    };
-    while at(session.clone(), status.clone()).await < 500 {
-        tokio::time::sleep(Duration::from_millis(25)).await;
-    }
+    reach(&session, &keys, 500).await;
     fleet.kill("f2");
-    let stopped_at = at(session.clone(), status.clone()).await;
-    while at(session.clone(), status.clone()).await < stopped_at + 300 {
-        tokio::time::sleep(Duration::from_millis(25)).await;
-    }
+    let stopped_at = reach(&session, &keys, 0).await;
+    reach(&session, &keys, stopped_at + 300).await;
     fleet.follower("f2", &[]);
     finished.wait(&fleet, Duration::from_secs(180)).await;
     assert!(

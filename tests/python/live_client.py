@@ -115,9 +115,10 @@ class Live:
             subs.append({"id": i, "channelId": channel["id"]})
         self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
 
-    def call(self, call_id, name, request):
+    def call(self, call_id, name, request, raw=None):
+        """Calls service `name` with `request` as JSON, or with the bytes `raw` as they are."""
         service = self.services[name]
-        payload = json.dumps(request).encode()
+        payload = raw if raw is not None else json.dumps(request).encode()
         encoding = b"json"
         frame = struct.pack("<BIII", 2, service["id"], call_id, len(encoding)) + encoding + payload
         self.ws.send(frame)
@@ -154,6 +155,8 @@ def main():
         calls["refused"] = list(live.call(2, "/formation/set", {"shape": args.shape, "spacing": -1}))
         calls["get"] = list(live.call(3, "/formation/get", {}))
         calls["unknown"] = list(live.call(4, "/formation/get", {"robot": "nobody"}))
+        # A hostile client: a request that is not a JSON object, refused by the live view itself.
+        calls["malformed"] = list(live.call(5, "/formation/set", None, raw=b"[1, \xff"))
     live.ws.close()
 
     errors = [s for _, s in live.samples[error_topic]]

@@ -168,6 +168,8 @@ pub async fn play(
         "playing {}",
         path.display()
     );
+    // The description as the fleet's readers take it: its formation names the robots.
+    let fleet_run = run_info::FleetRun::parse(&description.to_json()?, keys.fleet())?;
     let _run = run_info::declare_queryable(session, keys, &description).await?;
     let states = MessagePublisher::<v1::FleetState>::declare(session, keys.states()).await?;
     let clock = MessagePublisher::<v1::Clock>::declare(session, keys.clock()).await?;
@@ -177,7 +179,7 @@ pub async fn play(
     let mut errors = PerRobot::<v1::TrackingErrorSample>::new(FleetKeys::error);
     let mut estimates = PerRobot::<v1::Estimate>::new(FleetKeys::estimate);
     let mut measurements = PerRobot::<v1::Measurement>::new(FleetKeys::measurement);
-    wait_for_listeners(session, keys, &description, options).await;
+    wait_for_listeners(session, keys, &fleet_run, options).await;
 
     let (queue, mut items) = tokio::sync::mpsc::channel(4096);
     let reading: tokio::task::JoinHandle<Result<()>> = {
@@ -199,10 +201,7 @@ pub async fn play(
     let mut states_sequence = 0u64;
     let mut start: Option<(u64, tokio::time::Instant)> = None;
     let mut ticks = 0u64;
-    let robots = flotilla_fleet::run_info::FleetRun::parse(&description.to_json()?, keys.fleet())
-        .map(|r| r.config.formation.robots().count())
-        .unwrap_or(0);
-    let mut order = TickOrder::new(robots);
+    let mut order = TickOrder::new(fleet_run.config.formation.robots().count());
     while let Some((log_time, item)) = items.recv().await {
         let (first, began) = *start.get_or_insert((log_time, tokio::time::Instant::now()));
         if options.speed.is_finite() {
@@ -367,7 +366,7 @@ async fn put_ordered(
 async fn wait_for_listeners(
     session: &zenoh::Session,
     keys: &FleetKeys,
-    run: &RunDescription,
+    run: &run_info::FleetRun,
     options: &PlayOptions,
 ) {
     let deadline = tokio::time::Instant::now() + options.wait_timeout;
@@ -418,10 +417,7 @@ async fn wait_for_listeners(
         info!("every peer waited for is there: playing");
         return;
     }
-    let first = flotilla_fleet::run_info::FleetRun::parse(&run.to_json().unwrap_or_default(), keys.fleet())
-        .ok()
-        .and_then(|r| r.config.formation.followers().first().map(|f| f.id.to_string()));
-    let Some(first) = first else { return };
+    let Some(first) = run.config.formation.followers().first().map(|f| f.id.to_string()) else { return };
     let Ok(probe) = MessagePublisher::<v1::TrackingErrorSample>::on_demand(session, keys.error(&first)).await
     else {
         return;

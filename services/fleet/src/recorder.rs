@@ -241,6 +241,16 @@ pub async fn announce(
     id: &str,
 ) -> Result<zenoh::liveliness::LivelinessToken> {
     crate::presence::refuse_duplicate(session, keys, role, crate::presence::Identities::These(&[id])).await?;
+    liveliness_token(session, keys, role, id).await
+}
+
+/// Declares `role/id`'s liveliness token (held until dropped).
+async fn liveliness_token(
+    session: &Session,
+    keys: &FleetKeys,
+    role: Role,
+    id: &str,
+) -> Result<zenoh::liveliness::LivelinessToken> {
     session
         .liveliness()
         .declare_token(keys.alive(role, id))
@@ -298,13 +308,7 @@ pub async fn run<S: SampleSink>(
     // Declared once every subscriber is: a plant that waits for this token starts no tick
     // this service would miss.
     let _token = match options.announce {
-        true => Some(
-            session
-                .liveliness()
-                .declare_token(keys.alive(options.role, &options.id))
-                .await
-                .map_err(|e| anyhow!("liveliness token: {e}"))?,
-        ),
+        true => Some(liveliness_token(&session, &keys, options.role, &options.id).await?),
         false => None,
     };
     info!(id = options.id, role = options.role.as_str(), "up");
