@@ -462,7 +462,13 @@ pub async fn run<S: SampleSink>(
                         continue;
                     }
                 }
-                if let Err(e) = recorder.record(Sample::Clock(&c), Instant::now()) {
+                // A clock held back until this one vouched for it is recorded first.
+                let late = ticks.take_vouched_late();
+                if let Some(held) = late.first() {
+                    first_tick.get_or_insert(held.tick);
+                }
+                let clocks = late.into_iter().map(v1::Clock::from).chain([c]);
+                if let Some(e) = clocks.into_iter().find_map(|c| recorder.record(Sample::Clock(&c), Instant::now()).err()) {
                     break Err(anyhow!("cannot write the recording: {}", with_causes(&e)));
                 }
                 if tick.finished {

@@ -343,6 +343,9 @@ pub struct TickAssembly<T> {
     /// for, and clocks held until such a sample (or the next clock) vouches for them.
     witnessed: std::collections::BTreeSet<u64>,
     unvouched: Vec<(ClockTick, Instant)>,
+    /// Held clocks believed only when their successor came: not yet handed out by
+    /// [`TickAssembly::take_vouched_late`].
+    vouched_late: Vec<ClockTick>,
 }
 
 /// Clocks held before the first is believed, at most.
@@ -361,7 +364,14 @@ impl<T: Default> TickAssembly<T> {
             skipped_ticks: 0,
             witnessed: std::collections::BTreeSet::new(),
             unvouched: Vec::new(),
+            vouched_late: Vec::new(),
         }
+    }
+
+    /// Held clocks that became believed when the clock after them came (before any state
+    /// of their tick): a recorder records them as it records an accepted clock.
+    pub fn take_vouched_late(&mut self) -> Vec<ClockTick> {
+        std::mem::take(&mut self.vouched_late)
     }
 
     /// A sample only the plant publishes (a robot's state) was seen for `tick`. Before any
@@ -417,8 +427,26 @@ impl<T: Default> TickAssembly<T> {
                 }
                 return ClockVerdict::Rejected(ClockRejection::Unvouched { got: clock.tick });
             }
+            // The held clock this one succeeds is the plant's too: believed first, so its
+            // tick is not lost when its successor came before its state did.
+            let predecessor = self
+                .unvouched
+                .iter()
+                .find(|(c, _)| {
+                    c.tick.checked_add(1) == Some(clock.tick)
+                        && c.mode == clock.mode
+                        && c.run == clock.run
+                        && c.total_ticks == clock.total_ticks
+                })
+                .copied();
             self.unvouched.clear();
             self.witnessed.clear();
+            if let Some((held, at)) = predecessor
+                && matches!(self.guard.check(&held, at), ClockVerdict::Accepted)
+            {
+                self.clocks.insert(held.tick, (held, at));
+                self.vouched_late.push(held);
+            }
         }
         let verdict = self.guard.check(&clock, now);
         match verdict {
@@ -754,7 +782,7 @@ mod tests {
             a.input(1, t0).unwrap().push("s");
             a.input(2, t0).unwrap().push("s");
             assert_eq!(a.pending().map(|c| c.tick), Some(3), "{mode:?}");
-            assert_eq!(a.counts().1, 1, "tick 2 skipped (tick 1 was never believed)");
+            assert_eq!(a.counts().1, 2, "ticks 1 (believed once tick 2 vouched for it) and 2 skipped");
             assert!(a.inputs(2).is_none(), "the skipped tick's inputs go with it");
         }
     }
@@ -776,6 +804,12 @@ mod tests {
         let mut b = assembly();
         b.on_clock(clock(3), t0);
         assert_eq!(b.on_clock(clock(4), t0), ClockVerdict::Accepted);
+        // ...and the one before is believed too: its tick is not lost.
+        assert_eq!(b.take_vouched_late().iter().map(|c| c.tick).collect::<Vec<_>>(), [3]);
+        assert!(b.take_vouched_late().is_empty(), "handed out once");
+        // Both are held; as ever, the newer supersedes it for a controller.
+        assert_eq!(b.pending().map(|c| c.tick), Some(4));
+        assert_eq!(b.counts().1, 1);
     }
 
     #[test]
