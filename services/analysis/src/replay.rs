@@ -31,8 +31,10 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use flotilla_core::control::ErrorPosture;
+use flotilla_core::formation::RobotId;
 use flotilla_core::rng::SeedTree;
-use flotilla_core::sim::{FleetSim, FollowerSample, RobotState};
+use flotilla_core::sim::{FleetSim, FollowerSample, Guard, RobotState, gather_neighbours};
+use flotilla_core::transition::{PlannedSlot, SlotTransition};
 use flotilla_proto::{ClockMode, FormationSettings, Stamped, TrackingError, v1};
 
 use crate::reader::{Visitor, read_recording};
@@ -235,9 +237,25 @@ fn restarts(recorded: &Recorded) -> Vec<(u64, String)> {
     restarts
 }
 
+/// A formation switch a recording holds: from the tick whose clock first names `epoch`,
+/// that epoch's formation and its slots' moves.
+struct Switch {
+    tick: u64,
+    epoch: u64,
+    settings: FormationSettings,
+    transitions: BTreeMap<RobotId, SlotTransition>,
+}
+
+impl Switch {
+    /// Follower `id`'s slot and move in this switch's formation.
+    fn planned(&self, f: &flotilla_proto::FollowerSettings) -> PlannedSlot {
+        PlannedSlot { slot: f.slot.clone(), transition: self.transitions.get(&f.slot.id).copied() }
+    }
+}
+
 /// The ticks at which the recorded clocks name a new formation epoch, each with that
 /// epoch's formation (from its formation-changed event).
-fn switches(recorded: &Recorded, shown: &str) -> Result<Vec<(u64, u64, FormationSettings)>> {
+fn switches(recorded: &Recorded, shown: &str) -> Result<Vec<Switch>> {
     let mut switches = Vec::new();
     let mut held = 0u64;
     for (&tick, &epoch) in &recorded.epochs {
@@ -247,9 +265,11 @@ fn switches(recorded: &Recorded, shown: &str) -> Result<Vec<(u64, u64, Formation
         let formation = recorded.formations.get(&epoch).with_context(|| {
             format!("{shown}: the clock of tick {tick} names formation epoch {epoch}, whose formation the file does not hold")
         })?;
+        let transitions = flotilla_proto::convert::formation_transitions(formation)
+            .with_context(|| format!("{shown}: the slot moves of epoch {epoch}"))?;
         let settings = FormationSettings::try_from(formation.clone())
             .with_context(|| format!("{shown}: the formation of epoch {epoch}"))?;
-        switches.push((tick, epoch, settings));
+        switches.push(Switch { tick, epoch, settings, transitions });
         held = epoch;
     }
     Ok(switches)
@@ -290,6 +310,9 @@ pub fn replay(path: &Path) -> Result<Replayed> {
     let mut config =
         scenario.sim_config(method, level).with_context(|| format!("{shown}: the run's configuration"))?;
     config.ticks = ticks;
+    // The scenario's schedule is in the file as what the plant did with it: its switches'
+    // formation-changed events and its holds' stop and resume events.
+    config.schedule.clear();
     let ids: Vec<String> = config.formation.robots().map(ToString::to_string).collect();
     let mut sim = FleetSim::new(&config, &SeedTree::new(scenario.seed), facts.run)
         .map_err(|e| anyhow::anyhow!("{shown}: the run does not configure: {e}"))?;
@@ -315,10 +338,10 @@ pub fn replay(path: &Path) -> Result<Replayed> {
     // Step by step, stopping at the first divergence: a file that ends early (or claims
     // more ticks than it holds) costs one tick past its last sample, not the whole claim.
     while !sim.is_done() && compare.first.is_none() {
-        while let Some((_, epoch, settings)) = switches.next_if(|(tick, _, _)| *tick <= sim.tick()) {
-            for follower in settings.followers() {
-                sim.set_follower(&follower.slot, follower.tracking)
-                    .with_context(|| format!("{shown}: the formation of epoch {epoch}"))?;
+        while let Some(switch) = switches.next_if(|s| s.tick <= sim.tick()) {
+            for follower in switch.settings.followers() {
+                sim.set_follower(&switch.planned(follower), follower.tracking)
+                    .with_context(|| format!("{shown}: the formation of epoch {}", switch.epoch))?;
             }
         }
         while let Some((_, index, stopped)) = holds.next_if(|(step, _, _)| *step <= sim.tick()) {
@@ -436,9 +459,8 @@ fn per_component(
     shown: &str,
     recorded: &Recorded,
     facts: &crate::recorded_run::RunFacts,
-    switches: Vec<(u64, u64, FormationSettings)>,
+    switches: Vec<Switch>,
 ) -> Result<Replayed> {
-    use flotilla_core::formation::FollowerSlot;
     use flotilla_core::sim::FollowerController;
     let config = facts
         .scenario
@@ -471,14 +493,19 @@ fn per_component(
     let seeds = SeedTree::new(facts.scenario.seed);
     // Each controller is made at the first tick it answered, from its robot's pose then, as
     // a fleet's follower makes it (an EKF's first estimate is drawn around that pose).
-    let mut followers: Vec<(FollowerSlot, flotilla_core::sim::FollowerConfig, Option<FollowerController>)> =
+    let mut followers: Vec<(PlannedSlot, flotilla_core::sim::FollowerConfig, Option<FollowerController>)> =
         config
             .formation
             .followers()
             .iter()
             .zip(&config.followers)
-            .map(|(slot, fc)| (slot.clone(), *fc, None))
+            .map(|(slot, fc)| (PlannedSlot::fixed(slot.clone()), *fc, None))
             .collect();
+    // The safety filter, on the recorded states of every other robot in the fleet's order.
+    let robot_order: Vec<String> = config.formation.robots().map(ToString::to_string).collect();
+    let mut safety =
+        config.safety.filter_for(&config.actuator).with_context(|| format!("{shown}: the run's [safety]"))?;
+    let mut neighbours = Vec::with_capacity(robot_order.len());
     let mut switches = switches.into_iter().peekable();
     // A follower process that joined again makes its controller anew at the first tick it
     // answers from its join on.
@@ -486,15 +513,16 @@ fn per_component(
     let mut ticks: Vec<u64> = recorded.errors.keys().map(|(k, _)| *k).collect();
     ticks.dedup();
     for k in ticks {
-        while let Some((_, _, settings)) = switches.next_if(|(tick, _, _)| *tick <= k) {
-            for f in settings.followers() {
-                if let Some((slot, follower_config, controller)) =
-                    followers.iter_mut().find(|(slot, _, _)| slot.id == f.slot.id)
+        while let Some(switch) = switches.next_if(|s| s.tick <= k) {
+            for f in switch.settings.followers() {
+                if let Some((planned, follower_config, controller)) =
+                    followers.iter_mut().find(|(p, _, _)| p.slot.id == f.slot.id)
                 {
-                    *slot = f.slot.clone();
+                    *planned = switch.planned(f);
                     follower_config.tracking = f.tracking;
                     if let Some(c) = controller {
                         c.set_geometry(f.slot.distance, f.slot.bearing);
+                        c.set_transition(planned.transition);
                         c.set_tracking(f.tracking);
                     }
                 }
@@ -502,12 +530,13 @@ fn per_component(
         }
         while let Some((_, robot)) = restarts.next_if(|(tick, _)| *tick <= k) {
             if let Some((_, _, controller)) =
-                followers.iter_mut().find(|(slot, _, _)| slot.id.as_str() == robot)
+                followers.iter_mut().find(|(p, _, _)| p.slot.id.as_str() == robot)
             {
                 *controller = None;
             }
         }
-        for (slot, follower_config, controller) in &mut followers {
+        for (planned, follower_config, controller) in &mut followers {
+            let slot = &planned.slot;
             let id = slot.id.to_string();
             let Some(got) = recorded.errors.get(&(k, id.clone())) else { continue };
             let (Some(own), Some(leader)) =
@@ -516,7 +545,7 @@ fn per_component(
                 continue; // the file lacks a state the follower had: nothing to compare with
             };
             let controller = controller.get_or_insert_with(|| {
-                FollowerController::new(
+                let mut c = FollowerController::new(
                     slot,
                     follower_config,
                     &own.pose,
@@ -524,10 +553,23 @@ fn per_component(
                     config.dt,
                     &seeds,
                     facts.run,
-                )
+                );
+                c.set_transition(planned.transition);
+                c
             });
             let measurement = recorded.measurements.get(&(k, id.clone())).cloned();
-            let sample = controller.on_tick(k, leader, own, own.pose.theta.sin_cos(), measurement);
+            let guard = match &mut safety {
+                None => None,
+                Some((filter, apply)) => {
+                    let others = robot_order
+                        .iter()
+                        .filter(|r| **r != id)
+                        .filter_map(|r| recorded.states.get(&(k, r.clone())));
+                    gather_neighbours(others, &mut neighbours);
+                    Some(Guard { filter, apply: *apply, neighbours: &neighbours })
+                }
+            };
+            let sample = controller.on_tick(k, leader, own, own.pose.theta.sin_cos(), measurement, guard);
             if let (Some(estimate), Some(got)) = (sample.estimate, recorded.estimates.get(&(k, id.clone()))) {
                 for (field, got, want) in [
                     ("estimate.x", got.x, estimate.pose.x),

@@ -13,6 +13,10 @@
 //! - [`ekf`] and [`sensor`]: the EKF baseline and the measurements it corrects from;
 //! - [`rng`]: seeded, splittable randomness, one stream per run, robot and purpose;
 //! - [`stats`]: streaming RMS statistics and the two aggregations of Table 1;
+//! - [`assignment`]: optimal robot-to-slot assignment (Hungarian method, CAPT costs);
+//! - [`safety`]: separation queries and the unicycle barrier-certificate safety filter;
+//! - [`shape`] and [`transition`]: the named shapes a formation switches to, and switches
+//!   planned (followers matched to the new slots, each slot moved there smoothly);
 //! - [`sim`]: one deterministic run of a whole fleet, tick by tick.
 //!
 //! Time is always passed in as a tick count and a step `dt`; randomness is always passed
@@ -20,6 +24,7 @@
 
 pub mod actuator;
 pub mod angle;
+pub mod assignment;
 pub mod control;
 pub mod ekf;
 pub mod formation;
@@ -28,9 +33,12 @@ pub mod path;
 pub mod plant;
 pub mod pose;
 pub mod rng;
+pub mod safety;
 pub mod sensor;
+pub mod shape;
 pub mod sim;
 pub mod stats;
+pub mod transition;
 pub mod waypoint;
 
 pub use actuator::{ActuatorCounts, ActuatorLimits, ActuatorOutcome, Saturation};

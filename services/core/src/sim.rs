@@ -24,11 +24,13 @@ use std::collections::VecDeque;
 use crate::actuator::{ActuatorCounts, ActuatorLimits, ActuatorOutcome};
 use crate::control::{ErrorPosture, StableTracking};
 use crate::ekf::{DelayedEkf, Ekf, EkfConfig, Estimate, StampedMeasurement};
-use crate::formation::{FollowerSlot, Formation};
+use crate::formation::{FollowerSlot, Formation, RobotId};
 use crate::plant::{InputNoise, Integrator};
 use crate::pose::{Pose, Velocity};
 use crate::rng::{NoiseStream, Purpose, SeedTree};
+use crate::safety::{BarrierConfig, FilterOutcome, Neighbour, SafetyFilter};
 use crate::sensor::MeasurementModel;
+use crate::transition::{Assignment, PlannedSlot, SlotTransition, SwitchError, plan_switch};
 use crate::waypoint::{ReferenceVelocity, waypoint};
 
 /// How the fleet leader's angular velocity varies with time.
@@ -159,6 +161,108 @@ pub struct SimConfig {
     pub formation: Formation,
     /// One configuration per follower, in the formation's follower order.
     pub followers: Vec<FollowerConfig>,
+    /// How formation switches are planned.
+    pub switching: Switching,
+    /// The safety radius and the followers' safety filter.
+    pub safety: Safety,
+    /// Formation changes and holds at given ticks, in tick order.
+    pub schedule: Vec<ScheduledChange>,
+}
+
+/// How a formation switch is planned ([`crate::transition`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct Switching {
+    /// Ticks each slot takes to move to its new place (0: it jumps, as before planned
+    /// switches).
+    pub transition_ticks: u64,
+    /// How a switch to a named shape matches followers to slots.
+    pub assignment: Assignment,
+}
+
+/// What the followers' safety filter does with the tracking law's command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FilterMode {
+    /// No filter: the tracking law's command goes to the plant.
+    #[default]
+    Off,
+    /// The filtered command goes to the plant.
+    On,
+    /// The filter runs and says what it would do; the tracking law's command goes to the
+    /// plant.
+    Monitor,
+}
+
+impl FilterMode {
+    /// The mode's name, as a scenario writes it.
+    #[must_use]
+    pub fn as_str(self) -> &'static str {
+        match self {
+            FilterMode::Off => "off",
+            FilterMode::On => "on",
+            FilterMode::Monitor => "monitor",
+        }
+    }
+}
+
+/// The safety radius every robot keeps and the filter that keeps it.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Safety {
+    /// Off, on, or monitor-only.
+    pub filter: FilterMode,
+    /// The barrier's radius (`safety_radius`: pairs stay ≥ 2r apart) and gains.
+    pub barrier: BarrierConfig,
+}
+
+impl Safety {
+    /// The filter a follower runs, bounded by the robots' motors (`actuator`: a command
+    /// the motors would cut could not keep its promise), and whether its command is sent;
+    /// `None` with the filter off. The in-process simulation, the fleet's followers and a
+    /// replay all make theirs here.
+    pub fn filter_for(
+        &self,
+        actuator: &ActuatorLimits,
+    ) -> Result<Option<(SafetyFilter, bool)>, SimConfigError> {
+        if self.filter == FilterMode::Off {
+            return Ok(None);
+        }
+        let limits =
+            crate::control::VelocityLimits { v_max: actuator.v_max(), omega_max: actuator.omega_max() };
+        let filter = SafetyFilter::new(self.barrier)
+            .and_then(|f| f.with_limits(limits))
+            .map_err(|e| SimConfigError::Safety(e.to_string()))?;
+        Ok(Some((filter, self.filter == FilterMode::On)))
+    }
+}
+
+/// A change a scenario schedules: at `tick`, `action`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScheduledChange {
+    /// The tick it takes effect at.
+    pub tick: u64,
+    /// What happens.
+    pub action: ScheduledAction,
+}
+
+/// What a [`ScheduledChange`] does.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ScheduledAction {
+    /// Switch to these slots (one per follower), planned as [`Switching`] says, with
+    /// `assignment` matching followers to them.
+    Formation {
+        /// The new slots; with [`Assignment::Optimal`] their names only label them.
+        followers: Vec<FollowerSlot>,
+        /// How followers are matched to the slots.
+        assignment: Assignment,
+    },
+    /// Hold these robots still (their commands ignored) for `ticks` ticks.
+    Hold {
+        /// The robots held.
+        robots: Vec<RobotId>,
+        /// For how many ticks.
+        ticks: u64,
+    },
 }
 
 /// Why a [`SimConfig`] cannot be run.
@@ -192,6 +296,20 @@ pub enum SimConfigError {
         /// What is wrong.
         reason: &'static str,
     },
+    /// A planned switch (a scheduled one, or one asked for) cannot be made.
+    #[error("formation switch at tick {tick}: {error}")]
+    Switch {
+        /// The tick it was for.
+        tick: u64,
+        /// Why not.
+        error: SwitchError,
+    },
+    /// The safety filter's configuration is unusable.
+    #[error("safety: {0}")]
+    Safety(String),
+    /// A scheduled change is out of order or names a robot the run does not have.
+    #[error("schedule: {0}")]
+    Schedule(String),
     /// A formation change names a follower or leader the run does not have (or makes a
     /// follower follow itself).
     #[error("formation change: `{0}` is not a robot of this run that can take that place")]
@@ -291,6 +409,7 @@ impl SimConfig {
             });
         }
         self.check_start_and_reach()?;
+        self.check_safety_and_schedule()?;
         for (slot, config) in self.formation.followers().iter().zip(&self.followers) {
             if let Localisation::Ekf(ekf) = config.localisation {
                 let bad = |reason| SimConfigError::BadEkf { robot: slot.id.to_string(), reason };
@@ -313,6 +432,62 @@ impl SimConfig {
                 }
                 if ekf.latency_ticks > 1 << 16 {
                     return Err(bad("measurement latency longer than 65536 ticks"));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The barrier's settings are usable when it runs, and every scheduled change is in
+    /// tick order, within the run, and names robots of the run.
+    fn check_safety_and_schedule(&self) -> Result<(), SimConfigError> {
+        self.safety.filter_for(&self.actuator)?;
+        let robots: Vec<&str> = self.formation.robots().map(RobotId::as_str).collect();
+        let mut last = 0;
+        for change in &self.schedule {
+            if change.tick < last {
+                return Err(SimConfigError::Schedule(format!(
+                    "a change at tick {} comes after one at tick {last}: list changes in time order",
+                    change.tick
+                )));
+            }
+            last = change.tick;
+            if change.tick >= self.ticks {
+                return Err(SimConfigError::Schedule(format!(
+                    "a change at tick {} is after the run's last tick {}",
+                    change.tick,
+                    self.ticks.saturating_sub(1)
+                )));
+            }
+            match &change.action {
+                ScheduledAction::Hold { robots: held, .. } => {
+                    if let Some(r) = held.iter().find(|r| !robots.contains(&r.as_str())) {
+                        return Err(SimConfigError::Schedule(format!(
+                            "hold names `{r}`, not a robot of this run"
+                        )));
+                    }
+                }
+                ScheduledAction::Formation { followers, .. } => {
+                    let mut given: Vec<&str> = followers.iter().map(|f| f.id.as_str()).collect();
+                    given.sort_unstable();
+                    let mut wanted: Vec<&str> = robots[1..].to_vec();
+                    wanted.sort_unstable();
+                    if given != wanted {
+                        return Err(SimConfigError::Schedule(format!(
+                            "the change at tick {} must place each follower once",
+                            change.tick
+                        )));
+                    }
+                    let spec = crate::formation::FormationSpec {
+                        leader: self.formation.leader().clone(),
+                        followers: followers.clone(),
+                    };
+                    if let Err(e) = spec.validate() {
+                        return Err(SimConfigError::Schedule(format!(
+                            "the change at tick {}: {e}",
+                            change.tick
+                        )));
+                    }
                 }
             }
         }
@@ -368,6 +543,19 @@ pub struct FollowerSample {
     pub command: Velocity,
     /// The EKF estimate the command was computed from, for EKF followers.
     pub estimate: Option<Estimate>,
+    /// What the safety filter did (or, monitoring, would have done) with the tracking
+    /// law's command; `None` with the filter off.
+    pub safety: Option<FilterOutcome>,
+}
+
+/// The safety filter a follower's command passes through at one tick.
+pub struct Guard<'a> {
+    /// The filter (its scratch space is reused tick after tick).
+    pub filter: &'a mut SafetyFilter,
+    /// Whether the filtered command is sent ([`FilterMode::On`]) or only judged.
+    pub apply: bool,
+    /// Every other robot's state at this tick, in the fleet's robot order.
+    pub neighbours: &'a [Neighbour],
 }
 
 /// Receives every tick of a run.
@@ -402,6 +590,8 @@ struct EkfLocaliser {
 pub struct FollowerController {
     distance: f64,
     bearing: f64,
+    /// The slot's move to `(distance, bearing)` after a planned switch.
+    transition: Option<SlotTransition>,
     tracking: StableTracking,
     reference: ReferenceVelocity,
     localiser: Localiser,
@@ -440,6 +630,7 @@ impl FollowerController {
         Self {
             distance: slot.distance,
             bearing: slot.bearing,
+            transition: None,
             tracking: config.tracking,
             reference: config.reference,
             localiser,
@@ -450,6 +641,25 @@ impl FollowerController {
     pub fn set_geometry(&mut self, distance: f64, bearing: f64) {
         self.distance = distance;
         self.bearing = bearing;
+    }
+
+    /// Sets the slot's move to the desired `(d, β)` (a planned switch), or none.
+    pub fn set_transition(&mut self, transition: Option<SlotTransition>) {
+        self.transition = transition;
+    }
+
+    /// The slot's move, if one is planned.
+    #[must_use]
+    pub fn transition(&self) -> Option<SlotTransition> {
+        self.transition
+    }
+
+    /// The `(d, β)` the waypoint is placed at on `tick`: the desired one, or on its way
+    /// there.
+    #[must_use]
+    pub fn geometry_at(&self, tick: u64) -> (f64, f64) {
+        let to = (self.distance, self.bearing);
+        self.transition.map_or(to, |t| t.geometry_at(tick, to))
     }
 
     /// Changes the tracking law's gains and limits (a formation change), from the next tick.
@@ -465,7 +675,9 @@ impl FollowerController {
 
     /// Tick `tick`: the leader's state, the follower's own true state with
     /// `own_trig = own.pose.theta.sin_cos()`, and the measurement the plant drew for it at
-    /// this tick, if any (EKF followers; it is delivered after the filter's latency).
+    /// this tick, if any (EKF followers; it is delivered after the filter's latency). With
+    /// a `guard` the command passes the safety filter (on the true poses) before it is sent
+    /// (and before an EKF predicts with it).
     pub fn on_tick(
         &mut self,
         tick: u64,
@@ -473,12 +685,23 @@ impl FollowerController {
         own: &RobotState,
         own_trig: (f64, f64),
         measurement: Option<StampedMeasurement>,
+        guard: Option<Guard<'_>>,
     ) -> FollowerSample {
-        let w = waypoint(&leader.pose, self.distance, self.bearing);
+        let (distance, bearing) = self.geometry_at(tick);
+        let w = waypoint(&leader.pose, distance, bearing);
         let error = ErrorPosture::with_trig(&w, &own.pose, own_trig.0, own_trig.1);
-        let reference = self.reference.reference(leader.velocity, self.distance, self.bearing);
+        let reference = self.reference.reference(leader.velocity, distance, bearing);
+        let mut safety = None;
+        let guarded = |nominal: Velocity| match guard {
+            None => nominal,
+            Some(g) => {
+                let filtered = g.filter.filter(&own.pose, nominal, g.neighbours);
+                safety = Some(filtered.outcome);
+                if g.apply { filtered.command } else { nominal }
+            }
+        };
         let (command, estimate) = match &mut self.localiser {
-            Localiser::TruePose => (self.tracking.command(&error, reference), None),
+            Localiser::TruePose => (guarded(self.tracking.command(&error, reference)), None),
             Localiser::Ekf(ekf) => {
                 if let Some(m) = measurement {
                     ekf.in_flight.push_back((m.stamp + ekf.latency_ticks, m));
@@ -492,13 +715,20 @@ impl FollowerController {
                 }
                 let estimate = ekf.filter.estimate();
                 let believed = ErrorPosture::between(&w, &estimate.pose);
-                let command = self.tracking.command(&believed, reference);
+                let command = guarded(self.tracking.command(&believed, reference));
                 ekf.filter.advance(tick, command);
                 (command, Some(estimate))
             }
         };
-        FollowerSample { waypoint: w, error, command, estimate }
+        FollowerSample { waypoint: w, error, command, estimate, safety }
     }
+}
+
+/// `others` (every robot's state but the filtered one's, in the fleet's robot order: the
+/// filter's ties resolve by it) as a safety filter's neighbours, into `out`.
+pub fn gather_neighbours<'a>(others: impl IntoIterator<Item = &'a RobotState>, out: &mut Vec<Neighbour>) {
+    out.clear();
+    out.extend(others.into_iter().map(|s| Neighbour { pose: s.pose, velocity: s.velocity }));
 }
 
 /// A follower's sensor, owned by the plant: what it measures, how often, of which leader.
@@ -677,11 +907,25 @@ pub struct FleetSim {
     /// place and configuration (kept current by [`FleetSim::set_follower`]), and the run's
     /// randomness, integrator and step.
     restart: Restart,
+    /// How switches are planned.
+    switching: Switching,
+    /// The followers' safety filter and whether its command is sent (`None`: off).
+    safety: Option<(SafetyFilter, bool)>,
+    /// Every other robot's state, gathered for one follower's filter (reused).
+    neighbours: Vec<Neighbour>,
+    /// The scenario's changes still to come, in tick order.
+    schedule: VecDeque<ScheduledChange>,
+    /// Per robot: the first tick a scheduled hold no longer holds it.
+    held_until: Vec<u64>,
+    /// Per robot: held this tick (the caller's holds and the scheduled ones).
+    held: Vec<bool>,
+    /// Scheduled switches that could not be planned: their tick and why.
+    refused: Vec<(u64, SwitchError)>,
 }
 
 /// What [`FleetSim::restart_follower`] needs.
 struct Restart {
-    slots: Vec<FollowerSlot>,
+    slots: Vec<PlannedSlot>,
     configs: Vec<FollowerConfig>,
     seeds: SeedTree,
     run: u64,
@@ -722,8 +966,17 @@ impl FleetSim {
             error: ErrorPosture::default(),
             command: Velocity::ZERO,
             estimate: None,
+            safety: None,
         };
+        let safety = config.safety.filter_for(&config.actuator)?;
         Ok(Self {
+            switching: config.switching,
+            safety,
+            neighbours: Vec::with_capacity(names.len()),
+            schedule: config.schedule.iter().cloned().collect(),
+            held_until: vec![0; names.len()],
+            held: vec![false; names.len()],
+            refused: Vec::new(),
             dt: config.dt,
             ticks: config.ticks,
             tick: 0,
@@ -734,7 +987,7 @@ impl FleetSim {
             brake_ticks: (1.0 / config.dt).round() as u64,
             braking: vec![(None, Velocity::ZERO); followers.len()],
             restart: Restart {
-                slots: config.formation.followers().to_vec(),
+                slots: config.formation.followers().iter().cloned().map(PlannedSlot::fixed).collect(),
                 configs: config.followers.clone(),
                 seeds: *seeds,
                 run,
@@ -772,9 +1025,10 @@ impl FleetSim {
     /// follow itself).
     pub fn set_follower(
         &mut self,
-        slot: &FollowerSlot,
+        planned: &PlannedSlot,
         tracking: StableTracking,
     ) -> Result<(), SimConfigError> {
+        let slot = &planned.slot;
         let position = |id: &str| self.ids.iter().position(|r| r == id);
         let unknown = |id: &str| SimConfigError::UnknownRobot(id.to_owned());
         let robot = position(slot.id.as_str()).filter(|&p| p > 0).ok_or_else(|| unknown(slot.id.as_str()))?;
@@ -783,8 +1037,9 @@ impl FleetSim {
             .ok_or_else(|| unknown(slot.leader.as_str()))?;
         self.leaders[robot - 1] = leader;
         self.followers[robot - 1].set_geometry(slot.distance, slot.bearing);
+        self.followers[robot - 1].set_transition(planned.transition);
         self.followers[robot - 1].set_tracking(tracking);
-        self.restart.slots[robot - 1] = slot.clone();
+        self.restart.slots[robot - 1] = planned.clone();
         self.restart.configs[robot - 1].tracking = tracking;
         Ok(())
     }
@@ -801,7 +1056,7 @@ impl FleetSim {
             .ok_or_else(|| SimConfigError::UnknownRobot(id.to_owned()))?;
         let r = &self.restart;
         self.followers[robot - 1] = FollowerController::new(
-            &r.slots[robot - 1],
+            &r.slots[robot - 1].slot,
             &r.configs[robot - 1],
             &self.plant.states()[robot].pose,
             r.integrator,
@@ -809,6 +1064,7 @@ impl FleetSim {
             &r.seeds,
             r.run,
         );
+        self.followers[robot - 1].set_transition(r.slots[robot - 1].transition);
         self.braking[robot - 1] = (None, Velocity::ZERO);
         Ok(())
     }
@@ -820,6 +1076,77 @@ impl FleetSim {
     pub fn set_leader_absent(&mut self, absent: bool, brake_ticks: u64) {
         self.leader_absent = absent;
         self.brake_ticks = brake_ticks;
+    }
+
+    /// Every follower's slot and its move, in formation order.
+    #[must_use]
+    pub fn planned_slots(&self) -> &[PlannedSlot] {
+        &self.restart.slots
+    }
+
+    /// Switches the formation to `target` from the current tick on, planned as the
+    /// scenario's [`Switching`] says (with `assignment` for the matching): what the fleet's
+    /// plant does when a change is asked for. Returns the new slots; on error nothing
+    /// changes.
+    pub fn switch_formation(
+        &mut self,
+        target: &[FollowerSlot],
+        assignment: Assignment,
+    ) -> Result<Vec<PlannedSlot>, SimConfigError> {
+        let leader = RobotId::new(&self.ids[0]);
+        let plan = plan_switch(
+            &leader,
+            &self.restart.slots,
+            target,
+            assignment,
+            self.tick,
+            self.switching.transition_ticks,
+        )
+        .map_err(|error| SimConfigError::Switch { tick: self.tick, error })?;
+        for planned in &plan {
+            let tracking = self.restart.configs[self.follower_index(planned.slot.id.as_str())?].tracking;
+            self.set_follower(planned, tracking)?;
+        }
+        Ok(plan)
+    }
+
+    fn follower_index(&self, id: &str) -> Result<usize, SimConfigError> {
+        self.ids
+            .iter()
+            .position(|r| r == id)
+            .filter(|&p| p > 0)
+            .map(|p| p - 1)
+            .ok_or_else(|| SimConfigError::UnknownRobot(id.to_owned()))
+    }
+
+    /// Scheduled switches that could not be planned: their tick and why (the formation
+    /// kept).
+    #[must_use]
+    pub fn refused_switches(&self) -> &[(u64, SwitchError)] {
+        &self.refused
+    }
+
+    /// Applies the scheduled changes of the current tick.
+    fn apply_schedule(&mut self) {
+        while self.schedule.front().is_some_and(|c| c.tick <= self.tick) {
+            let Some(change) = self.schedule.pop_front() else { break };
+            match change.action {
+                ScheduledAction::Formation { followers, assignment } => {
+                    if let Err(SimConfigError::Switch { tick, error }) =
+                        self.switch_formation(&followers, assignment)
+                    {
+                        self.refused.push((tick, error));
+                    }
+                }
+                ScheduledAction::Hold { robots, ticks } => {
+                    for r in robots {
+                        if let Some(i) = self.ids.iter().position(|id| *id == r.as_str()) {
+                            self.held_until[i] = self.tick.saturating_add(ticks);
+                        }
+                    }
+                }
+            }
+        }
     }
 
     /// The plant, for its actuator counts and outcomes ([`Plant::actuator_counts`]).
@@ -838,16 +1165,26 @@ impl FleetSim {
     /// stopped answering. The controllers are still run (their commands are ignored).
     pub fn step_holding(&mut self, sink: &mut impl SampleSink, held: &[bool]) {
         let k = self.tick;
+        self.apply_schedule();
         self.commands[0] = self.leader_motion.command_at(k as f64 * self.dt);
         for (i, follower) in self.followers.iter_mut().enumerate() {
             let measurement = self.plant.measure(i + 1, k);
             let states = self.plant.states();
+            let guard = match &mut self.safety {
+                None => None,
+                Some((filter, apply)) => {
+                    let others = states.iter().enumerate().filter(|(r, _)| *r != i + 1).map(|(_, s)| s);
+                    gather_neighbours(others, &mut self.neighbours);
+                    Some(Guard { filter, apply: *apply, neighbours: &self.neighbours })
+                }
+            };
             let sample = follower.on_tick(
                 k,
                 &states[self.leaders[i]],
                 &states[i + 1],
                 self.plant.trig(i + 1),
                 measurement,
+                guard,
             );
             // As a fleet's follower brakes while its clock says the leader is absent.
             let (braked, last) = &mut self.braking[i];
@@ -864,7 +1201,10 @@ impl FleetSim {
             self.samples[i] = sample;
         }
         sink.on_tick(k, self.plant.states(), &self.samples);
-        self.plant.step_holding(&self.commands, held);
+        for (r, h) in self.held.iter_mut().enumerate() {
+            *h = held.get(r).copied().unwrap_or(false) || self.held_until[r] > k;
+        }
+        self.plant.step_holding(&self.commands, &self.held);
         self.tick += 1;
     }
 
@@ -908,6 +1248,9 @@ mod tests {
                 FollowerConfig { tracking, reference: ReferenceVelocity::Leader, localisation };
                 3
             ],
+            switching: Switching::default(),
+            safety: Safety::default(),
+            schedule: Vec::new(),
         }
     }
 
@@ -942,7 +1285,7 @@ mod tests {
         }
         let slot = config.formation.followers()[1].clone();
         let moved = FollowerSlot { distance: slot.distance + 0.5, ..slot.clone() };
-        changed.set_follower(&moved, config.followers[1].tracking).unwrap();
+        changed.set_follower(&PlannedSlot::fixed(moved), config.followers[1].tracking).unwrap();
         let (a, b) = (errors(&mut changed, &[]), errors(&mut same, &[]));
         assert_eq!(a[0], b[0], "the other followers are unchanged");
         let moved_by = (a[1].x - b[1].x).hypot(a[1].y - b[1].y);
@@ -954,11 +1297,11 @@ mod tests {
         assert_eq!(changed.states()[2].velocity, Velocity::ZERO);
         // Unknown robots, and a follower following itself, are refused and change nothing.
         let ghost = FollowerSlot { id: crate::formation::RobotId::new("ghost"), ..slot.clone() };
-        assert!(changed.set_follower(&ghost, config.followers[1].tracking).is_err());
+        assert!(changed.set_follower(&PlannedSlot::fixed(ghost), config.followers[1].tracking).is_err());
         let itself = FollowerSlot { leader: slot.id.clone(), ..slot.clone() };
-        assert!(changed.set_follower(&itself, config.followers[1].tracking).is_err());
+        assert!(changed.set_follower(&PlannedSlot::fixed(itself), config.followers[1].tracking).is_err());
         let leader = FollowerSlot { id: crate::formation::RobotId::new("leader"), ..slot };
-        assert!(changed.set_follower(&leader, config.followers[1].tracking).is_err());
+        assert!(changed.set_follower(&PlannedSlot::fixed(leader), config.followers[1].tracking).is_err());
     }
 
     #[test]

@@ -61,6 +61,9 @@ fn config(measurement: MeasurementModel, latency_ticks: u64, sigma: f64) -> SimC
             };
             3
         ],
+        switching: flotilla_core::sim::Switching::default(),
+        safety: flotilla_core::sim::Safety::default(),
+        schedule: Vec::new(),
     }
 }
 

@@ -19,7 +19,11 @@ use flotilla_core::ekf::StampedMeasurement;
 use flotilla_core::formation::RobotId;
 use flotilla_core::pose::Velocity;
 use flotilla_core::rng::SeedTree;
-use flotilla_core::sim::{FollowerController, Localisation, Method, RobotState, SimConfig};
+use flotilla_core::safety::Neighbour;
+use flotilla_core::sim::{
+    FollowerController, Guard, Localisation, Method, RobotState, SimConfig, gather_neighbours,
+};
+use flotilla_core::transition::SlotTransition;
 use flotilla_proto::{ClockTick, FormationSettings, Stamp, Stamped, TrackingError, decode, v1};
 use tracing::{info, warn};
 use zenoh::Session;
@@ -58,6 +62,8 @@ struct Hosted {
     ekf_period: Option<u64>,
     config: flotilla_core::sim::FollowerConfig,
     slot: flotilla_core::formation::FollowerSlot,
+    /// The slot's move after the last planned switch (given to a controller made later).
+    transition: Option<SlotTransition>,
     controller: Option<FollowerController>,
     cmd: MessagePublisher<v1::VelocityCommand>,
     error: MessagePublisher<v1::TrackingErrorSample>,
@@ -75,7 +81,11 @@ async fn recv(sub: &Subscriber, what: &str) -> Result<zenoh::sample::Sample> {
 
 /// Fetches the formation of `epoch` from the plant, retrying while its queryable is not
 /// yet reachable, for at most [`FETCH_DEADLINE`].
-async fn fetch_formation(session: &Session, keys: &FleetKeys, epoch: u64) -> Result<FormationSettings> {
+async fn fetch_formation(
+    session: &Session,
+    keys: &FleetKeys,
+    epoch: u64,
+) -> Result<(FormationSettings, BTreeMap<RobotId, SlotTransition>)> {
     let selector = format!("{}?format=protobuf;epoch={epoch}", keys.formation_current());
     let mut last_error = String::from("no reply");
     let deadline = Instant::now() + FETCH_DEADLINE;
@@ -90,7 +100,8 @@ async fn fetch_formation(session: &Session, keys: &FleetKeys, epoch: u64) -> Res
             match reply.result() {
                 Ok(sample) => {
                     let formation = decode::<v1::Formation>(&sample.payload().to_bytes())?;
-                    return Ok(FormationSettings::try_from(formation)?);
+                    let transitions = flotilla_proto::convert::formation_transitions(&formation)?;
+                    return Ok((FormationSettings::try_from(formation)?, transitions));
                 }
                 Err(e) => {
                     last_error = e.payload().try_to_string().map(|s| s.into_owned()).unwrap_or_default();
@@ -189,6 +200,7 @@ pub async fn run(
             ekf_period,
             config: fc,
             slot,
+            transition: None,
             controller: None,
             cmd: MessagePublisher::declare(&session, keys.cmd(id)).await?,
             error: MessagePublisher::declare(&session, keys.error(id)).await?,
@@ -244,6 +256,12 @@ pub async fn run(
     // A set: every entry of every tick's states message is looked up in it.
     let robots: BTreeSet<String> = config.formation.robots().map(ToString::to_string).collect();
     let mut leader_was_absent = false;
+    // The safety filter every hosted follower's command passes (one is enough: it keeps
+    // only scratch space between calls), and the robot order its neighbours come in: the
+    // fleet's, as in the in-process simulation.
+    let mut safety = config.safety.filter_for(&config.actuator).context("the scenario's [safety]")?;
+    let robot_order: Vec<String> = config.formation.robots().map(ToString::to_string).collect();
+    let mut neighbours: Vec<Neighbour> = Vec::with_capacity(robot_order.len());
     let mut ticks: TickAssembly<FollowerInputs> = TickAssembly::new(ClockRules::default(), Some(run_index));
     let mut refused_log = Throttle::new(Duration::from_secs(1));
     // A formation that could not be fetched is asked for again at most this often.
@@ -308,13 +326,16 @@ pub async fn run(
                 .is_none_or(|(e, at)| e != wanted_epoch || at.elapsed() >= Duration::from_secs(1));
             if epoch != Some(wanted_epoch) && retry_due {
                 match fetch_formation(&session, &keys, wanted_epoch).await {
-                    Ok(formation) => {
+                    Ok((formation, transitions)) => {
                         for h in &mut hosted {
-                            if let Some(f) = formation.follower(&RobotId::new(&h.id)) {
+                            let id = RobotId::new(&h.id);
+                            if let Some(f) = formation.follower(&id) {
                                 h.leader = f.slot.leader.to_string();
                                 h.slot = f.slot.clone();
+                                h.transition = transitions.get(&id).copied();
                                 if let Some(c) = &mut h.controller {
                                     c.set_geometry(f.slot.distance, f.slot.bearing);
+                                    c.set_transition(h.transition);
                                     c.set_tracking(f.tracking);
                                 }
                                 h.config.tracking = f.tracking;
@@ -337,9 +358,11 @@ pub async fn run(
                 }
             }
             let ready = ticks.inputs(k).is_some_and(|inputs| {
-                hosted
-                    .iter()
-                    .all(|h| inputs.states.contains_key(&h.id) && inputs.states.contains_key(&h.leader))
+                // The safety filter looks at every robot.
+                (safety.is_none() || inputs.states.len() == robot_order.len())
+                    && hosted
+                        .iter()
+                        .all(|h| inputs.states.contains_key(&h.id) && inputs.states.contains_key(&h.leader))
                     && hosted.iter().all(|h| {
                         h.ekf_period
                             .is_none_or(|p| !k.is_multiple_of(p) || inputs.measurements.contains_key(&h.id))
@@ -362,7 +385,7 @@ pub async fn run(
                     continue;
                 };
                 let controller = h.controller.get_or_insert_with(|| {
-                    FollowerController::new(
+                    let mut c = FollowerController::new(
                         &h.slot,
                         &h.config,
                         &own.pose,
@@ -370,10 +393,27 @@ pub async fn run(
                         config.dt,
                         &seeds,
                         run_index,
-                    )
+                    );
+                    c.set_transition(h.transition);
+                    c
                 });
-                let sample =
-                    controller.on_tick(k, leader, own, own.pose.theta.sin_cos(), tick_meas.remove(&h.id));
+                let guard = match &mut safety {
+                    None => None,
+                    Some((filter, apply)) => {
+                        let others =
+                            robot_order.iter().filter(|r| **r != h.id).filter_map(|r| tick_states.get(r));
+                        gather_neighbours(others, &mut neighbours);
+                        Some(Guard { filter, apply: *apply, neighbours: &neighbours })
+                    }
+                };
+                let sample = controller.on_tick(
+                    k,
+                    leader,
+                    own,
+                    own.pose.theta.sin_cos(),
+                    tick_meas.remove(&h.id),
+                    guard,
+                );
                 let command = if !tick.leader_absent {
                     h.braking = None;
                     sample.command

@@ -50,11 +50,11 @@
 //! A change is applied atomically, or refused with a message naming the parameter or
 //! field, the value and the bound, and the book left exactly as it was.
 
-use std::f64::consts::{FRAC_PI_4, PI};
-
 use flotilla_core::control::{Gains, StableTracking};
 use flotilla_core::formation::{FollowerSlot, FormationLimits, FormationSpec, RobotId, is_valid_robot_id};
-use flotilla_core::sim::{Localisation, Method, SimConfig};
+use flotilla_core::shape::ShapeError;
+use flotilla_core::sim::{Localisation, Method, SimConfig, Switching};
+use flotilla_core::transition::{Assignment, PlannedSlot, SlotTransition, plan_switch};
 use flotilla_core::{ReferenceVelocity, TrackingLaw, VelocityLimits, wrap_angle};
 use flotilla_proto::{FollowerSettings, FormationSettings, WireError, WireMessage, decode, v1};
 use serde::{Deserialize, Serialize};
@@ -63,7 +63,7 @@ use thiserror::Error;
 /// The largest gain a change may set, s⁻¹ (gains must also be positive).
 pub const GAIN_MAX: f64 = 100.0;
 /// The largest `|β|` a change may give, radians (two turns); it is stored normalised.
-pub const BEARING_MAX: f64 = 4.0 * PI;
+pub const BEARING_MAX: f64 = 4.0 * std::f64::consts::PI;
 /// The largest `|β|` in degrees (two turns).
 pub const BEARING_DEG_MAX: f64 = 720.0;
 /// The largest payload decoded, bytes.
@@ -181,116 +181,28 @@ fn shown(s: &str) -> String {
     out
 }
 
-/// The named shapes. Positions are relative to the fleet leader, in its frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Shape {
-    /// The paper's square: the leader at the front corner, side = spacing (3 followers).
-    Square,
-    /// Line abreast: followers alternately right and left of the leader, `spacing` apart.
-    Line,
-    /// Column: each follower `spacing` behind the previous one (a chain of leaders).
-    Column,
-    /// Wedge (V): pairs `k·spacing` behind and `k·spacing` to either side.
-    Wedge,
-    /// Diamond: the leader at the front vertex, followers at the right, left and rear
-    /// vertices, `spacing` = half the width; further followers on larger diamonds.
-    Diamond,
-    /// Circle of radius `spacing` through the leader, followers evenly spaced on it.
-    Circle,
+/// The named shapes (the core's): see [`Shape::slots`].
+pub use flotilla_core::shape::Shape;
+
+/// The shape a request names, or why not.
+pub fn parse_shape(name: &str) -> Result<Shape, RequestError> {
+    Shape::from_name(name).ok_or_else(|| RequestError::UnknownShape(shown(name)))
 }
 
-impl Shape {
-    /// Parses a shape name.
-    pub fn parse(name: &str) -> Result<Shape, RequestError> {
-        match name {
-            "square" => Ok(Shape::Square),
-            "line" | "line-abreast" => Ok(Shape::Line),
-            "column" => Ok(Shape::Column),
-            "wedge" => Ok(Shape::Wedge),
-            "diamond" => Ok(Shape::Diamond),
-            "circle" => Ok(Shape::Circle),
-            other => Err(RequestError::UnknownShape(shown(other))),
+/// `(leader, d, β)` for each of `followers` in `shape` at `spacing` metres, or the
+/// request's error.
+pub fn shape_slots(
+    shape: Shape,
+    leader: &RobotId,
+    followers: &[RobotId],
+    spacing: f64,
+) -> Result<Vec<FollowerSlot>, RequestError> {
+    shape.slots(leader, followers, spacing).map_err(|e| match e {
+        ShapeError::Spacing(value) => {
+            RequestError::OutOfRange { what: "spacing".into(), value, bound: "(0, ∞)".into(), unit: " m" }
         }
-    }
-
-    /// `(leader, d, β)` for each of `followers`, in order, at `spacing` metres.
-    pub fn slots(
-        self,
-        leader: &RobotId,
-        followers: &[RobotId],
-        spacing: f64,
-    ) -> Result<Vec<FollowerSlot>, RequestError> {
-        if !(spacing.is_finite() && spacing > 0.0) {
-            return Err(RequestError::OutOfRange {
-                what: "spacing".into(),
-                value: spacing,
-                bound: "(0, ∞)".into(),
-                unit: " m",
-            });
-        }
-        let n = followers.len();
-        // (ahead, left) of each follower relative to the fleet leader.
-        let offsets: Vec<(f64, f64)> = match self {
-            Shape::Square => {
-                if n != 3 {
-                    return Err(RequestError::Unsupported(format!(
-                        "the paper's square takes exactly 3 followers, this fleet has {n}"
-                    )));
-                }
-                let h = spacing * FRAC_PI_4.cos();
-                vec![(-h, -h), (-h, h), (-2.0 * h, 0.0)]
-            }
-            Shape::Line => (1..=n).map(|k| (0.0, side(k) * spacing * k.div_ceil(2) as f64)).collect(),
-            Shape::Column => (1..=n).map(|k| (-spacing * k as f64, 0.0)).collect(),
-            Shape::Wedge => (1..=n)
-                .map(|k| {
-                    let r = k.div_ceil(2) as f64 * spacing;
-                    (-r, side(k) * r)
-                })
-                .collect(),
-            Shape::Diamond => (0..n)
-                .map(|i| {
-                    let ring = (i / 3 + 1) as f64 * spacing;
-                    match i % 3 {
-                        0 => (-ring, -ring),
-                        1 => (-ring, ring),
-                        _ => (-2.0 * ring, 0.0),
-                    }
-                })
-                .collect(),
-            Shape::Circle => (1..=n)
-                .map(|k| {
-                    let phi = 2.0 * PI * k as f64 / (n + 1) as f64;
-                    (-spacing + spacing * phi.cos(), spacing * phi.sin())
-                })
-                .collect(),
-        };
-        Ok(followers
-            .iter()
-            .zip(offsets)
-            .enumerate()
-            .map(|(k, (id, (ahead, left)))| {
-                if self == Shape::Column {
-                    // Each follows the one before it, at `spacing` directly behind.
-                    let leader = if k == 0 { leader.clone() } else { followers[k - 1].clone() };
-                    return FollowerSlot { id: id.clone(), leader, distance: spacing, bearing: 0.0 };
-                }
-                // Eq. 2: waypoint = leader − d (cos β, sin β) in the leader's frame.
-                FollowerSlot {
-                    id: id.clone(),
-                    leader: leader.clone(),
-                    distance: ahead.hypot(left),
-                    bearing: wrap_angle((-left).atan2(-ahead)),
-                }
-            })
-            .collect())
-    }
-}
-
-/// Right (−1) for odd `k`, left (+1) for even.
-fn side(k: usize) -> f64 {
-    if k % 2 == 1 { -1.0 } else { 1.0 }
+        ShapeError::SquareOfThree(_) => RequestError::Unsupported(e.to_string()),
+    })
 }
 
 /// A parsed change request.
@@ -604,7 +516,7 @@ pub fn parse_query<'a>(
                 epoch = Some(e);
                 continue;
             }
-            "shape" => shape = Some(Shape::parse(value)?),
+            "shape" => shape = Some(parse_shape(value)?),
             "spacing" => {
                 let v = number(&what, value)?;
                 check_number(&what, Quantity::Spacing, v, None)?;
@@ -749,7 +661,7 @@ fn parse_json(robot: Option<&str>, bytes: &[u8]) -> Result<Change, RequestError>
             "JSON: {e} (expected {{\"shape\", \"spacing\"}} or {{\"followers\": [...]}})"
         ))
     })?;
-    let shape = Shape::parse(&s.shape)?;
+    let shape = parse_shape(&s.shape)?;
     check_number("JSON `spacing`", Quantity::Spacing, s.spacing, None)?;
     Ok(Change::Shape { shape, spacing: s.spacing })
 }
@@ -803,6 +715,11 @@ fn parse_protobuf(robot: Option<&str>, bytes: &[u8]) -> Result<Change, RequestEr
     if formation.followers.is_empty() {
         return Err(WireError::MissingField { message: M, field: "followers" }.into());
     }
+    if !formation.transitions.is_empty() {
+        return Err(RequestError::Unsupported(format!(
+            "{M}.transitions: slot moves are planned by the plant, not asked for"
+        )));
+    }
     let followers = formation
         .followers
         .into_iter()
@@ -820,6 +737,9 @@ fn parse_protobuf(robot: Option<&str>, bytes: &[u8]) -> Result<Change, RequestEr
 #[derive(Debug, Clone)]
 pub struct FormationBook {
     settings: FormationSettings,
+    /// Per follower (in the settings' order): its slot's move after the last switch.
+    transitions: Vec<Option<SlotTransition>>,
+    switching: Switching,
     limits: FormationLimits,
     epoch: u64,
     effective_tick: u64,
@@ -850,6 +770,9 @@ pub struct FollowerView {
     pub ktheta: f64,
     /// Reference velocity.
     pub reference: flotilla_core::ReferenceVelocity,
+    /// The slot's move to `distance` and `bearing` after a planned switch, if it moves.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub transition: Option<SlotTransition>,
 }
 
 /// The whole formation as the JSON reply shows it.
@@ -885,7 +808,8 @@ impl FormationBook {
             .collect();
         let settings = FormationSettings::new(config.formation.leader().clone(), followers)
             .map_err(|e| RequestError::Invalid(e.to_string()))?;
-        Ok(Self { settings, limits, epoch: 0, effective_tick: 0 })
+        let transitions = vec![None; settings.followers().len()];
+        Ok(Self { settings, transitions, switching: config.switching, limits, epoch: 0, effective_tick: 0 })
     }
 
     /// The current settings.
@@ -908,15 +832,23 @@ impl FormationBook {
 
     /// Applies `change` from tick `effective_tick`, atomically: on error nothing changes.
     /// Every value is checked against its bound (see the module documentation), the
-    /// result must be a valid formation, and it must differ from the current one.
+    /// result must be a valid formation, and it must differ from the current one. The
+    /// switch is planned as the scenario's `[transition]` says ([`plan_switch`]): a named
+    /// shape's slots matched to the followers, every slot moving there from this tick.
     pub fn apply(&mut self, change: &Change, effective_tick: u64) -> Result<(), RequestError> {
         let current = self.settings.followers();
         let mut next: Vec<FollowerSettings> = current.to_vec();
+        let assignment = match change {
+            Change::Shape { .. } => self.switching.assignment,
+            _ => Assignment::AsNamed,
+        };
         match change {
             Change::Shape { shape, spacing } => {
                 check_number("spacing", Quantity::Spacing, *spacing, Some(&self.limits))?;
                 let ids: Vec<RobotId> = current.iter().map(|f| f.slot.id.clone()).collect();
-                for (f, slot) in next.iter_mut().zip(shape.slots(self.settings.leader(), &ids, *spacing)?) {
+                for (f, slot) in
+                    next.iter_mut().zip(shape_slots(*shape, self.settings.leader(), &ids, *spacing)?)
+                {
                     f.slot = slot;
                 }
             }
@@ -933,20 +865,76 @@ impl FormationBook {
                 patch_all(&mut next, followers, &self.limits)?;
             }
         }
+        let target: Vec<FollowerSlot> = next.iter().map(|f| f.slot.clone()).collect();
+        self.commit(next, &target, assignment, effective_tick)
+    }
+
+    /// Switches to `target` (one slot per follower; with [`Assignment::Optimal`] its names
+    /// only label the slots) from tick `effective_tick`, as a scenario's `[[schedule]]`
+    /// does: planned exactly as the in-process simulation plans it
+    /// ([`flotilla_core::sim::FleetSim::switch_formation`]), gains unchanged.
+    pub fn apply_slots(
+        &mut self,
+        target: &[FollowerSlot],
+        assignment: Assignment,
+        effective_tick: u64,
+    ) -> Result<(), RequestError> {
+        let next = self.settings.followers().to_vec();
+        self.commit(next, target, assignment, effective_tick)
+    }
+
+    /// Plans the switch to `target` and makes `next` (the followers' settings, slots
+    /// replaced by the plan's) the formation from `effective_tick`, or changes nothing.
+    fn commit(
+        &mut self,
+        mut next: Vec<FollowerSettings>,
+        target: &[FollowerSlot],
+        assignment: Assignment,
+        effective_tick: u64,
+    ) -> Result<(), RequestError> {
+        let current = self.settings.followers();
+        let spec = FormationSpec { leader: self.settings.leader().clone(), followers: target.to_vec() };
+        spec.clone().validate_with(&self.limits).map_err(|e| RequestError::Invalid(e.to_string()))?;
+        let planned = plan_switch(
+            &spec.leader,
+            &self.planned_slots(),
+            target,
+            assignment,
+            effective_tick,
+            self.switching.transition_ticks,
+        )
+        .map_err(|e| RequestError::Invalid(e.to_string()))?;
+        for (f, p) in next.iter_mut().zip(&planned) {
+            f.slot = p.slot.clone();
+        }
         if next == current {
             return Err(RequestError::NoChange { epoch: self.epoch });
         }
-        let spec = FormationSpec {
-            leader: self.settings.leader().clone(),
-            followers: next.iter().map(|f| f.slot.clone()).collect(),
-        };
-        spec.validate_with(&self.limits).map_err(|e| RequestError::Invalid(e.to_string()))?;
         let settings = FormationSettings::new(self.settings.leader().clone(), next)
             .map_err(|e| RequestError::Invalid(e.to_string()))?;
         self.settings = settings;
+        self.transitions = planned.into_iter().map(|p| p.transition).collect();
         self.epoch += 1;
         self.effective_tick = effective_tick;
         Ok(())
+    }
+
+    /// Every follower's slot and its move, in the settings' order.
+    #[must_use]
+    pub fn planned_slots(&self) -> Vec<PlannedSlot> {
+        self.settings
+            .followers()
+            .iter()
+            .zip(&self.transitions)
+            .map(|(f, t)| PlannedSlot { slot: f.slot.clone(), transition: *t })
+            .collect()
+    }
+
+    /// Follower `id`'s slot move, if it has one.
+    #[must_use]
+    pub fn transition_of(&self, id: &RobotId) -> Option<SlotTransition> {
+        let i = self.settings.followers().iter().position(|f| f.slot.id == *id)?;
+        self.transitions[i]
     }
 
     /// The JSON view of the whole formation.
@@ -956,14 +944,28 @@ impl FormationBook {
             epoch: self.epoch,
             effective_tick: self.effective_tick,
             leader: self.settings.leader().to_string(),
-            followers: self.settings.followers().iter().map(view_of).collect(),
+            followers: self
+                .settings
+                .followers()
+                .iter()
+                .zip(&self.transitions)
+                .map(|(f, t)| FollowerView { transition: *t, ..view_of(f) })
+                .collect(),
         }
     }
 
-    /// The protobuf form of the whole formation.
+    /// The protobuf form of the whole formation, with its slots' moves.
     #[must_use]
     pub fn to_proto(&self) -> v1::Formation {
-        v1::Formation::from(&self.settings)
+        let mut proto = v1::Formation::from(&self.settings);
+        proto.transitions = self
+            .settings
+            .followers()
+            .iter()
+            .zip(&self.transitions)
+            .filter_map(|(f, t)| t.as_ref().map(|t| v1::SlotTransition::from((&f.slot.id, t))))
+            .collect();
+        proto
     }
 }
 
@@ -983,6 +985,7 @@ pub fn view_of(f: &FollowerSettings) -> FollowerView {
         ky,
         ktheta,
         reference: f.reference,
+        transition: None,
     }
 }
 
@@ -1062,6 +1065,7 @@ fn apply_patch(f: &mut FollowerSettings, p: &FollowerPatch) -> Result<(), Reques
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::f64::consts::PI;
 
     const FORMATION_PB: &str = "application/protobuf;flotilla.v1.Formation";
     const SPEC_PB: &str = "application/protobuf;flotilla.v1.FollowerSpec";
@@ -1143,7 +1147,7 @@ mod tests {
             FormationSpec { leader: "leader".into(), followers: slots }.validate().unwrap();
         }
         assert!(matches!(
-            Shape::Square.slots(&"leader".into(), &ids, 0.3),
+            shape_slots(Shape::Square, &"leader".into(), &ids, 0.3),
             Err(RequestError::Unsupported(_))
         ));
     }
@@ -1369,7 +1373,7 @@ mod tests {
     #[test]
     fn random_bytes_as_a_protobuf_formation_are_refused() {
         // Bytes that prost reads as a Formation of unknown fields: nothing it needs.
-        let e = with_payload(None, &[0x18, 0x01, 0x20, 0x05], Some(FORMATION_PB)).unwrap_err();
+        let e = with_payload(None, &[0x20, 0x01, 0x28, 0x05], Some(FORMATION_PB)).unwrap_err();
         assert_eq!(
             e.to_string(),
             "payload: flotilla.v1.Formation.leader_id `` is not a valid robot id: use 1–64 characters from [A-Za-z0-9_-]"
@@ -1442,7 +1446,8 @@ mod tests {
         // On a robot's key the id may be left out; on the fleet key it is required.
         let anonymous = v1::FollowerSpec { robot_id: String::new(), ..good.clone() };
         assert!(with_payload(Some("f2"), &flotilla_proto::encode(&anonymous), Some(SPEC_PB)).is_ok());
-        let formation = |followers| v1::Formation { leader_id: "leader".into(), followers };
+        let formation =
+            |followers| v1::Formation { leader_id: "leader".into(), followers, transitions: Vec::new() };
         assert!(
             e(None, flotilla_proto::encode(&formation(vec![anonymous])))
                 .contains("FollowerSpec.robot_id `` is not a valid robot id")

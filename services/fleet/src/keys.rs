@@ -162,6 +162,12 @@ impl FleetKeys {
         format!("{}/states", self.root)
     }
 
+    /// `separation`: the plant's closest pair and close pairs of every tick.
+    #[must_use]
+    pub fn separation(&self) -> String {
+        format!("{}/separation", self.root)
+    }
+
     /// `clock`.
     #[must_use]
     pub fn clock(&self) -> String {

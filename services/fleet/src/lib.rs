@@ -24,6 +24,7 @@ pub mod presence;
 pub mod recorder;
 pub mod run_info;
 pub mod security;
+pub mod separation;
 pub mod tick;
 pub mod wire;
 

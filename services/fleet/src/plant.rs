@@ -23,7 +23,7 @@ use anyhow::{Context, Result, bail};
 use flotilla_core::formation::{FormationLimits, RobotId};
 use flotilla_core::pose::Velocity;
 use flotilla_core::rng::SeedTree;
-use flotilla_core::sim::{Plant, SimConfig};
+use flotilla_core::sim::{Plant, ScheduledAction, ScheduledChange, SimConfig};
 use flotilla_proto::{ClockMode, ClockTick, Stamp, Stamped, WireMessage, v1};
 use serde::Serialize;
 use tokio::sync::watch;
@@ -39,6 +39,7 @@ use crate::formation::{
 };
 use crate::keys::{FleetKeys, Role};
 use crate::run_info::RunDescription;
+use crate::separation::{SeparationMonitor, SeparationStatus};
 use crate::tick::Throttle;
 use crate::wire::{MessagePublisher, decode_sample};
 
@@ -150,6 +151,8 @@ struct Shared {
     refusals: Refusals,
     /// Events from the queryables (formation changes); the loop publishes them.
     events: Vec<v1::FleetEvent>,
+    /// How far apart the robots have been.
+    separation: SeparationStatus,
 }
 
 impl Shared {
@@ -159,6 +162,23 @@ impl Shared {
         let mut event = v1::FleetEvent::about(kind, subject, role, detail);
         event.formation_epoch = self.book.epoch();
         self.events.push(event);
+    }
+
+    /// After the book took a change for `tick`: its formation-changed event (carrying the
+    /// whole new formation: a recording holds every formation of its run, for `flotilla
+    /// replay`) and its place in the history followers fetch from.
+    fn changed(&mut self, detail: String, tick: u64) {
+        self.event(v1::FleetEventKind::FormationChanged, "", "", detail);
+        let formation = self.book.to_proto();
+        if let Some(event) = self.events.last_mut() {
+            event.formation = Some(formation.clone());
+        }
+        let entry = (self.book.epoch(), formation);
+        self.history.push_back(entry);
+        while self.history.len() > HISTORY {
+            self.history.pop_front();
+        }
+        info!(epoch = self.book.epoch(), tick, "formation changed");
     }
 }
 
@@ -249,6 +269,9 @@ pub struct Status {
     /// The controllers slowest to answer a publication (median of their latest commands),
     /// slowest first, at most five.
     pub slowest_controllers: Vec<ControllerLatency>,
+    /// How far apart the robots have been: the closest pair so far and now, and the time
+    /// and times any pair came closer than the safety distance `2r`.
+    pub separation: SeparationStatus,
 }
 
 fn percentile(sorted: &[u64], p: f64) -> Option<u64> {
@@ -307,6 +330,13 @@ pub async fn run(
     let run_answer = ZBytes::from(description.to_json()?);
     let mut plant = Plant::new(&config, &seeds, run_index).context("plant configuration")?;
     let book = FormationBook::new(&config, options.limits).map_err(anyhow::Error::msg)?;
+    let mut separation = SeparationMonitor::new(ids.clone(), config.safety.barrier.safety_radius, config.dt);
+    // The scenario's `[[schedule]]`, applied as the in-process simulation applies it.
+    let mut schedule: VecDeque<ScheduledChange> = config.schedule.iter().cloned().collect();
+    // Per robot: the first tick a scheduled hold no longer holds it, and whether it held
+    // the robot at the last step (to tell the fleet when that changes).
+    let mut held_until = vec![0u64; ids.len()];
+    let mut scheduled_held = vec![false; ids.len()];
     let shared = Arc::new(Mutex::new(Shared {
         history: VecDeque::from([(0, book.to_proto())]),
         book,
@@ -323,6 +353,7 @@ pub async fn run(
         wire_refused: vec![0; ids.len()],
         refusals: Refusals::default(),
         events: Vec::new(),
+        separation: separation.status(),
     }));
     let (control_tx, mut control_rx) = watch::channel(0u64);
 
@@ -335,6 +366,7 @@ pub async fn run(
         state_pubs.push(MessagePublisher::<v1::RobotState>::on_demand(&session, keys.state(id)).await?);
     }
     let mut fleet_state_pub = MessagePublisher::<v1::FleetState>::declare(&session, keys.states()).await?;
+    let mut separation_pub = MessagePublisher::<v1::Separation>::declare(&session, keys.separation()).await?;
     for (i, fc) in config.followers.iter().enumerate() {
         if matches!(fc.localisation, flotilla_core::sim::Localisation::Ekf(_)) {
             let id = &ids[i + 1];
@@ -492,6 +524,12 @@ pub async fn run(
                 }
                 let seq = fleet_state_pub.take_sequence();
                 fleet_state_pub.put(&flotilla_proto::convert::fleet_state(k, seq, entries)).await?;
+                if let Some(mut message) = separation.observe(k, plant.states()) {
+                    message.sequence = separation_pub.take_sequence();
+                    message.sim_time = Some(flotilla_proto::convert::duration_to_wire(sim_time));
+                    separation_pub.put(&message).await?;
+                    lock(&shared).separation = separation.status();
+                }
                 if !plan.finished {
                     for (&i, publisher) in &mut measurement_pubs {
                         if let Some(m) = plant.measure(i, k) {
@@ -504,6 +542,7 @@ pub async fn run(
                         }
                     }
                 }
+                apply_schedule(&mut schedule, k, &shared, &ids, &mut held_until);
                 let epoch = {
                     let mut s = lock(&shared);
                     s.next_tick = conductor.next_tick();
@@ -535,7 +574,24 @@ pub async fn run(
             }
             Action::Step(step) => {
                 debug!(tick = step.tick, "step");
-                plant.step_holding(&step.commands, &step.held);
+                let mut held = step.held.clone();
+                held.resize(ids.len(), false);
+                let mut s = lock(&shared);
+                for (i, h) in held.iter_mut().enumerate() {
+                    let scheduled = held_until[i] > step.tick;
+                    if scheduled != scheduled_held[i] {
+                        let (kind, detail) = if scheduled {
+                            (v1::FleetEventKind::RobotStopped, "held by the scenario's schedule")
+                        } else {
+                            (v1::FleetEventKind::RobotResumed, "the schedule's hold is over")
+                        };
+                        s.event(kind, &ids[i], "", detail);
+                        scheduled_held[i] = scheduled;
+                    }
+                    *h |= scheduled;
+                }
+                drop(s);
+                plant.step_holding(&step.commands, &held);
                 let mut s = lock(&shared);
                 for d in &step.delays {
                     push_bounded(&mut s.delays_us, *d);
@@ -596,6 +652,37 @@ pub async fn run(
                             info!(live, "waiting for the expected peers");
                             last_waiting_log = Instant::now();
                         }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Applies the scheduled changes due by tick `k` (the tick about to be published): a
+/// switch becomes the book's formation from `k` (as the in-process simulation switches at
+/// the start of tick `k`), a hold holds its robots from the step of `k` on.
+fn apply_schedule(
+    schedule: &mut VecDeque<ScheduledChange>,
+    k: u64,
+    shared: &Mutex<Shared>,
+    ids: &[String],
+    held_until: &mut [u64],
+) {
+    while schedule.front().is_some_and(|c| c.tick <= k) {
+        let Some(change) = schedule.pop_front() else { break };
+        match change.action {
+            ScheduledAction::Formation { followers, assignment } => {
+                let mut s = lock(shared);
+                match s.book.apply_slots(&followers, assignment, k) {
+                    Ok(()) => s.changed(format!("scheduled at tick {}", change.tick), k),
+                    Err(e) => warn!(tick = k, error = %e, "scheduled formation change not made"),
+                }
+            }
+            ScheduledAction::Hold { robots, ticks } => {
+                for r in robots {
+                    if let Some(i) = ids.iter().position(|id| *id == r.as_str()) {
+                        held_until[i] = k.saturating_add(ticks);
                     }
                 }
             }
@@ -931,6 +1018,7 @@ async fn answer(
                     latency_p50_us: percentile(&latencies, 50.0),
                     latency_p99_us: percentile(&latencies, 99.0),
                     slowest_controllers: slowest_controllers(&s.robot_ids, &s.controller_latencies_us),
+                    separation: s.separation.clone(),
                 }
             };
             reply_json(query, &status).await;
@@ -1034,20 +1122,7 @@ async fn formation_query(
                     let tick = s.next_tick;
                     let result = s.book.apply(&change, tick).map_err(|e| e.to_string());
                     if result.is_ok() {
-                        let detail = change_detail(robot, params);
-                        s.event(v1::FleetEventKind::FormationChanged, "", "", detail);
-                        let formation = s.book.to_proto();
-                        // The whole new formation rides on its event: a recording holds every
-                        // formation of its run (`flotilla replay`).
-                        if let Some(event) = s.events.last_mut() {
-                            event.formation = Some(formation.clone());
-                        }
-                        let entry = (s.book.epoch(), formation);
-                        s.history.push_back(entry);
-                        while s.history.len() > HISTORY {
-                            s.history.pop_front();
-                        }
-                        info!(epoch = s.book.epoch(), tick, "formation changed");
+                        s.changed(change_detail(robot, params), tick);
                     }
                     result
                 }

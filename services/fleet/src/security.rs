@@ -173,7 +173,15 @@ pub fn rights(ids: &FleetIdentities) -> Vec<Rights> {
                 // The plant is the fleet's hub: it also forwards an operator's requests to
                 // the leader and the analysis when the operator is its client.
                 Role::Plant => (
-                    strings(&["robot/*/state", "states", "robot/*/measurement", "clock", "events", &teleop]),
+                    strings(&[
+                        "robot/*/state",
+                        "states",
+                        "robot/*/measurement",
+                        "clock",
+                        "events",
+                        "separation",
+                        &teleop,
+                    ]),
                     strings(&[&teleop, "analysis/rms"]),
                     strings(&["**"]),
                     vec!["alive/plant/plant".to_owned()],

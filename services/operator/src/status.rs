@@ -116,6 +116,32 @@ pub fn summary(s: &Value, rate: Option<f64>) -> String {
         let _ = writeln!(out, "robots stopped ({}): {listed}", stopped.len());
     }
 
+    // How far apart the robots have been.
+    let sep = &s["separation"];
+    if let Some(min) = sep["min_distance"].as_f64() {
+        let r = sep["radius"].as_f64().unwrap_or(0.0);
+        let pair = sep["min_pair"]
+            .as_array()
+            .map(|p| p.iter().filter_map(Value::as_str).collect::<Vec<_>>().join("–"))
+            .unwrap_or_default();
+        let now = sep["now"].as_f64().map_or(String::new(), |d| format!(", now {d:.3} m"));
+        let violations = number(&sep["violations"]);
+        let below = if violations == 0 {
+            format!("never below 2r = {:.3} m", 2.0 * r)
+        } else {
+            format!(
+                "{violations} violations of 2r = {:.3} m, {:.2} s below",
+                2.0 * r,
+                sep["seconds_below"].as_f64().unwrap_or(0.0)
+            )
+        };
+        let _ = writeln!(
+            out,
+            "separation: closest {min:.3} m ({pair}, tick {}){now}; {below}",
+            number(&sep["min_tick"])
+        );
+    }
+
     // Delays (real time only).
     let ms = |v: &Value| v.as_u64().map_or("-".to_owned(), |us| format!("{:.2} ms", us as f64 / 1000.0));
     if !s["latency_p50_us"].is_null() || !s["delay_p50_us"].is_null() {
@@ -216,10 +242,16 @@ mod tests {
                 { "robot": "f977", "p50_us": 4210, "max_us": 9120, "commands": 128 },
                 { "robot": "f12", "p50_us": 3900, "max_us": 4400, "commands": 128 },
             ],
+            "separation": { "radius": 0.05, "min_distance": 0.0812, "min_tick": 930, "min_pair": ["f3", "f7"],
+                            "now": 0.2, "seconds_below": 0.37, "violations": 2 },
         });
         let text = summary(&s, Some(49.8));
-        let lines: Vec<&str> = text.lines().collect();
-        assert_eq!(lines.len(), 7, "{text}");
+        let mut lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 8, "{text}");
+        assert_eq!(
+            lines.remove(3),
+            "separation: closest 0.081 m (f3–f7, tick 930), now 0.200 m; 2 violations of 2r = 0.100 m, 0.37 s below"
+        );
         assert_eq!(
             lines[0],
             "fleet `big`: real-time, running, tick 1234 of 3000, 49.8 ticks/s, formation epoch 2"

@@ -48,6 +48,7 @@ macro_rules! wire_messages {
 // Sorted by name (a test checks it, and that the list matches the descriptor set).
 wire_messages!(
     Clock,
+    ClosePair,
     ErrorPosture,
     Estimate,
     FleetEvent,
@@ -60,6 +61,8 @@ wire_messages!(
     RecorderAck,
     RobotState,
     ScenarioSummary,
+    Separation,
+    SlotTransition,
     Table1Row,
     TrackingErrorSample,
     TrackingGains,

@@ -35,6 +35,7 @@ use flotilla_core::formation::{FollowerSlot, Formation, RobotId, is_valid_robot_
 use flotilla_core::sensor::Measurement;
 use flotilla_core::sim::RobotState;
 use flotilla_core::stats::RmsTriple;
+use flotilla_core::transition::SlotTransition;
 use flotilla_core::{
     ErrorPosture, Gains, InputNoise, NoiseScaling, Pose, ReferenceVelocity, StableTracking, TrackingLaw,
     Velocity, VelocityLimits, wrap_angle,
@@ -668,6 +669,7 @@ impl From<&FormationSettings> for v1::Formation {
         Self {
             leader_id: f.leader().0.clone(),
             followers: f.followers().iter().cloned().map(Into::into).collect(),
+            transitions: Vec::new(),
         }
     }
 }
@@ -678,8 +680,61 @@ impl From<FormationSettings> for v1::Formation {
         Self {
             leader_id: formation.into_spec().leader.0,
             followers: followers.into_iter().map(Into::into).collect(),
+            transitions: Vec::new(),
         }
     }
+}
+
+impl From<(&RobotId, &SlotTransition)> for v1::SlotTransition {
+    fn from((id, t): (&RobotId, &SlotTransition)) -> Self {
+        Self {
+            robot_id: id.0.clone(),
+            from_distance: t.from_distance,
+            from_bearing: t.from_bearing,
+            start_tick: t.start_tick,
+            ticks: t.ticks,
+        }
+    }
+}
+
+/// The slot moves a formation message carries, by follower, checked: each names a
+/// follower of `formation` once, with finite values and at least one tick.
+pub fn formation_transitions(
+    formation: &v1::Formation,
+) -> Result<std::collections::BTreeMap<RobotId, SlotTransition>, WireError> {
+    const M: &str = v1::SlotTransition::FULL_NAME;
+    let mut out = std::collections::BTreeMap::new();
+    for t in &formation.transitions {
+        let id = robot_id(M, "robot_id", t.robot_id.clone())?;
+        if !formation.followers.iter().any(|f| f.robot_id == t.robot_id) {
+            return Err(WireError::InvalidValue {
+                message: M,
+                field: "robot_id",
+                reason: format!("`{id}` is not a follower of the formation"),
+            });
+        }
+        let transition = SlotTransition {
+            from_distance: finite(M, "from_distance", t.from_distance)?,
+            from_bearing: finite(M, "from_bearing", t.from_bearing)?,
+            start_tick: t.start_tick,
+            ticks: t.ticks,
+        };
+        if !transition.is_valid() {
+            return Err(WireError::InvalidValue {
+                message: M,
+                field: "ticks",
+                reason: "must be at least 1".into(),
+            });
+        }
+        if out.insert(id.clone(), transition).is_some() {
+            return Err(WireError::InvalidValue {
+                message: M,
+                field: "robot_id",
+                reason: format!("`{id}` has two transitions"),
+            });
+        }
+    }
+    Ok(out)
 }
 
 impl TryFrom<v1::Formation> for FormationSettings {
@@ -1381,6 +1436,7 @@ mod tests {
         let wire = |followers: Vec<FollowerSettings>| v1::Formation {
             leader_id: "leader".into(),
             followers: followers.into_iter().map(Into::into).collect(),
+            transitions: Vec::new(),
         };
         let cyclic = wire(vec![
             follower("a", "c", 0.2, 0.0),

@@ -9,11 +9,15 @@ use flotilla_core::ekf::{EkfConfig, LatencyHandling};
 use flotilla_core::formation::{FollowerSlot, Formation, FormationSpec, RobotId};
 use flotilla_core::plant::{InputNoise, Integrator, NoiseScaling};
 use flotilla_core::pose::Pose;
+use flotilla_core::safety::BarrierConfig;
 use flotilla_core::sensor::MeasurementModel;
+use flotilla_core::shape::Shape;
 use flotilla_core::sim::{
-    FollowerConfig, LeaderMotion, Localisation, Method, OmegaProfile, SimConfig, SimConfigError, StartOffset,
+    FilterMode, FollowerConfig, LeaderMotion, Localisation, Method, OmegaProfile, Safety, ScheduledAction,
+    ScheduledChange, SimConfig, SimConfigError, StartOffset, Switching,
 };
 use flotilla_core::stats::Aggregation;
+use flotilla_core::transition::Assignment;
 use flotilla_core::waypoint::ReferenceVelocity;
 use serde::{Deserialize, Serialize};
 use toml::Spanned;
@@ -63,6 +67,121 @@ pub struct Scenario {
     /// Every robot's actuator limits; [`ActuatorLimits::DEFAULT`] when absent.
     #[serde(default)]
     pub robot: Option<Spanned<RobotSection>>,
+    /// How formation switches are planned.
+    #[serde(default)]
+    pub transition: TransitionSection,
+    /// The safety radius and the followers' safety filter.
+    #[serde(default)]
+    pub safety: SafetySection,
+    /// Timed formation changes and holds, in time order.
+    #[serde(default)]
+    pub schedule: Vec<ScheduleEntry>,
+}
+
+/// `[transition]`: how a formation switch moves the followers
+/// ([`flotilla_core::transition`]).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct TransitionSection {
+    /// Seconds each slot takes to move to its new place (0: slots jump). Default 2.
+    #[serde(default = "two_seconds")]
+    pub seconds: NonNegative,
+    /// `optimal` (followers matched to a named shape's slots minimising the squared
+    /// travel) or `as-named` (the shape's order). Default `optimal`.
+    #[serde(default)]
+    pub assignment: Assignment,
+}
+
+impl Default for TransitionSection {
+    fn default() -> Self {
+        Self { seconds: two_seconds(), assignment: Assignment::Optimal }
+    }
+}
+
+fn two_seconds() -> NonNegative {
+    NonNegative::new(2.0).unwrap_or_else(|_| unreachable!("2 is non-negative"))
+}
+
+/// `[safety]`: the radius every robot keeps, and the barrier-certificate filter on the
+/// followers' commands ([`flotilla_core::safety`]).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct SafetySection {
+    /// Each robot's safety radius `r`, metres: pairs closer than `2r` are a violation.
+    /// Default 0.05.
+    #[serde(default = "default_radius")]
+    pub radius: NonNegative,
+    /// `off` (default), `on`, or `monitor` (judged, not applied).
+    #[serde(default)]
+    pub filter: FilterMode,
+    /// Metres ahead of the axle the filter steers (default 0.03).
+    #[serde(default)]
+    pub projection: Option<Positive>,
+    /// Barrier gain, 1/s (default 10).
+    #[serde(default)]
+    pub gamma: Option<Positive>,
+    /// Neighbours farther than this are ignored, metres (default 1).
+    #[serde(default)]
+    pub sensing_radius: Option<Positive>,
+    /// At most this many nearest neighbours are considered (default 8).
+    #[serde(default)]
+    pub max_neighbours: Option<usize>,
+}
+
+impl Default for SafetySection {
+    fn default() -> Self {
+        Self {
+            radius: default_radius(),
+            filter: FilterMode::Off,
+            projection: None,
+            gamma: None,
+            sensing_radius: None,
+            max_neighbours: None,
+        }
+    }
+}
+
+fn default_radius() -> NonNegative {
+    NonNegative::new(BarrierConfig::default().safety_radius).unwrap_or_else(|_| unreachable!("a radius"))
+}
+
+impl SafetySection {
+    /// The barrier configuration this section describes.
+    #[must_use]
+    pub fn barrier(&self) -> BarrierConfig {
+        let d = BarrierConfig::default();
+        BarrierConfig {
+            safety_radius: self.radius.get(),
+            projection_distance: self.projection.map_or(d.projection_distance, Positive::get),
+            gamma: self.gamma.map_or(d.gamma, Positive::get),
+            sensing_radius: self.sensing_radius.map_or(d.sensing_radius, Positive::get),
+            max_neighbours: self.max_neighbours.unwrap_or(d.max_neighbours),
+        }
+    }
+}
+
+/// One `[[schedule]]` entry: at `at` seconds, a switch to `shape` at `spacing`, or a hold
+/// of the robots `hold` for `seconds`.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScheduleEntry {
+    /// When, seconds from the start (a whole number of steps).
+    pub at: NonNegative,
+    /// A named shape (`square`, `line`, `column`, `wedge`, `diamond`, `circle`).
+    #[serde(default)]
+    pub shape: Option<String>,
+    /// The shape's spacing, metres.
+    #[serde(default)]
+    pub spacing: Option<Positive>,
+    /// How followers are matched to the shape's slots (default: `[transition]`'s).
+    #[serde(default)]
+    pub assignment: Option<Assignment>,
+    /// Robots held still (their commands ignored).
+    #[serde(default)]
+    pub hold: Option<Vec<String>>,
+    /// How long the hold lasts, seconds.
+    #[serde(default)]
+    pub seconds: Option<Positive>,
 }
 
 fn both_methods() -> Vec<Method> {
@@ -514,6 +633,20 @@ impl Scenario {
             let offset = self.formation.as_ref().map_or(0, |f| f.span().start);
             return Err(Fault { offset, field: "formation".into(), message });
         }
+        if whole_steps(self.transition.seconds.get(), dt).is_none() {
+            return Err(top(
+                "transition.seconds",
+                format!("{} s is not a whole number of steps of dt = {dt} s", self.transition.seconds.get()),
+            ));
+        }
+        if self.safety.filter != FilterMode::Off
+            && let Err(e) = self.safety.barrier().validate()
+        {
+            return Err(top("safety", e.to_string()));
+        }
+        if let Err((i, message)) = self.schedule() {
+            return Err(top(&format!("schedule[{i}]"), message));
+        }
         // Everything the core checks on top (e.g. huge latencies) surfaces here too.
         for method in &self.methods {
             for level in 0..self.noise.levels.get_ref().len() {
@@ -523,6 +656,69 @@ impl Scenario {
             }
         }
         Ok(())
+    }
+
+    /// The `[[schedule]]` as the core runs it, or the entry at fault (0-based) and why.
+    pub fn schedule(&self) -> Result<Vec<ScheduledChange>, (usize, String)> {
+        let dt = self.dt.get();
+        let spec = self.formation_spec().map_err(|e| (0, e))?;
+        let ids: Vec<RobotId> = spec.followers.iter().map(|f| f.id.clone()).collect();
+        let mut last = 0;
+        let mut out = Vec::with_capacity(self.schedule.len());
+        for (i, e) in self.schedule.iter().enumerate() {
+            let fault = |m: String| (i, m);
+            let tick = whole_steps(e.at.get(), dt).ok_or_else(|| {
+                fault(format!("at = {} s is not a whole number of steps of dt = {dt} s", e.at.get()))
+            })?;
+            if tick >= self.ticks() {
+                return Err(fault(format!("at = {} s is not before the end of the run", e.at.get())));
+            }
+            if tick < last {
+                return Err(fault("entries must be in time order".into()));
+            }
+            last = tick;
+            let action = match (&e.shape, e.spacing, &e.hold, e.seconds) {
+                (Some(name), Some(spacing), None, None) => {
+                    let shape = Shape::from_name(name).ok_or_else(|| {
+                        fault(format!(
+                            "unknown shape `{name}`: use {}",
+                            Shape::ALL.map(Shape::name).join(", ")
+                        ))
+                    })?;
+                    let followers =
+                        shape.slots(&spec.leader, &ids, spacing.get()).map_err(|e| fault(e.to_string()))?;
+                    let assignment = e.assignment.unwrap_or(self.transition.assignment);
+                    ScheduledAction::Formation { followers, assignment }
+                }
+                (None, None, Some(robots), Some(seconds)) => {
+                    if e.assignment.is_some() {
+                        return Err(fault("`assignment` goes with a shape, not a hold".into()));
+                    }
+                    let ticks = whole_steps(seconds.get(), dt).filter(|t| *t > 0).ok_or_else(|| {
+                        fault(format!(
+                            "seconds = {} is not a whole number of steps of dt = {dt} s",
+                            seconds.get()
+                        ))
+                    })?;
+                    if robots.is_empty() {
+                        return Err(fault("`hold` lists no robot".into()));
+                    }
+                    let known =
+                        |r: &String| *r == spec.leader.as_str() || ids.iter().any(|id| id.as_str() == r);
+                    if let Some(r) = robots.iter().find(|r| !known(r)) {
+                        return Err(fault(format!("`hold` names `{r}`, not a robot of the formation")));
+                    }
+                    ScheduledAction::Hold { robots: robots.iter().map(RobotId::new).collect(), ticks }
+                }
+                _ => {
+                    return Err(fault(
+                        "give `shape` and `spacing` (a switch), or `hold` and `seconds` (a hold)".into(),
+                    ));
+                }
+            };
+            out.push(ScheduledChange { tick, action });
+        }
+        Ok(out)
     }
 
     /// The actuator limits of every robot (the defaults when the file has no `[robot]`).
@@ -585,6 +781,14 @@ impl Scenario {
             },
             formation,
             followers,
+            switching: Switching {
+                transition_ticks: whole_steps(self.transition.seconds.get(), dt).unwrap_or(0),
+                assignment: self.transition.assignment,
+            },
+            safety: Safety { filter: self.safety.filter, barrier: self.safety.barrier() },
+            schedule: self
+                .schedule()
+                .map_err(|(i, m)| SimConfigError::Schedule(format!("entry {i}: {m}")))?,
         };
         config.validate()?;
         Ok(config)
