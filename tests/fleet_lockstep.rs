@@ -28,6 +28,38 @@ async fn lockstep_run_equals_in_process_simulation() {
     equals_in_process(&mut fleet, "paper-fit", Method::Ekf, 1, 2, TICKS, &["f1", "f2", "f3"]).await;
 }
 
+/// The `switches` preset: the scenario's schedule of formation switches (planned: slots
+/// matched and moved over 2 s) and every follower's command through the safety filter,
+/// at the paper's larger noise level, through the line (5 s) and the column (10 s).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_scheduled_run_with_the_safety_filter_equals_in_process_simulation() {
+    const SWITCH_TICKS: u64 = 1300;
+    let mut fleet = Fleet::new("lockstep-switches", "preset:switches", &["--level", "1", "--run", "1"]);
+    fleet.plant(&["--paused", "--ticks", &SWITCH_TICKS.to_string()]);
+    fleet.leader(&[]);
+    fleet.followers(&[]);
+    equals_in_process(
+        &mut fleet,
+        "switches",
+        Method::StableTracking,
+        1,
+        1,
+        SWITCH_TICKS,
+        &["f1", "f2", "f3"],
+    )
+    .await;
+    // Both switches took effect on their scheduled ticks, as formation epochs 1 and 2.
+    let plant = fleet.log("plant");
+    let changed = |epoch: u64, tick: u64| {
+        plant.lines().any(|l| {
+            l.contains("formation changed")
+                && l.contains(&format!("epoch={epoch}"))
+                && l.contains(&format!("tick={tick}"))
+        })
+    };
+    assert!(changed(1, 500) && changed(2, 1000), "{plant}");
+}
+
 /// A hundred generated followers in a tree, in three processes of 34, 33 and 33.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_generated_fleet_of_100_in_three_processes_equals_in_process_simulation() {

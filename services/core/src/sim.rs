@@ -439,7 +439,8 @@ impl SimConfig {
     }
 
     /// The barrier's settings are usable when it runs, and every scheduled change is in
-    /// tick order, within the run, and names robots of the run.
+    /// tick order and names robots of the run (a change after the last tick never happens:
+    /// a run cut short keeps its scenario's schedule).
     fn check_safety_and_schedule(&self) -> Result<(), SimConfigError> {
         self.safety.filter_for(&self.actuator)?;
         let robots: Vec<&str> = self.formation.robots().map(RobotId::as_str).collect();
@@ -452,13 +453,6 @@ impl SimConfig {
                 )));
             }
             last = change.tick;
-            if change.tick >= self.ticks {
-                return Err(SimConfigError::Schedule(format!(
-                    "a change at tick {} is after the run's last tick {}",
-                    change.tick,
-                    self.ticks.saturating_sub(1)
-                )));
-            }
             match &change.action {
                 ScheduledAction::Hold { robots: held, .. } => {
                     if let Some(r) = held.iter().find(|r| !robots.contains(&r.as_str())) {

@@ -44,6 +44,17 @@ pub enum FigureError {
         /// File stem of the figure, e.g. `"fig2_trajectories"`.
         figure: &'static str,
     },
+    /// A reference value of a figure cannot be drawn: the separation figure's safety
+    /// distance `2r` is not a positive finite number of metres.
+    #[error(
+        "cannot draw {figure}: the safety distance 2r must be a positive finite number of metres, not {limit}"
+    )]
+    InvalidLimit {
+        /// File stem of the figure, e.g. `"separation"`.
+        figure: &'static str,
+        /// The value given.
+        limit: f64,
+    },
     /// The requested image size is too small to lay out a figure.
     #[error("figure size {width}x{height} px is too small (minimum {min_width}x{min_height})")]
     InvalidSize {

@@ -1,6 +1,8 @@
 //! Flotilla's figures: the paper's Figure 2 (trajectories of the leader and followers) and
 //! Figures 3-5 (x, y and θ tracking error over time, one line per method), as PNG and SVG;
-//! and the fleet-scaling figure ([`ScaleFigure`]: measurements against fleet size, log-log).
+//! the fleet-scaling figure ([`ScaleFigure`]: measurements against fleet size, log-log); and
+//! the separation figure ([`SeparationFigure`]: the closest pair distance against time and
+//! the safety distance `2r`, with the formation switches marked).
 //!
 //! Plain data in, files out: the inputs are [`FigureSet`]s of `f64`s, and the crate
 //! depends on no other Flotilla crate, so the Table-1 reproduction and offline log
@@ -36,6 +38,7 @@ mod font;
 mod prep;
 mod render;
 mod scaling;
+mod separation;
 mod style;
 mod tracking;
 mod trajectories;
@@ -49,6 +52,10 @@ pub use prep::MAX_POINTS;
 pub use scaling::{
     SCALE_FIGURE_SIZE, ScaleFigure, ScaleGuide, ScalePanel, ScaleSeries, draw_scale_figure,
     render_scale_figure,
+};
+pub use separation::{
+    SEPARATION_FIGURE_SIZE, SeparationFigure, SeparationSeries, draw_separation_figure,
+    render_separation_figure,
 };
 
 use tracking::Component;

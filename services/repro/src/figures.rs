@@ -66,3 +66,39 @@ pub fn draw(scenario: &Scenario, result: &ExperimentResult, dir: &Path) -> Resul
     };
     draw_figures(&set, dir, &[Format::Png, Format::Svg]).context("cannot draw the figures")
 }
+
+/// The separation figure of the formation-switch experiment: run 0's closest pair over
+/// time, for each case (filter off and on at each noise level), with `2r` and the
+/// switches marked; PNG and SVG into `dir`.
+pub fn draw_switches(e: &crate::switches::SwitchExperiment, dir: &Path) -> Result<Vec<PathBuf>> {
+    use flotilla_figures::{SeparationFigure, SeparationSeries, draw_separation_figure};
+    let series = e
+        .cases
+        .iter()
+        .filter_map(|case| {
+            let run = case.per_run.first()?;
+            Some(SeparationSeries {
+                label: format!(
+                    "filter {}, {}",
+                    case.filter.as_str(),
+                    sigma_label(case.sigma.0, case.sigma.1)
+                ),
+                points: run.closest.iter().enumerate().map(|(k, d)| (k as f64 * e.dt, *d)).collect(),
+            })
+        })
+        .collect();
+    let figure = SeparationFigure {
+        title: format!("Scenario `{}`: the closest two robots during formation switches (run 0)", e.scenario),
+        series,
+        limit: 2.0 * e.radius,
+        switches: e.switches.iter().map(|(tick, shape)| (*tick as f64 * e.dt, shape.clone())).collect(),
+    };
+    let mut written = Vec::new();
+    for format in [Format::Png, Format::Svg] {
+        let path = dir.join(format!("switches_separation.{}", format.extension()));
+        draw_separation_figure(&figure, &path, format)
+            .with_context(|| format!("cannot draw {}", path.display()))?;
+        written.push(path);
+    }
+    Ok(written)
+}

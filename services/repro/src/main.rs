@@ -32,6 +32,29 @@ enum Command {
     },
     /// Measure throughput: the full Table 1, then scaling with runs and followers.
     Bench(bench::BenchArgs),
+    /// The formation-switch experiment: the scenario's `[[schedule]]` of switches with the
+    /// safety filter off and on, at every noise level; write switches.json, switches.md and
+    /// the separation figure.
+    Switches(SwitchesArgs),
+}
+
+#[derive(Args)]
+struct SwitchesArgs {
+    /// Scenario TOML file (default: the `switches` preset).
+    #[arg(value_name = "SCENARIO.toml", conflicts_with = "preset")]
+    scenario: Option<PathBuf>,
+    /// A shipped preset instead of a file.
+    #[arg(long, value_name = "NAME")]
+    preset: Option<String>,
+    /// Override the scenario's number of runs per case.
+    #[arg(long, value_name = "N")]
+    runs: Option<std::num::NonZeroU32>,
+    /// Directory for switches.json, switches.md and the figure (created if missing).
+    #[arg(long, value_name = "DIR", default_value = "results/switches")]
+    out: PathBuf,
+    /// Do not draw the figure.
+    #[arg(long)]
+    no_figures: bool,
 }
 
 #[derive(Args)]
@@ -133,6 +156,52 @@ fn run(args: &RunArgs) -> Result<()> {
     Ok(())
 }
 
+fn switches(args: &SwitchesArgs) -> Result<()> {
+    let choice = ScenarioChoice {
+        scenario: args.scenario.clone(),
+        preset: args.preset.clone().or_else(|| args.scenario.is_none().then(|| "switches".to_owned())),
+    };
+    let scenario = load_scenario(&choice)?;
+    if !scenario.schedule.iter().any(|e| e.shape.is_some()) {
+        bail!(
+            "scenario `{}` schedules no formation switch: add [[schedule]] entries with a shape",
+            scenario.name
+        );
+    }
+    let runs = args.runs.map_or(scenario.runs.get(), std::num::NonZeroU32::get) as usize;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    let started = std::time::Instant::now();
+    let experiment =
+        flotilla_repro::switches::run_switches(&scenario, runs).context("scenario cannot be simulated")?;
+    let table = flotilla_repro::switches::markdown(&experiment);
+    let mut stdout = std::io::stdout().lock();
+    writeln!(
+        stdout,
+        "Formation switches, scenario `{}`: {runs} runs per case, r = {} m, switches at {}\n",
+        scenario.name,
+        experiment.radius,
+        experiment
+            .switches
+            .iter()
+            .map(|(tick, shape)| format!("{:.1} s ({shape})", *tick as f64 * experiment.dt))
+            .collect::<Vec<_>>()
+            .join(", ")
+    )?;
+    write!(stdout, "{table}")?;
+    writeln!(stdout, "\n{} cases in {:.2} s", experiment.cases.len(), started.elapsed().as_secs_f64())?;
+    let json = serde_json::to_string_pretty(&experiment).context("the experiment as JSON")?;
+    let mut written = vec![args.out.join("switches.json"), args.out.join("switches.md")];
+    write(&written[0], &json)?;
+    write(&written[1], &table)?;
+    if !args.no_figures {
+        written.extend(figures::draw_switches(&experiment, &args.out)?);
+    }
+    for path in written {
+        writeln!(stdout, "wrote {}", path.display())?;
+    }
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let outcome = match &cli.command {
@@ -146,6 +215,7 @@ fn main() -> ExitCode {
             None => Err(anyhow::anyhow!("unknown preset `{name}`; presets: {}", presets::names().join(", "))),
         },
         Command::Bench(args) => bench::run(args),
+        Command::Switches(args) => switches(args),
     };
     match outcome {
         Ok(()) => ExitCode::SUCCESS,

@@ -9,6 +9,7 @@ pub const PRESETS: &[(&str, &str)] = &[
     ("fleet-1000", include_str!("../../../scenarios/fleet-1000.toml")),
     ("paper-fit", include_str!("../../../scenarios/paper-fit.toml")),
     ("paper-printed", include_str!("../../../scenarios/paper-printed.toml")),
+    ("switches", include_str!("../../../scenarios/switches.toml")),
 ];
 
 /// Names of the presets, sorted.
