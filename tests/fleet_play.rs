@@ -303,6 +303,11 @@ async fn a_lockstep_ekf_run_with_a_restarted_follower_replays_identically() {
     assert!(events.contains(&"robot-stopped f2".to_owned()), "{events:?}");
     assert!(events.contains(&"robot-resumed f2".to_owned()), "{events:?}");
     let (code, said) = replay(&file);
-    assert_eq!(code, Some(0), "{said}\n{}", fleet.logs());
+    if code != Some(0) {
+        let kept = std::env::temp_dir().join(format!("flotilla-restart-{}.mcap", std::process::id()));
+        let _ = std::fs::copy(&file, &kept);
+        eprintln!("kept the recording as {}", kept.display());
+    }
+    assert_eq!(code, Some(0), "{said}\nevents: {events:?}\n{}", fleet.logs());
     assert!(said.starts_with("identical: ") && said.contains("(2500 ticks re-simulated)"), "{said}");
 }

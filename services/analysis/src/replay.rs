@@ -219,16 +219,18 @@ impl Visitor for Recorded {
 
 /// When follower processes started again, as (tick, robot) in tick order: a follower that
 /// joins after it left makes a new controller at the first tick it answers (sends an
-/// error sample for) from its join on, whether or not the plant used that tick's command.
+/// error sample for) after it left, whether or not the plant used that tick's command. Not
+/// from the join event's tick: the plant stamps that with the next tick it publishes
+/// after it sees the token, and the new process may already have answered the tick before.
 fn restarts(recorded: &Recorded) -> Vec<(u64, String)> {
-    let mut left = std::collections::BTreeSet::new();
+    let mut left = std::collections::BTreeMap::new();
     let mut restarts = Vec::new();
     for (tick, robot, joined) in &recorded.presence {
         if !joined {
-            left.insert(robot.clone());
-        } else if left.remove(robot)
+            left.insert(robot.clone(), *tick);
+        } else if let Some(left_at) = left.remove(robot)
             && let Some(((first, _), _)) =
-                recorded.errors.range((*tick, robot.clone())..).find(|((_, id), _)| id == robot)
+                recorded.errors.range((left_at, robot.clone())..).find(|((_, id), _)| id == robot)
         {
             restarts.push((*first, robot.clone()));
         }
