@@ -325,6 +325,7 @@ async fn commands_beyond_the_actuators_are_saturated_refused_and_counted() {
             sequence,
             sim_time: c.sim_time,
             command: Some(v1::Velocity2D { v, omega }),
+            ..v1::VelocityCommand::default()
         })
         .await
         .unwrap();

@@ -3,7 +3,11 @@
 //! JSON (`format_version` 1) is the [`Report`] serialised: `convergence_threshold_m`;
 //! `files` (per file: `path`, `scenario`, `method`, `sigma_v`, `sigma_omega`, `run`,
 //! `messages`, `error_samples`, `state_samples`, `followers`, `robots`, `truncated` —
-//! `null` or `{ file_bytes, reason }` —, `last_sim_time_s`, `min_distance_m`, `events` —
+//! `null` or `{ file_bytes, reason }` —, `last_sim_time_s`, `min_distance_m`, `safety` —
+//! `{ radius, min_distance, min_tick, min_pair: [a, b], seconds_below, violations, pairs }`,
+//! `pairs` each `{ robot_a, robot_b, min_distance, seconds_below, violations }`, every pair
+//! that came closer than `2r`, closest first, then by names; metres and seconds; `null`s
+//! when no tick had two robots —, `events` —
 //! each `{ tick, time_s, kind, subject, role, formation_epoch, detail }` —,
 //! `events_not_listed`); `groups` (per
 //! method × noise level: `method`, `sigma_v`, `sigma_omega`, `files`, `dt`, `ticks`,
@@ -24,7 +28,7 @@ use flotilla_core::sim::Method;
 use flotilla_core::stats::RmsTriple;
 
 use crate::error::AnalysisError;
-use crate::report::{AxisReport, GroupReport, Report};
+use crate::report::{AxisReport, FileReport, GroupReport, Report};
 
 /// Column names of the CSV, in order.
 pub const CSV_HEADER: [&str; 30] = [
@@ -181,6 +185,34 @@ const PAPER_COLUMNS: [&str; 11] = [
 
 const EVENT_COLUMNS: [&str; 6] = ["t (s)", "tick", "epoch", "event", "about", "detail"];
 
+const SAFETY_COLUMNS: [&str; 4] = ["pair", "min distance m", "seconds below", "violations"];
+
+/// Pairs of a file's safety section shown in the text and Markdown (JSON has them all).
+pub const SAFETY_PAIRS_SHOWN: usize = 20;
+
+/// The safety section's title and summary line of one file.
+fn safety_lines(f: &FileReport) -> (String, String) {
+    let s = &f.safety;
+    let title = format!(
+        "Safety of {}: r = {} m ({}), pairs closer than 2r = {} m",
+        f.path,
+        s.radius,
+        s.radius_source.words(),
+        2.0 * s.radius
+    );
+    let closest = match (s.min_distance, s.min_tick, &s.min_pair) {
+        (Some(d), Some(k), Some([a, b])) => format!("closest {d:.4} m at tick {k} ({a}–{b})"),
+        _ => "closest: no tick with two robots".to_owned(),
+    };
+    let summary = format!(
+        "{closest}; {:.2} s with a pair closer than 2r; {} violation(s) by {} pair(s)",
+        s.seconds_below,
+        s.violations,
+        s.pairs.len() as u64 + s.pairs_not_listed
+    );
+    (title, summary)
+}
+
 /// Aligned columns: numbers to the right; the first column, and the last `left_tail` ones
 /// (words, such as an event's reason), to the left.
 fn aligned(out: &mut String, header: &[&str], rows: &[Vec<String>], left_tail: usize) {
@@ -270,6 +302,40 @@ fn render(report: &Report, style: Style) -> String {
         if let Some(why) = &g.paper_left_out {
             let group = format!("{}, σ = {}", method_label(g.method), sigma_label(g));
             let _ = writeln!(out, "\nTable 1 beside the paper's: left out for {group}: {why}");
+        }
+    }
+    // Each file's separation: the closest approach, time and violations below 2r.
+    for f in &report.files {
+        let (title, summary) = safety_lines(f);
+        match style {
+            Style::Text => writeln!(out, "\n{title}:\n{summary}"),
+            Style::Markdown => writeln!(out, "\n**{title}**\n\n{summary}"),
+        }
+        .ok();
+        if f.safety.pairs.is_empty() {
+            continue;
+        }
+        if style == Style::Markdown {
+            out.push('\n');
+        }
+        let rows: Vec<Vec<String>> = f
+            .safety
+            .pairs
+            .iter()
+            .take(SAFETY_PAIRS_SHOWN)
+            .map(|p| {
+                vec![
+                    format!("{}–{}", p.robot_a, p.robot_b),
+                    format!("{:.4}", p.min_distance),
+                    format!("{:.2}", p.seconds_below),
+                    p.violations.to_string(),
+                ]
+            })
+            .collect();
+        table(&mut out, &SAFETY_COLUMNS, &rows, 0);
+        let more = f.safety.pairs.len().saturating_sub(SAFETY_PAIRS_SHOWN);
+        if more > 0 {
+            let _ = writeln!(out, "… and {more} more pair(s): `--format json` lists them all");
         }
     }
     // The fleet's events, per file that has any.

@@ -13,6 +13,9 @@
 //! - [`export`]: trajectories (CSV, TUM) and waypoints per robot.
 //! - [`plot`]: Figures 2–5 through `flotilla-figures`.
 //! - [`series`]: per-tick sums in memory proportional to the samples, whatever their ticks.
+//! - [`safety`]: how close the robots came against the safety distance `2r`, from the
+//!   states (the report's per-file `safety` section) and from the plant's live
+//!   `separation` messages (`serve`).
 //! - [`bench`]: the report's throughput beside the `mcap` crate's raw read.
 //!
 //! No networking and no async: the live analysis service will feed the same reductions.
@@ -28,6 +31,7 @@ pub mod reader;
 pub mod recorded_run;
 pub mod replay;
 pub mod report;
+pub mod safety;
 pub mod series;
 
 pub use error::AnalysisError;

@@ -4,6 +4,13 @@
 //! follower, `?window=SECONDS` for the RMS over the most recent samples) and puts a summary
 //! on `flotilla/<fleet>/analysis/summary` every second.
 //!
+//! Every answer also has `separation`: the plant's per-tick `separation` messages
+//! aggregated ([`LiveSeparation`]: `radius`, `min_distance`, `min_tick`, `min_pair`,
+//! `seconds_below`, `violations`, `latest: { tick, min_distance, pairs_below }`, and
+//! `ignored`, the messages not taken by why), each message checked against the run's
+//! radius, its robots and the fleet's clock (`clock`, through the clock guard every peer
+//! uses) before it counts.
+//!
 //! Samples reach it in the order each follower published them, the order they are written
 //! to a recording, so after a run the live per-follower RMS equals the batch report of
 //! that run's recording.
@@ -12,20 +19,23 @@
 //! and every answer carries that run (`run`: scenario, method, noise level and σ, run
 //! index, clock mode…), so its figures are labelled with the run actually played.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::{Result, anyhow};
 use flotilla_core::control::ErrorPosture;
 use flotilla_core::stats::{ErrorStats, RmsTriple};
 use flotilla_fleet::FleetKeys;
 use flotilla_fleet::run_info::{self, RunLabel};
+use flotilla_fleet::tick::{ClockGuard, ClockRules, ClockVerdict, Throttle};
 use flotilla_fleet::wire::decode_sample;
-use flotilla_proto::{Stamped, TrackingError, v1};
+use flotilla_proto::{ClockTick, Stamped, TrackingError, v1};
 use serde::Serialize;
-use tracing::{info, warn};
+use tracing::{debug, info, warn};
 use zenoh::bytes::Encoding;
+
+use crate::safety::{LiveSeparation, Refusal, SeparationView};
 
 /// One follower's live statistics.
 #[derive(Debug, Default)]
@@ -48,6 +58,10 @@ pub struct LiveStats {
     followers: BTreeMap<String, FollowerLive>,
     keep_seconds: f64,
     run: Option<RunLabel>,
+    separation: LiveSeparation,
+    /// The fleet's clock, believed by the rules of every peer: what a separation's tick
+    /// must be near.
+    clock: ClockGuard,
 }
 
 /// One follower in a reply.
@@ -89,20 +103,53 @@ pub struct LiveView {
     pub followers: Vec<FollowerView>,
     /// Every follower's samples pooled.
     pub overall: Option<FollowerView>,
+    /// The plant's separation messages, aggregated.
+    pub separation: SeparationView,
 }
 
 impl LiveStats {
     /// Empty statistics keeping up to `keep_seconds` of recent samples per follower.
     #[must_use]
     pub fn new(keep_seconds: f64) -> Self {
-        Self { followers: BTreeMap::new(), keep_seconds, run: None }
+        Self {
+            followers: BTreeMap::new(),
+            keep_seconds,
+            run: None,
+            separation: LiveSeparation::default(),
+            clock: ClockGuard::new(ClockRules::default(), None),
+        }
     }
 
-    /// Labels every view with the run the statistics are of.
+    /// Labels every view with the run the statistics are of (and believes only clocks of
+    /// its run index).
     #[must_use]
     pub fn of_run(mut self, run: RunLabel) -> Self {
+        self.clock = ClockGuard::new(ClockRules::default(), Some(run.run));
         self.run = Some(run);
         self
+    }
+
+    /// Aggregates the separation messages with `separation` (the run's radius, step and
+    /// robots).
+    #[must_use]
+    pub fn with_separation(mut self, separation: LiveSeparation) -> Self {
+        self.separation = separation;
+        self
+    }
+
+    /// Takes one of the fleet's clocks (for the separations' tick check).
+    pub fn clock(&mut self, clock: &ClockTick, now: Instant) -> ClockVerdict {
+        self.clock.check(clock, now)
+    }
+
+    /// Takes one separation message, or says why not (and counts it).
+    pub fn separation(&mut self, message: &v1::Separation) -> Result<(), Refusal> {
+        self.separation.observe(message, self.clock.last_tick())
+    }
+
+    /// Counts a separation message that did not decode.
+    pub fn separation_malformed(&mut self) {
+        self.separation.malformed();
     }
 
     /// Adds one error sample.
@@ -153,6 +200,7 @@ impl LiveStats {
                 run: self.run.clone(),
                 followers: vec![Self::view_of(id, f, window)],
                 overall: None,
+                separation: self.separation.view(),
             });
         }
         let mut all = FollowerLive::default();
@@ -168,6 +216,7 @@ impl LiveStats {
             run: self.run.clone(),
             followers: self.followers.iter().map(|(id, f)| Self::view_of(id, f, window)).collect(),
             overall: (!self.followers.is_empty()).then(|| Self::view_of("all", &all, None)),
+            separation: self.separation.view(),
         })
     }
 }
@@ -182,10 +231,17 @@ pub async fn serve(
 ) -> Result<()> {
     let fleet_run = run_info::fetch(&session, &keys, start_timeout).await?;
     let label = fleet_run.label();
-    let stats = Arc::new(Mutex::new(LiveStats::new(keep_seconds).of_run(label.clone())));
+    let formation = fleet_run.scenario.formation().map_err(|e| anyhow!("the run's formation: {e}"))?;
+    let robots: BTreeSet<String> = formation.robots().map(ToString::to_string).collect();
+    let separation = LiveSeparation::new(
+        Some(fleet_run.scenario.safety.radius.get()),
+        Some(fleet_run.scenario.dt.get()),
+        Some(robots),
+    );
+    let stats =
+        Arc::new(Mutex::new(LiveStats::new(keep_seconds).of_run(label.clone()).with_separation(separation)));
     let s = Arc::clone(&stats);
     // Every follower's error key, declared: see `flotilla_fleet::wire::declare_route`.
-    let formation = fleet_run.scenario.formation().map_err(|e| anyhow!("the run's formation: {e}"))?;
     let follower_ids = formation.followers().iter().map(|f| f.id.as_str());
     let _routes =
         flotilla_fleet::wire::declare_robot_routes(&session, &keys, follower_ids, &["error"]).await?;
@@ -208,6 +264,45 @@ pub async fn serve(
         })
         .await
         .map_err(|e| anyhow!("error subscriber: {e}"))?;
+    let s = Arc::clone(&stats);
+    let _clock = session
+        .declare_subscriber(keys.clock())
+        .callback(move |sample| {
+            let tick = decode_sample::<v1::Clock>(&sample)
+                .map_err(|e| e.to_string())
+                .and_then(|c| ClockTick::try_from(c).map_err(|e| e.to_string()));
+            match tick {
+                Ok(tick) => {
+                    s.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clock(&tick, Instant::now());
+                }
+                Err(e) => debug!(error = %e, "malformed clock ignored"),
+            }
+        })
+        .await
+        .map_err(|e| anyhow!("clock subscriber: {e}"))?;
+    let s = Arc::clone(&stats);
+    let log = Mutex::new(Throttle::new(Duration::from_secs(1)));
+    let _separation = session
+        .declare_subscriber(keys.separation())
+        .callback(move |sample| {
+            let mut stats = s.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+            let refused = match decode_sample::<v1::Separation>(&sample) {
+                Ok(m) => stats.separation(&m).err().map(|r| r.to_string()),
+                Err(e) => {
+                    stats.separation_malformed();
+                    Some(format!("malformed: {e}"))
+                }
+            };
+            drop(stats);
+            if let Some(why) = refused
+                && let Some(n) =
+                    log.lock().unwrap_or_else(std::sync::PoisonError::into_inner).allow(Instant::now())
+            {
+                warn!(key = %sample.key_expr(), held_back = n, "separation ignored: {why}");
+            }
+        })
+        .await
+        .map_err(|e| anyhow!("separation subscriber: {e}"))?;
     let queryable = session
         .declare_queryable(format!("{}/analysis/rms", keys.root()))
         .await
@@ -322,6 +417,61 @@ mod tests {
         assert_eq!(v["run"]["scenario"], "paper-fit");
         let one = serde_json::to_value(s.view(Some("f1"), None).unwrap()).unwrap();
         assert_eq!(one["run"]["method"], "ekf");
+    }
+
+    #[test]
+    fn the_reply_carries_the_separation_checked_against_the_fleets_clock() {
+        let mut s = LiveStats::new(10.0).with_separation(LiveSeparation::new(Some(0.05), Some(0.01), None));
+        let separation = |tick: u64, distance: f64| v1::Separation {
+            tick,
+            sequence: tick,
+            min_distance: distance,
+            robot_a: "f1".into(),
+            robot_b: "f2".into(),
+            pairs_below: u32::from(distance < 0.1),
+            radius: 0.05,
+            close_pairs: if distance < 0.1 {
+                vec![v1::ClosePair { robot_a: "f1".into(), robot_b: "f2".into(), distance }]
+            } else {
+                vec![]
+            },
+            ..v1::Separation::default()
+        };
+        let clock = ClockTick {
+            tick: 2_000,
+            sequence: 2_000,
+            sim_time: Duration::from_secs(20),
+            formation_epoch: 0,
+            mode: flotilla_proto::ClockMode::Lockstep,
+            paused: false,
+            finished: false,
+            total_ticks: 0,
+            run: 0,
+            leader_absent: false,
+            controllers: 3,
+        };
+        assert_eq!(s.clock(&clock, Instant::now()), ClockVerdict::Accepted);
+        assert!(
+            matches!(s.separation(&separation(5, 0.2)), Err(Refusal::FarTick { .. })),
+            "far from tick 2000"
+        );
+        s.separation(&separation(1_999, 0.2)).unwrap();
+        s.separation(&separation(2_000, 0.07)).unwrap();
+        s.separation_malformed();
+        let v = serde_json::to_value(s.view(None, None).unwrap()).unwrap();
+        let sep = &v["separation"];
+        assert_eq!(sep["radius"], 0.05, "{v}");
+        assert_eq!(sep["min_distance"], 0.07);
+        assert_eq!(sep["min_tick"], 2_000);
+        assert_eq!(sep["min_pair"], serde_json::json!(["f1", "f2"]));
+        assert_eq!(sep["seconds_below"], 0.01);
+        assert_eq!(sep["violations"], 1);
+        assert_eq!(
+            sep["latest"],
+            serde_json::json!({ "tick": 2_000, "min_distance": 0.07, "pairs_below": 1 })
+        );
+        assert_eq!(sep["ignored"]["far_tick"], 1);
+        assert_eq!(sep["ignored"]["malformed"], 1);
     }
 
     #[test]

@@ -5,8 +5,8 @@
 //! `flotilla.run` metadata and scenario attachment describe, waits (briefly) for someone to
 //! listen, then puts every recorded sample on its key in file order — each state on
 //! `robot/<id>/state` and, when the tick's clock comes, the tick's states as one `states`
-//! message, then the clock; commands, error samples, estimates, measurements and events on
-//! theirs — paced by the messages' log times divided by the speed. The Foxglove topics of
+//! message, then the clock; commands, error samples, estimates, measurements, events and
+//! the plant's separations on theirs — paced by the messages' log times divided by the speed. The Foxglove topics of
 //! the file (`/tf`, poses, the scene, `/log`) are derived by whoever shows them, so they are
 //! not put.
 //!
@@ -45,7 +45,7 @@ pub struct PlayOptions {
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct Played {
     /// Messages put, by kind (`state`, `states`, `cmd`, `error`, `estimate`, `measurement`,
-    /// `clock`, `events`).
+    /// `clock`, `events`, `separation`).
     pub messages: BTreeMap<&'static str, u64>,
     /// Clocks put: the ticks played.
     pub ticks: u64,
@@ -60,6 +60,7 @@ enum Item {
     Measurement(v1::Measurement),
     Clock(v1::Clock),
     Event(v1::FleetEvent),
+    Separation(v1::Separation),
 }
 
 /// The description of the run recorded in `path`, as its plant gave it.
@@ -111,6 +112,7 @@ fn item_of(topic: &str, data: &[u8]) -> Result<Option<Item>> {
         (_, Some("measurement")) => Item::Measurement(one(data)?),
         ("/clock", _) => Item::Clock(one(data)?),
         ("/events", _) => Item::Event(one(data)?),
+        (flotilla_record::SEPARATION_TOPIC, _) => Item::Separation(one(data)?),
         _ => return Ok(None),
     }))
 }
@@ -174,6 +176,7 @@ pub async fn play(
     let states = MessagePublisher::<v1::FleetState>::declare(session, keys.states()).await?;
     let clock = MessagePublisher::<v1::Clock>::declare(session, keys.clock()).await?;
     let events = MessagePublisher::<v1::FleetEvent>::declare(session, keys.events()).await?;
+    let separation = MessagePublisher::<v1::Separation>::declare(session, keys.separation()).await?;
     let mut robot_states = PerRobot::<v1::RobotState>::new(FleetKeys::state);
     let mut commands = PerRobot::<v1::VelocityCommand>::new(FleetKeys::cmd);
     let mut errors = PerRobot::<v1::TrackingErrorSample>::new(FleetKeys::error);
@@ -249,6 +252,10 @@ pub async fn play(
             Item::Event(e) => {
                 events.put(&e).await?;
                 count("events");
+            }
+            Item::Separation(m) => {
+                separation.put(&m).await?;
+                count("separation");
             }
         }
     }
@@ -450,6 +457,15 @@ mod tests {
                 Ordered::Clock(c) => format!("clock {}", c.tick),
             })
             .collect()
+    }
+
+    #[test]
+    fn the_plants_separations_are_played_and_foxglove_topics_are_not() {
+        let m = v1::Separation { tick: 4, min_distance: 0.2, ..v1::Separation::default() };
+        let data = flotilla_proto::encode(&m);
+        assert!(matches!(item_of("/fleet/separation", &data), Ok(Some(Item::Separation(s))) if s == m));
+        assert!(matches!(item_of("/tf", &data), Ok(None)));
+        assert!(item_of("/fleet/separation", b"\xff\xff").is_err());
     }
 
     #[test]

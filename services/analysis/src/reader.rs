@@ -3,8 +3,9 @@
 //! The file is fed to the `mcap` crate's sans-IO [`LinearReader`] a block at a time (no
 //! memory map: the workspace forbids `unsafe`), so at most one record and one decompressed
 //! chunk are in memory, whatever the file's length. Only the topics the analysis needs are
-//! decoded: `/robot/<id>/error` (`flotilla.v1.TrackingErrorSample`) and `/robot/<id>/state`
-//! (`flotilla.v1.RobotState`) and `/events` (`flotilla.v1.FleetEvent`), converted to core types with `flotilla-proto`'s `TryFrom`;
+//! decoded: `/robot/<id>/error` (`flotilla.v1.TrackingErrorSample`), `/robot/<id>/state`
+//! (`flotilla.v1.RobotState`), `/events` (`flotilla.v1.FleetEvent`) and `/fleet/separation`
+//! (`flotilla.v1.Separation`), converted to core types with `flotilla-proto`'s `TryFrom`;
 //! metadata records are passed on whole.
 //!
 //! Nothing the file declares sizes an allocation beyond [`flotilla_record::limits`]: a
@@ -26,6 +27,7 @@ use std::path::Path;
 use flotilla_core::formation::is_valid_robot_id;
 use flotilla_core::sim::RobotState;
 use flotilla_proto::{Stamped, TrackingError, decode, v1};
+use flotilla_record::SEPARATION_TOPIC;
 use flotilla_record::limits::{MAX_NAME_BYTES, MAX_RECORD_BYTES, MAX_ROBOTS, MAX_TICK, clip};
 use mcap::McapError;
 use mcap::records::Record;
@@ -49,6 +51,8 @@ pub trait Visitor {
     fn state(&mut self, _sample: &Stamped<RobotState>) {}
     /// One fleet event (a peer joined or left, a robot stopped, the formation changed, …).
     fn event(&mut self, _event: &v1::FleetEvent) {}
+    /// One of the plant's per-tick separations (closest pair, pairs closer than `2r`).
+    fn separation(&mut self, _separation: &v1::Separation) {}
     /// Every message of every channel, as recorded, in file order (before the typed calls
     /// above for the same message): its topic, log time and bytes.
     fn message(&mut self, _topic: &str, _log_time: u64, _data: &[u8]) {}
@@ -143,6 +147,7 @@ enum Topic {
     Error,
     State,
     Event,
+    Separation,
     Other,
     /// A robot's channel beyond [`MAX_ROBOTS`]: its messages are counted, not decoded.
     Skipped,
@@ -255,9 +260,8 @@ pub fn read_recording(path: &Path, visitor: &mut impl Visitor) -> Result<ReadSum
                                 robots.insert(id.to_owned());
                                 Topic::State
                             }
-                            None if header.topic == "/events" && header.message_encoding == "protobuf" => {
-                                Topic::Event
-                            }
+                            None if header.topic == "/events" && protobuf => Topic::Event,
+                            None if header.topic == SEPARATION_TOPIC && protobuf => Topic::Separation,
                             _ => Topic::Other,
                         };
                         channels.insert(header.id, (topic, name));
@@ -295,6 +299,9 @@ pub fn read_recording(path: &Path, visitor: &mut impl Visitor) -> Result<ReadSum
                                 visitor.state(&sample);
                             }
                             Topic::Event => visitor.event(&decode::<v1::FleetEvent>(&data).map_err(bad)?),
+                            Topic::Separation => {
+                                visitor.separation(&decode::<v1::Separation>(&data).map_err(bad)?);
+                            }
                             Topic::Skipped => summary.skipped_robot_samples += 1,
                             Topic::Other => {}
                         }

@@ -15,26 +15,34 @@
 //!   never settles); the **minimum distance** between any two robots at one tick (from the
 //!   states).
 //!
+//! Per file, the **safety** section ([`SafetyReport`], [`crate::safety`]): from every robot's
+//! state at every tick, the closest approach (distance, tick, pair), the seconds with any
+//! pair closer than `2r`, the violations (a pair coming closer than `2r`) and each pair that
+//! did, with `r` the attached scenario's `[safety] radius`, else the radius of the file's
+//! `/fleet/separation` messages, else 0.05 m.
+//!
 //! θ is wrapped into `(−π, π]` before it is accumulated and reported in degrees. Memory is
 //! the per-tick sums of the ensemble (one series per group and per follower, proportional
-//! to the samples whatever their tick numbers) and a few ticks of states (at most
-//! [`MAX_ROBOTS`] positions each), whatever the files' length; event text is cut to
+//! to the samples whatever their tick numbers), a few ticks of states (at most
+//! [`flotilla_record::limits::MAX_ROBOTS`] positions each) and the safety section's pairs (at most
+//! [`crate::safety::MAX_SAFETY_PAIRS`]), whatever the files' length; event text is cut to
 //! [`MAX_TEXT_BYTES`].
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use flotilla_core::angle::wrap_angle;
 use flotilla_core::sim::{Method, RobotState};
 use flotilla_core::stats::{ErrorStats, RmsTriple};
 use flotilla_proto::{Stamped, TrackingError, v1};
-use flotilla_record::RUN_METADATA;
-use flotilla_record::limits::{MAX_ROBOTS, MAX_TEXT_BYTES, clip};
+use flotilla_record::limits::{MAX_TEXT_BYTES, clip};
+use flotilla_record::{RUN_METADATA, TOML_MEDIA_TYPE};
 use flotilla_scenario::paper;
 use serde::{Deserialize, Serialize};
 
 use crate::error::AnalysisError;
 use crate::reader::{ReadSummary, Truncation, Visitor, read_recording};
+use crate::safety::{MAX_SAFETY_PAIRS, SafetyReport, StateSafety, StateWindow};
 use crate::series::TickSeries;
 
 /// Version of the JSON layout.
@@ -42,10 +50,6 @@ pub const FORMAT_VERSION: u32 = 1;
 
 /// Samples with a tick above this are skipped by the reader (and counted in a warning).
 pub use flotilla_record::limits::MAX_TICK;
-
-/// States of this many ticks are kept for the distance check before the oldest is closed:
-/// a tick's states arrive together, so one would do.
-const STATE_WINDOW: u64 = 4;
 
 /// How to analyse.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -140,8 +144,10 @@ pub struct FileReport {
     /// Messages, error samples and states read; robots; truncation.
     #[serde(flatten)]
     pub read: ReadSummary,
-    /// Smallest distance between two robots at one tick (m).
+    /// Smallest distance between two robots at one tick (m): `safety.min_distance`.
     pub min_distance_m: Option<f64>,
+    /// How close the robots came, against the safety distance `2r`.
+    pub safety: SafetyReport,
     /// The fleet events of the run (`/events`), in file order; at most [`MAX_EVENTS`].
     pub events: Vec<EventReport>,
     /// Events beyond [`MAX_EVENTS`], counted but not listed.
@@ -256,9 +262,16 @@ struct FileVisitor<'a> {
     run: Option<BTreeMap<String, String>>,
     group: Option<usize>,
     followers: BTreeMap<String, FileFollower>,
-    /// Pending ticks' robot positions, oldest first.
-    states: VecDeque<(u64, Vec<(f64, f64)>)>,
-    min_distance: Option<f64>,
+    /// Pending ticks' robot positions.
+    states: StateWindow,
+    safety: StateSafety,
+    /// The attached scenario's step, seconds, when it parses.
+    scenario_dt: Option<f64>,
+    /// A TOML attachment was seen (only the first is the scenario).
+    scenario_seen: bool,
+    /// Simulated time over tick of the first state past tick 0: the step, for a file
+    /// without one in its metadata or scenario.
+    state_dt: Option<f64>,
     events: Vec<EventReport>,
     events_not_listed: u64,
     /// Events that make the run other than the paper's experiment (formation changes,
@@ -313,23 +326,17 @@ impl FileVisitor<'_> {
         index
     }
 
-    fn close_tick(&mut self, positions: &[(f64, f64)]) {
-        for (i, a) in positions.iter().enumerate() {
-            for b in &positions[i + 1..] {
-                let d = (a.0 - b.0).hypot(a.1 - b.1);
-                if self.min_distance.is_none_or(|m| d < m) {
-                    self.min_distance = Some(d);
-                }
-            }
-        }
+    /// The file's step: the run metadata's, else the scenario's, else the states'.
+    fn dt(&self) -> Option<f64> {
+        parse_f64(self.run.as_ref(), "dt").filter(|dt| *dt > 0.0).or(self.scenario_dt).or(self.state_dt)
     }
 
-    /// Merges the file's per-follower figures into its group.
-    fn finish(mut self, path: &str) -> (Option<usize>, Option<f64>) {
-        while let Some((_, positions)) = self.states.pop_front() {
-            self.close_tick(&positions);
-        }
-        let Some(g) = self.group else { return (None, self.min_distance) };
+    /// Merges the file's per-follower figures into its group; returns the group and the
+    /// file's safety section.
+    fn finish(mut self, path: &str) -> (Option<usize>, SafetyReport) {
+        self.states.finish(&mut self.safety);
+        let safety = self.safety.report(self.dt());
+        let Some(g) = self.group else { return (None, safety) };
         let group = &mut self.groups[g];
         group.files.push(path.to_owned());
         if self.departures > 0 {
@@ -352,10 +359,10 @@ impl FileVisitor<'_> {
             }
         }
         group.per_run.merge(&pooled);
-        if let Some(d) = self.min_distance {
+        if let Some(d) = safety.min_distance {
             group.min_distance = Some(group.min_distance.map_or(d, |m| m.min(d)));
         }
-        (Some(g), self.min_distance)
+        (Some(g), safety)
     }
 }
 
@@ -381,6 +388,25 @@ impl Visitor for FileVisitor<'_> {
         if name == RUN_METADATA && self.run.is_none() {
             self.run = Some(fields.clone());
         }
+    }
+
+    fn attachment(&mut self, name: &str, media_type: &str, data: &[u8]) {
+        // The first TOML attachment is the run's scenario (as `play` and `replay` take it);
+        // one that does not parse leaves the radius to the separation messages.
+        if media_type != TOML_MEDIA_TYPE || std::mem::replace(&mut self.scenario_seen, true) {
+            return;
+        }
+        if data.len() > flotilla_fleet::run_info::MAX_SCENARIO_BYTES {
+            return;
+        }
+        if let Ok(scenario) = flotilla_scenario::parse(&String::from_utf8_lossy(data), name) {
+            self.safety.scenario_radius(scenario.safety.radius.get());
+            self.scenario_dt = Some(scenario.dt.get()).filter(|dt| dt.is_finite() && *dt > 0.0);
+        }
+    }
+
+    fn separation(&mut self, separation: &v1::Separation) {
+        self.safety.separation_radius(separation.radius);
     }
 
     fn error(&mut self, sample: &Stamped<TrackingError>) {
@@ -421,21 +447,13 @@ impl Visitor for FileVisitor<'_> {
     fn state(&mut self, sample: &Stamped<RobotState>) {
         let tick = sample.stamp.tick;
         let pose = sample.value.pose;
-        match self.states.iter_mut().find(|(k, _)| *k == tick) {
-            // One state per robot and tick; more at one tick is a corrupt file, and the
-            // distance check is quadratic in them.
-            Some((_, positions)) if positions.len() < MAX_ROBOTS => positions.push((pose.x, pose.y)),
-            Some(_) => {}
-            None => {
-                self.states.push_back((tick, vec![(pose.x, pose.y)]));
-                while self.states.front().is_some_and(|(k, _)| k.saturating_add(STATE_WINDOW) < tick)
-                    || self.states.len() as u64 > STATE_WINDOW * 4
-                {
-                    if let Some((_, positions)) = self.states.pop_front() {
-                        self.close_tick(&positions);
-                    }
-                }
-            }
+        if self.state_dt.is_none() && tick > 0 {
+            let dt = sample.stamp.sim_time.as_secs_f64() / tick as f64;
+            self.state_dt = Some(dt).filter(|dt| dt.is_finite() && *dt > 0.0);
+        }
+        // The reader admits at most `MAX_ROBOTS` robots a file, as the safety names them.
+        if let Some(robot) = self.safety.robot(sample.stamp.robot_id.as_str()) {
+            self.states.push(&mut self.safety, tick, robot, (pose.x, pose.y));
         }
     }
 }
@@ -458,8 +476,11 @@ pub(crate) fn accumulate(files: &[PathBuf], options: &ReportOptions) -> Result<A
             run: None,
             group: None,
             followers: BTreeMap::new(),
-            states: VecDeque::new(),
-            min_distance: None,
+            states: StateWindow::default(),
+            safety: StateSafety::default(),
+            scenario_dt: None,
+            scenario_seen: false,
+            state_dt: None,
             events: Vec::new(),
             events_not_listed: 0,
             departures: 0,
@@ -469,8 +490,19 @@ pub(crate) fn accumulate(files: &[PathBuf], options: &ReportOptions) -> Result<A
         let events = std::mem::take(&mut visitor.events);
         let events_not_listed = visitor.events_not_listed;
         let shown = path.display().to_string();
-        let (group, min_distance) = visitor.finish(&shown);
+        let (group, safety) = visitor.finish(&shown);
         warnings.extend(read.warnings(path));
+        if safety.pairs_not_listed > 0 {
+            // The pairs not listed are counted up to the same bound.
+            let at_least = if safety.pairs_not_listed >= MAX_SAFETY_PAIRS as u64 { "at least " } else { "" };
+            warnings.push(format!(
+                "warning: {}: {at_least}{} more pairs than the {MAX_SAFETY_PAIRS} listed came closer than \
+                 2r = {} m: counted in the safety totals, not listed",
+                path.display(),
+                safety.pairs_not_listed,
+                2.0 * safety.radius
+            ));
+        }
         let g = group.map(|g| &groups[g]);
         let field = |key: &str| run.as_ref().and_then(|r| r.get(key).cloned());
         reports.push(FileReport {
@@ -481,7 +513,8 @@ pub(crate) fn accumulate(files: &[PathBuf], options: &ReportOptions) -> Result<A
             sigma_omega: g.and_then(|g| g.sigma_omega),
             run: field("run"),
             read,
-            min_distance_m: min_distance,
+            min_distance_m: safety.min_distance,
+            safety,
             events,
             events_not_listed,
         });

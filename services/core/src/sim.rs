@@ -540,6 +540,8 @@ pub struct FollowerSample {
     /// What the safety filter did (or, monitoring, would have done) with the tracking
     /// law's command; `None` with the filter off.
     pub safety: Option<FilterOutcome>,
+    /// The tracking law's own command (`command` unless the filter changed it).
+    pub nominal: Velocity,
 }
 
 /// The safety filter a follower's command passes through at one tick.
@@ -686,12 +688,16 @@ impl FollowerController {
         let error = ErrorPosture::with_trig(&w, &own.pose, own_trig.0, own_trig.1);
         let reference = self.reference.reference(leader.velocity, distance, bearing);
         let mut safety = None;
-        let guarded = |nominal: Velocity| match guard {
-            None => nominal,
-            Some(g) => {
-                let filtered = g.filter.filter(&own.pose, nominal, g.neighbours);
-                safety = Some(filtered.outcome);
-                if g.apply { filtered.command } else { nominal }
+        let mut nominal = Velocity::ZERO;
+        let guarded = |law: Velocity| {
+            nominal = law;
+            match guard {
+                None => law,
+                Some(g) => {
+                    let filtered = g.filter.filter(&own.pose, law, g.neighbours);
+                    safety = Some(filtered.outcome);
+                    if g.apply { filtered.command } else { law }
+                }
             }
         };
         let (command, estimate) = match &mut self.localiser {
@@ -714,7 +720,7 @@ impl FollowerController {
                 (command, Some(estimate))
             }
         };
-        FollowerSample { waypoint: w, error, command, estimate, safety }
+        FollowerSample { waypoint: w, error, command, estimate, safety, nominal }
     }
 }
 
@@ -961,6 +967,7 @@ impl FleetSim {
             command: Velocity::ZERO,
             estimate: None,
             safety: None,
+            nominal: Velocity::ZERO,
         };
         let safety = config.safety.filter_for(&config.actuator)?;
         Ok(Self {

@@ -19,7 +19,7 @@ use flotilla_core::ekf::StampedMeasurement;
 use flotilla_core::formation::RobotId;
 use flotilla_core::pose::Velocity;
 use flotilla_core::rng::SeedTree;
-use flotilla_core::safety::Neighbour;
+use flotilla_core::safety::{FilterOutcome, Neighbour};
 use flotilla_core::sim::{
     FollowerController, Guard, Localisation, Method, RobotState, SimConfig, gather_neighbours,
 };
@@ -428,7 +428,14 @@ pub async fn run(
                 }
                 let stamp = |seq| Stamp::new(RobotId::new(&h.id), k, seq, tick.sim_time);
                 let seq = h.cmd.take_sequence();
-                h.cmd.put(&v1::VelocityCommand::from(Stamped::new(stamp(seq), command))).await?;
+                let mut message = v1::VelocityCommand::from(Stamped::new(stamp(seq), command));
+                if let Some(outcome) = sample.safety {
+                    message.set_safety(flotilla_proto::convert::safety_action(outcome));
+                    if outcome != FilterOutcome::Unchanged {
+                        message.nominal = Some(sample.nominal.into());
+                    }
+                }
+                h.cmd.put(&message).await?;
                 let error = TrackingError::new(RobotId::new(&h.leader), sample.waypoint, &own.pose, h.method);
                 let seq = h.error.take_sequence();
                 h.error.put(&v1::TrackingErrorSample::from(Stamped::new(stamp(seq), error))).await?;

@@ -7,7 +7,9 @@
 //! error sample from each of those that are followers, and (EKF) their estimates. If a
 //! tick stays incomplete for longer than the acknowledgement timeout (a controller died
 //! mid-tick), the recorder acknowledges it anyway and logs what was missing; the file's
-//! gap counts (from sequence numbers) say what was lost.
+//! gap counts (from sequence numbers) say what was lost. The plant's `separation` of each
+//! tick is recorded too (when its tick is near the fleet's clock) but counts for nothing:
+//! a tick is complete without it.
 //!
 //! The same loop feeds the live view (`flotilla-live`): it takes any [`SampleSink`], and as
 //! [`Role::Live`] it acknowledges nothing and the plant never waits for it.
@@ -303,6 +305,12 @@ pub async fn run<S: SampleSink>(
         session.declare_subscriber(keys.clock()).await.map_err(|e| anyhow!("clock subscriber: {e}"))?;
     let events =
         session.declare_subscriber(keys.events()).await.map_err(|e| anyhow!("events subscriber: {e}"))?;
+    // The plant's separation of every tick: recorded, but no part of a tick's completeness
+    // (a plant that does not publish it holds no tick back).
+    let separation = session
+        .declare_subscriber(keys.separation())
+        .await
+        .map_err(|e| anyhow!("separation subscriber: {e}"))?;
     let mut ack = MessagePublisher::<v1::RecorderAck>::declare(&session, keys.recorder_ack()).await?;
     let mut event_pub = MessagePublisher::<v1::FleetEvent>::declare(&session, keys.events()).await?;
     // Declared once every subscriber is: a plant that waits for this token starts no tick
@@ -489,6 +497,25 @@ pub async fn run<S: SampleSink>(
                     } else {
                         break Err(anyhow!("cannot write the recording: {}", with_causes(&e)));
                     }
+                }
+            }
+            sample = separation.recv_async() => {
+                let Ok(sample) = sample else { break Err(anyhow!("separation subscriber closed")) };
+                last_sample = Instant::now();
+                let now = Instant::now();
+                let Some(m) = decode::<v1::Separation>(&sample, &mut log) else { continue };
+                if !ticks.plausible(m.tick) {
+                    if let Some(n) = log.allow(now) {
+                        warn!(tick = m.tick, held_back = n, "separation of a tick far from the fleet's clock not recorded");
+                    }
+                    continue;
+                }
+                match recorder.record(Sample::Separation(&m), now) {
+                    Ok(()) => {}
+                    Err(e) if e.is_sample_error() => if let Some(n) = log.allow(now) {
+                        error!(tick = m.tick, error = %e, held_back = n, "separation not recorded");
+                    },
+                    Err(e) => break Err(anyhow!("cannot write the recording: {}", with_causes(&e))),
                 }
             }
             _ = flush.tick() => {

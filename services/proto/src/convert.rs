@@ -441,6 +441,7 @@ impl From<Stamped<Velocity>> for v1::VelocityCommand {
             sequence,
             sim_time: Some(duration_to_wire(sim_time)),
             command: Some(s.value.into()),
+            ..Self::default()
         }
     }
 }
@@ -694,6 +695,17 @@ impl From<(&RobotId, &SlotTransition)> for v1::SlotTransition {
             start_tick: t.start_tick,
             ticks: t.ticks,
         }
+    }
+}
+
+/// The wire word for what a follower's safety filter did.
+#[must_use]
+pub fn safety_action(outcome: flotilla_core::safety::FilterOutcome) -> v1::SafetyAction {
+    use flotilla_core::safety::FilterOutcome;
+    match outcome {
+        FilterOutcome::Unchanged => v1::SafetyAction::Unchanged,
+        FilterOutcome::Adjusted => v1::SafetyAction::Adjusted,
+        FilterOutcome::Brake => v1::SafetyAction::Brake,
     }
 }
 

@@ -78,7 +78,8 @@ fn samples() -> Vec<(&'static str, Vec<u8>)> {
         reference: 1,
         limits: None,
     };
-    let formation = v1::Formation { leader_id: "leader".into(), followers: vec![spec], transitions: Vec::new() };
+    let formation =
+        v1::Formation { leader_id: "leader".into(), followers: vec![spec], transitions: Vec::new() };
     vec![
         (v1::RobotState::FULL_NAME, encode(&v1::RobotState::from(Stamped::new(stamp(), state)))),
         (

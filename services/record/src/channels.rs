@@ -2,8 +2,9 @@
 //!
 //! One channel per topic, and per robot for the robot topics: `/robot/<id>/state`, `cmd`,
 //! `error`, `estimate`, `measurement` and `pose`, each with `robot_id` in its channel
-//! metadata; `/clock`, `/events`, `/log`, `/tf` and `/scene` for the fleet. Every channel is `protobuf`, its
-//! schema named by the message's full name with a self-contained `FileDescriptorSet`.
+//! metadata; `/clock`, `/events`, [`SEPARATION_TOPIC`], `/log`, `/tf` and `/scene` for the fleet. Every
+//! channel is `protobuf`, its schema named by the message's full name with a self-contained
+//! `FileDescriptorSet`.
 
 use std::borrow::Cow;
 
@@ -18,6 +19,10 @@ pub(crate) const PROTOBUF: &str = "protobuf";
 /// The frame every pose is expressed in, parent of each robot's frame.
 pub const WORLD_FRAME: &str = "world";
 
+/// The topic of the plant's per-tick `flotilla.v1.Separation` (closest pair, close pairs):
+/// a fleet topic, so Foxglove plots `/fleet/separation.min_distance` as it is.
+pub const SEPARATION_TOPIC: &str = "/fleet/separation";
+
 /// The kinds of channel a recording has.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub(crate) enum Kind {
@@ -28,6 +33,7 @@ pub(crate) enum Kind {
     Measurement,
     Clock,
     Event,
+    Separation,
     Log,
     Tf,
     Pose,
@@ -46,6 +52,7 @@ impl Kind {
             Self::Pose => "pose",
             Self::Clock => "/clock",
             Self::Event => "/events",
+            Self::Separation => SEPARATION_TOPIC,
             Self::Log => "/log",
             Self::Tf => "/tf",
             Self::Scene => "/scene",
@@ -54,7 +61,7 @@ impl Kind {
 
     /// Whether the topic is per robot (`/robot/<id>/…`).
     pub(crate) fn per_robot(self) -> bool {
-        !matches!(self, Self::Clock | Self::Event | Self::Log | Self::Tf | Self::Scene)
+        !matches!(self, Self::Clock | Self::Event | Self::Separation | Self::Log | Self::Tf | Self::Scene)
     }
 
     /// Whether messages carry a flotilla sequence number to check.
@@ -90,6 +97,7 @@ impl Kind {
             Self::Measurement => ours::<v1::Measurement>(),
             Self::Clock => ours::<v1::Clock>(),
             Self::Event => ours::<v1::FleetEvent>(),
+            Self::Separation => ours::<v1::Separation>(),
             Self::Log => foxglove::<foxglove::messages::Log>("foxglove.Log"),
             Self::Tf => foxglove::<foxglove::messages::FrameTransforms>("foxglove.FrameTransforms"),
             Self::Pose => foxglove::<foxglove::messages::PoseInFrame>("foxglove.PoseInFrame"),
@@ -129,6 +137,8 @@ mod tests {
         assert_eq!(Kind::Clock.topic("ignored"), "/clock");
         assert_eq!(Kind::Tf.topic(""), "/tf");
         assert_eq!(Kind::Event.topic(""), "/events");
+        assert_eq!(Kind::Separation.topic("ignored"), "/fleet/separation");
+        assert!(Kind::Separation.sequenced() && !Kind::Separation.per_robot());
         assert_eq!(Kind::Log.topic(""), "/log");
         assert_eq!(Kind::Scene.topic(""), "/scene");
     }
@@ -143,6 +153,7 @@ mod tests {
             Kind::Measurement,
             Kind::Clock,
             Kind::Event,
+            Kind::Separation,
             Kind::Log,
             Kind::Tf,
             Kind::Pose,

@@ -1,6 +1,7 @@
 //! What a sample becomes on Foxglove's channels: the sample itself on its flotilla topic,
 //! and the Foxglove-native messages derived from it (`/tf` and `/robot/<id>/pose` for a
-//! state, `/scene` on every few clocks, `/log` for an event).
+//! state, `/scene` on every few clocks, `/log` for an event; nothing for a separation, which
+//! Foxglove plots as it is).
 //!
 //! The same [`Feed`] drives the MCAP [`crate::Recorder`] and a live view (a Foxglove
 //! WebSocket server), so a file and a live fleet show the same channels, schemas and
@@ -144,7 +145,8 @@ impl Feed {
             Sample::Event(event) => {
                 derived(Kind::Log, "", &|buf| encode(&scene::log_entry(event, time), buf))?
             }
-            Sample::Command(_) | Sample::Estimate(_) | Sample::Measurement(_) => {}
+            // The separation is plotted as it is (`/fleet/separation.min_distance`).
+            Sample::Command(_) | Sample::Estimate(_) | Sample::Measurement(_) | Sample::Separation(_) => {}
         }
         Ok(())
     }
@@ -215,6 +217,35 @@ mod tests {
         let good =
             v1::VelocityCommand { robot_id: "f1".into(), sim_time: at(5), ..v1::VelocityCommand::default() };
         assert_eq!(check_sample(&Sample::Command(&good)).unwrap(), 5);
+    }
+
+    #[test]
+    fn a_separation_is_itself_and_nothing_more_on_a_fleet_channel() {
+        let mut feed = Feed::new(1, 5);
+        let separation = v1::Separation {
+            tick: 3,
+            sequence: 3,
+            sim_time: at(30_000_000),
+            min_distance: 0.08,
+            robot_a: "f1".into(),
+            robot_b: "f2".into(),
+            pairs_below: 1,
+            radius: 0.05,
+            close_pairs: vec![v1::ClosePair { robot_a: "f1".into(), robot_b: "f2".into(), distance: 0.08 }],
+        };
+        let sample = Sample::Separation(&separation);
+        assert_eq!(check_sample(&sample).unwrap(), 30_000_000);
+        let mut seen = Vec::new();
+        feed.messages(sample, 7, |m| {
+            seen.push((m.topic(), m.sequence, m.sequenced(), m.channel_metadata(), m.schema().unwrap().0));
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(seen.len(), 1, "no derived messages");
+        let (topic, sequence, sequenced, metadata, schema) = &seen[0];
+        assert_eq!((topic.as_str(), *sequence, *sequenced), ("/fleet/separation", Some(3), true));
+        assert!(metadata.is_empty(), "not a robot's channel");
+        assert_eq!(*schema, "flotilla.v1.Separation");
     }
 
     #[test]

@@ -2,8 +2,9 @@
 //! messages, and repaired after a crash.
 //!
 //! - [`Recorder`] takes the fleet's samples ([`Sample`]: states, commands, error samples,
-//!   estimates, measurements, clocks) and writes one channel per topic and robot
-//!   (`/robot/<id>/state`, `cmd`, `error`, `estimate`, `measurement`, and `/clock`), each
+//!   estimates, measurements, clocks, events, separations) and writes one channel per topic
+//!   and robot (`/robot/<id>/state`, `cmd`, `error`, `estimate`, `measurement`, and `/clock`,
+//!   `/events`, [`SEPARATION_TOPIC`]), each
 //!   `protobuf` with its message's full name and self-contained descriptor set as schema,
 //!   plus Foxglove-native topics derived from them (`/tf`, `/robot/<id>/pose`, `/scene`) so
 //!   the 3D panel shows the fleet with no setup. Log and publish times are the run's start
@@ -51,7 +52,7 @@ pub mod recover;
 mod scene;
 mod sink;
 
-pub use channels::WORLD_FRAME;
+pub use channels::{SEPARATION_TOPIC, WORLD_FRAME};
 pub use error::RecordError;
 pub use feed::{Feed, FeedMessage, MESSAGE_ENCODING, check_sample};
 pub use recorder::{

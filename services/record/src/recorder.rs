@@ -169,6 +169,9 @@ pub enum Sample<'a> {
     Clock(&'a v1::Clock),
     /// `events` from the plant: a peer joined or left, a robot stopped or moved again, …
     Event(&'a v1::FleetEvent),
+    /// `separation` from the plant, once a tick: the closest pair of robots and the pairs
+    /// closer than `2r`, on [`crate::SEPARATION_TOPIC`].
+    Separation(&'a v1::Separation),
 }
 
 impl Sample<'_> {
@@ -181,6 +184,7 @@ impl Sample<'_> {
             Self::Measurement(_) => Kind::Measurement,
             Self::Clock(_) => Kind::Clock,
             Self::Event(_) => Kind::Event,
+            Self::Separation(_) => Kind::Separation,
         }
     }
 
@@ -191,7 +195,7 @@ impl Sample<'_> {
             Self::Error(m) => &m.robot_id,
             Self::Estimate(m) => &m.robot_id,
             Self::Measurement(m) => &m.robot_id,
-            Self::Clock(_) | Self::Event(_) => "",
+            Self::Clock(_) | Self::Event(_) | Self::Separation(_) => "",
         }
     }
 
@@ -204,6 +208,7 @@ impl Sample<'_> {
             Self::Measurement(m) => m.sequence,
             Self::Clock(m) => m.sequence,
             Self::Event(m) => m.sequence,
+            Self::Separation(m) => m.sequence,
         }
     }
 
@@ -216,6 +221,7 @@ impl Sample<'_> {
             Self::Measurement(m) => m.sim_time.as_ref(),
             Self::Clock(m) => m.sim_time.as_ref(),
             Self::Event(m) => m.sim_time.as_ref(),
+            Self::Separation(m) => m.sim_time.as_ref(),
         }
     }
 
@@ -230,10 +236,12 @@ impl Sample<'_> {
             Self::Measurement(m) => m.encode(buf),
             Self::Clock(m) => m.encode(buf),
             Self::Event(m) => m.encode(buf),
+            Self::Separation(m) => m.encode(buf),
         };
     }
 
-    /// The topic the sample is recorded on: `/robot/<id>/state`, …, `/clock`.
+    /// The topic the sample is recorded on: `/robot/<id>/state`, …, `/clock`,
+    /// `/fleet/separation`.
     #[must_use]
     pub fn topic(&self) -> String {
         self.kind().topic(self.robot_id())

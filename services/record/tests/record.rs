@@ -328,3 +328,60 @@ fn chunks_close_on_the_flush_interval() {
     assert!((2..=3).contains(&every_second), "{every_second}");
     assert!((19..=21).contains(&every_100ms), "{every_100ms}");
 }
+
+#[test]
+fn a_separation_lands_on_its_fleet_channel_with_its_schema_and_its_gaps_counted() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("separation.mcap");
+    let mut recorder = Recorder::create(options(&path), metadata()).unwrap();
+    let now = Instant::now();
+    let separation = |tick: u64| v1::Separation {
+        tick,
+        sequence: tick,
+        sim_time: sim_time(tick),
+        min_distance: 0.2 - 0.01 * tick as f64,
+        robot_a: "f1".into(),
+        robot_b: "f2".into(),
+        pairs_below: u32::from(tick >= 12),
+        radius: 0.05,
+        close_pairs: if tick >= 12 {
+            vec![v1::ClosePair {
+                robot_a: "f1".into(),
+                robot_b: "f2".into(),
+                distance: 0.2 - 0.01 * tick as f64,
+            }]
+        } else {
+            vec![]
+        },
+    };
+    // Sequence 5 is lost on the way.
+    for tick in (0..15).filter(|&k| k != 5) {
+        recorder.record(Sample::Separation(&separation(tick)), now).unwrap();
+    }
+    let no_time = v1::Separation { sim_time: None, ..separation(15) };
+    assert!(recorder.record(Sample::Separation(&no_time), now).unwrap_err().is_sample_error());
+    let summary = recorder.finish().unwrap();
+    assert_eq!(summary.messages, BTreeMap::from([("/fleet/separation".to_owned(), 14)]), "nothing derived");
+    assert_eq!(summary.gaps["/fleet/separation"], 1);
+
+    let bytes = std::fs::read(&path).unwrap();
+    let mcap_summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let channel = mcap_summary.channels.values().find(|c| c.topic == "/fleet/separation").unwrap();
+    assert_eq!(mcap_summary.channels.len(), 1);
+    assert_eq!(channel.message_encoding, "protobuf");
+    assert!(channel.metadata.is_empty(), "a fleet channel has no robot_id");
+    let schema = channel.schema.as_ref().unwrap();
+    assert_eq!((schema.name.as_str(), schema.encoding.as_str()), (v1::Separation::FULL_NAME, "protobuf"));
+    assert_eq!(metadata_records(&bytes)[GAPS_METADATA]["/fleet/separation"], "1");
+
+    // Decoded from the schema's bytes alone, as Foxglove plots `/fleet/separation.min_distance`.
+    let pool = DescriptorPool::decode(schema.data.as_ref()).unwrap();
+    let descriptor = pool.get_message_by_name(&schema.name).unwrap();
+    let messages = read_messages(&bytes);
+    let last = DynamicMessage::decode(descriptor, messages.last().unwrap().data.as_slice()).unwrap();
+    assert_eq!(last.get_field_by_name("min_distance").unwrap().as_f64(), Some(0.2 - 0.01 * 14.0));
+    assert_eq!(last.get_field_by_name("pairs_below").unwrap().as_u32(), Some(1));
+    let times: Vec<u64> = messages.iter().map(|m| m.log_time).collect();
+    assert_eq!(times[..5], [0, 1, 2, 3, 4].map(|k| RUN_START_NS + k * DT_NS));
+    assert_eq!(messages[5].sequence, 6);
+}

@@ -62,7 +62,7 @@ struct ScenarioChoice {
     /// Scenario TOML file.
     #[arg(value_name = "SCENARIO.toml", conflicts_with = "preset", required_unless_present = "preset")]
     scenario: Option<PathBuf>,
-    /// A shipped preset instead of a file: paper-fit, paper-printed, fleet-100 or fleet-1000
+    /// A shipped preset instead of a file: paper-fit, paper-printed, fleet-100, fleet-1000 or switches
     /// (`flotilla-repro presets` lists them).
     #[arg(long, value_name = "NAME")]
     preset: Option<String>,

@@ -230,7 +230,7 @@ fn summarise(level: usize, config: &SimConfig, filter: FilterMode, per_run: Vec<
 pub fn markdown(e: &SwitchExperiment) -> String {
     let mut out = String::from(
         "| σ | filter | runs with a violation | violations / run | closest (min / mean of runs) | s below 2r / run | settling mean / max (unsettled) | RMS x / y | filter changed / braked |\n\
-         |---|---|---|---|---|---|---|---|---|\n"
+         |---|---|---|---|---|---|---|---|---|\n",
     );
     for c in &e.cases {
         let settling = match (c.settling_mean, c.settling_max) {

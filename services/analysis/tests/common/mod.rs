@@ -140,8 +140,25 @@ pub fn synthetic_with_events(
     errors: &[[(f64, f64, f64); 2]],
     events: &[v1::FleetEvent],
 ) {
-    let mut recorder =
-        Recorder::create(RecorderOptions::new(path, RUN_START_NS), RunMetadata::new(metadata)).unwrap();
+    synthetic_full(path, metadata, None, positions, errors, events, &[]);
+}
+
+/// As [`synthetic_with_events`], with a scenario attached (its TOML) and the plant's
+/// separation messages recorded after their ticks' states.
+pub fn synthetic_full(
+    path: &Path,
+    metadata: BTreeMap<String, String>,
+    scenario_toml: Option<&str>,
+    positions: &[[(f64, f64); 3]],
+    errors: &[[(f64, f64, f64); 2]],
+    events: &[v1::FleetEvent],
+    separations: &[v1::Separation],
+) {
+    let mut run = RunMetadata::new(metadata);
+    if let Some(toml) = scenario_toml {
+        run = run.with_scenario_toml("synthetic.toml", toml);
+    }
+    let mut recorder = Recorder::create(RecorderOptions::new(path, RUN_START_NS), run).unwrap();
     let now = Instant::now();
     for (k, (pos, err)) in positions.iter().zip(errors).enumerate() {
         let k = k as u64;
@@ -159,6 +176,10 @@ pub fn synthetic_with_events(
                 applied: Some(v1::Velocity2D { v: 0.0, omega: 0.0 }),
             };
             recorder.record(Sample::State(&state), now).unwrap();
+        }
+        for separation in separations.iter().filter(|s| s.tick == k) {
+            let separation = v1::Separation { sim_time: duration(k), ..separation.clone() };
+            recorder.record(Sample::Separation(&separation), now).unwrap();
         }
         for (i, id) in ["f1", "f2"].into_iter().enumerate() {
             let (x, y, theta) = err[i];

@@ -99,6 +99,7 @@ pub fn record_ticks(
                 sequence: k,
                 sim_time: sim_time(k),
                 command: Some(v1::Velocity2D { v: 0.3, omega: 0.01 * i as f64 }),
+                ..v1::VelocityCommand::default()
             };
             if !dropped(&format!("/robot/{id}/cmd"), k) {
                 recorder.record(Sample::Command(&cmd), now).unwrap();
