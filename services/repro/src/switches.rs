@@ -16,7 +16,7 @@ use std::collections::BTreeSet;
 
 /// A follower has settled after a switch once every follower is within this distance of
 /// its waypoint (metres) until the next switch.
-pub const SETTLED_WITHIN: f64 = 0.03;
+pub const SETTLED_WITHIN: f64 = 0.05;
 
 /// One run's figures.
 #[derive(Debug, Clone, PartialEq, Serialize)]
