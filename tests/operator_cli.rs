@@ -64,9 +64,21 @@ fn up_then_talk_to_the_running_fleet() {
     assert!(text(&o.stderr).contains("unknown robot `ghost`"), "{}", text(&o.stderr));
     let o = flotilla(&[&["formation", "set", "--robot", "f1", "--d", "-1"], &common[..]].concat());
     assert!(!o.status.success() && text(&o.stderr).contains("outside"), "{}", text(&o.stderr));
+    // The line's three slots, each follower matched to the nearest (least squared travel):
+    // the square's rear robot f3 takes the near right slot, f1 the far one beyond it.
     let o = flotilla(&[&["formation", "get", "--robot", "f1"], &common[..]].concat());
     let f1: serde_json::Value = serde_json::from_str(&text(&o.stdout)).unwrap();
-    assert!((f1["distance"].as_f64().unwrap() - 0.3).abs() < 1e-12, "{f1}");
+    assert!((f1["distance"].as_f64().unwrap() - 0.6).abs() < 1e-12, "{f1}");
+    let o = flotilla(&[&["formation", "get"], &common[..]].concat());
+    let all: serde_json::Value = serde_json::from_str(&text(&o.stdout)).unwrap();
+    let mut d: Vec<f64> =
+        all["followers"].as_array().unwrap().iter().map(|f| f["distance"].as_f64().unwrap()).collect();
+    d.sort_by(f64::total_cmp);
+    assert!(d.iter().zip([0.3, 0.3, 0.6]).all(|(a, b)| (a - b).abs() < 1e-12), "{all}");
+    // Every follower moves there over the same ticks, from the change's tick.
+    let starts: Vec<&serde_json::Value> =
+        all["followers"].as_array().unwrap().iter().map(|f| &f["transition"]["start_tick"]).collect();
+    assert!(starts.iter().all(|s| *s == starts[0] && s.is_u64()), "{all}");
 
     let o = flotilla(&[&["stop"], &common[..]].concat());
     assert!(o.status.success());

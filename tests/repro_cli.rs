@@ -170,7 +170,7 @@ fn every_flag_has_help() {
 #[test]
 fn presets_are_listed_and_printable() {
     let o = repro(&["presets"]);
-    assert_eq!(text(&o.stdout), "fleet-100\nfleet-1000\npaper-fit\npaper-printed\n");
+    assert_eq!(text(&o.stdout), "fleet-100\nfleet-1000\npaper-fit\npaper-printed\nswitches\n");
     for name in ["paper-printed", "fleet-1000"] {
         let o = repro(&["presets", name]);
         assert_eq!(
@@ -178,4 +178,32 @@ fn presets_are_listed_and_printable() {
             std::fs::read_to_string(workspace_root().join(format!("scenarios/{name}.toml"))).unwrap()
         );
     }
+}
+
+/// `flotilla-repro switches`: the switches preset with the filter off and on, a table with
+/// a row per noise level and filter, its JSON and Markdown, and the separation figure; a
+/// scenario that schedules no switch is refused with a message.
+#[test]
+fn the_switch_experiment_writes_its_table_and_figure() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("switches");
+    let o = repro(&["switches", "--runs", "2", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let stdout = text(&o.stdout);
+    let rows: Vec<&str> = stdout.lines().filter(|l| l.starts_with("| 0.")).collect();
+    assert_eq!(rows.len(), 4, "{stdout}");
+    assert!(rows[1].contains("| on | 0 of 2 |") && rows[3].contains("| on | 0 of 2 |"), "{stdout}");
+    for file in ["switches.json", "switches.md", "switches_separation.png", "switches_separation.svg"] {
+        assert!(out.join(file).metadata().unwrap().len() > 0, "{file}");
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("switches.json")).unwrap()).unwrap();
+    assert_eq!(json["cases"].as_array().unwrap().len(), 4);
+    assert_eq!(json["switches"].as_array().unwrap().len(), 4);
+    let o = repro(&["switches", "--preset", "paper-fit", "--out", out.to_str().unwrap()]);
+    assert!(
+        !o.status.success() && text(&o.stderr).contains("schedules no formation switch"),
+        "{}",
+        text(&o.stderr)
+    );
 }
