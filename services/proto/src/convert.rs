@@ -709,6 +709,10 @@ pub fn safety_action(outcome: flotilla_core::safety::FilterOutcome) -> v1::Safet
     }
 }
 
+/// The farthest a slot's move may start from its leader, metres: far beyond any formation
+/// (1023 robots at 10 m spacing stay within a few hundred metres), far below overflow.
+pub const MAX_TRANSITION_DISTANCE: f64 = 1.0e6;
+
 /// The slot moves a formation message carries, by follower, checked: each names a
 /// follower of `formation` once, with finite values and at least one tick.
 pub fn formation_transitions(
@@ -736,6 +740,15 @@ pub fn formation_transitions(
                 message: M,
                 field: "ticks",
                 reason: "must be at least 1".into(),
+            });
+        }
+        // A waypoint is placed this far from its leader: bounded before any arithmetic, so a
+        // forged start cannot put a robot's target beyond the finite plane.
+        if !(0.0..=MAX_TRANSITION_DISTANCE).contains(&transition.from_distance) {
+            return Err(WireError::InvalidValue {
+                message: M,
+                field: "from_distance",
+                reason: format!("{} m is outside [0, {MAX_TRANSITION_DISTANCE}] m", transition.from_distance),
             });
         }
         if out.insert(id.clone(), transition).is_some() {
@@ -1441,6 +1454,35 @@ mod tests {
         row.paper_y_m = None;
         row.sigma_v = -0.1;
         assert!(matches!(Table1Entry::try_from(row), Err(WireError::InvalidValue { field: "sigma_v", .. })));
+    }
+
+    #[test]
+    fn a_formations_slot_moves_are_checked_before_use() {
+        let settings =
+            FormationSettings::new("leader".into(), vec![follower("f1", "leader", 0.2, 0.0)]).unwrap();
+        let mut wire = v1::Formation::from(&settings);
+        let good = v1::SlotTransition {
+            robot_id: "f1".into(),
+            from_distance: 0.2,
+            from_bearing: 0.5,
+            start_tick: 10,
+            ticks: 200,
+        };
+        wire.transitions = vec![good.clone()];
+        assert_eq!(formation_transitions(&wire).unwrap()[&RobotId::new("f1")].ticks, 200);
+        for (bad, field) in [
+            (v1::SlotTransition { from_distance: -1.0, ..good.clone() }, "from_distance"),
+            (v1::SlotTransition { from_distance: 1e300, ..good.clone() }, "from_distance"),
+            (v1::SlotTransition { from_bearing: f64::NAN, ..good.clone() }, "from_bearing"),
+            (v1::SlotTransition { ticks: 0, ..good.clone() }, "ticks"),
+            (v1::SlotTransition { robot_id: "f9".into(), ..good.clone() }, "robot_id"),
+        ] {
+            wire.transitions = vec![bad];
+            let e = formation_transitions(&wire).unwrap_err();
+            assert!(e.to_string().contains(field), "{field}: {e}");
+        }
+        wire.transitions = vec![good.clone(), good];
+        assert!(formation_transitions(&wire).unwrap_err().to_string().contains("two transitions"));
     }
 
     #[test]
