@@ -2,7 +2,8 @@
 //! Figures 3-5 (x, y and θ tracking error over time, one line per method), as PNG and SVG;
 //! the fleet-scaling figure ([`ScaleFigure`]: measurements against fleet size, log-log); and
 //! the separation figure ([`SeparationFigure`]: the closest pair distance against time and
-//! the safety distance `2r`, with the formation switches marked).
+//! the safety distance `2r`, with the formation switches marked); and the heatmap
+//! ([`HeatmapFigure`]: a value over a grid of two swept parameters, with a colour bar).
 //!
 //! Plain data in, files out: the inputs are [`FigureSet`]s of `f64`s, and the crate
 //! depends on no other Flotilla crate, so the Table-1 reproduction and offline log
@@ -35,6 +36,7 @@
 mod data;
 mod error;
 mod font;
+mod heatmap;
 mod prep;
 mod render;
 mod scaling;
@@ -48,6 +50,10 @@ use std::path::{Path, PathBuf};
 pub use data::{ErrorPoint, ErrorSeries, FigureSet, Trajectory};
 pub use error::FigureError;
 pub use font::{FONT_ENV, ensure_font, font_search_paths};
+pub use heatmap::{
+    ColourScale, HEATMAP_FIGURE_SIZE, HEATMAP_ROW_FIGURE_SIZE, HeatmapFigure, MAX_HEATMAP_SIDE, draw_heatmap,
+    heatmap_size, render_heatmap,
+};
 pub use prep::MAX_POINTS;
 pub use scaling::{
     SCALE_FIGURE_SIZE, ScaleFigure, ScaleGuide, ScalePanel, ScaleSeries, draw_scale_figure,

@@ -36,6 +36,51 @@ enum Command {
     /// safety filter off and on, at every noise level; write switches.json, switches.md and
     /// the separation figure.
     Switches(SwitchesArgs),
+    /// Run a grid of scenarios: each `--set PATH=SPEC` sweeps one numeric field, and every
+    /// combination is a case, run as `run` would run it. Writes sweep.csv and sweep.json (a
+    /// row per case, method and noise level: the swept values and the Table 1 figures) and,
+    /// per method, noise level and metric (ensemble RMS x, y, θ), a heatmap over the first
+    /// two axes; with one axis the heatmap is a single row, with more each combination of
+    /// the others gets its own heatmaps (named in the title and the file name).
+    #[command(after_help = SWEEP_EXAMPLES)]
+    Sweep(SweepArgs),
+}
+
+const SWEEP_EXAMPLES: &str = "\
+Examples:
+  flotilla-repro sweep --preset paper-fit --runs 10 --set controller.kx=0.1:0.5:9 --set controller.ktheta=0.05,0.1,0.2
+  flotilla-repro sweep my.toml --set noise.levels.1.sigma_v=0:0.2:5 --set dt=0.01,0.005
+
+Every case is validated as a scenario file is before any runs; an integer field (runs,
+seed) takes whole numbers. At most 10000 cases.";
+
+#[derive(Args)]
+struct SweepArgs {
+    #[command(flatten)]
+    scenario: ScenarioChoice,
+    /// Sweep a numeric field: PATH is its dotted TOML path (controller.kx, leader.speed, dt,
+    /// runs, noise.levels.1.sigma_v); SPEC is `a:b:n` (n evenly spaced values from a to b) or
+    /// a list `a,b,c`. Repeat for more axes; the first given is the outermost.
+    #[arg(long = "set", value_name = "PATH=SPEC", required = true)]
+    sets: Vec<String>,
+    /// Override the scenario's number of runs per case.
+    #[arg(long, value_name = "N")]
+    runs: Option<std::num::NonZeroU32>,
+    /// Override the scenario's seed.
+    #[arg(long, value_name = "SEED")]
+    seed: Option<u64>,
+    /// Worker threads (default: one per core). The result does not depend on it.
+    #[arg(long, value_name = "N")]
+    threads: Option<std::num::NonZeroUsize>,
+    /// Directory for sweep.csv, sweep.json and the heatmaps (created if missing).
+    #[arg(long, value_name = "DIR", default_value = "results/sweep")]
+    out: PathBuf,
+    /// Do not draw the heatmaps.
+    #[arg(long)]
+    no_figures: bool,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 #[derive(Args)]
@@ -119,15 +164,7 @@ fn run(args: &RunArgs) -> Result<()> {
 
     let total = u64::from(scenario.runs.get())
         * (scenario.methods.len() * scenario.noise.levels.get_ref().len()) as u64;
-    let bar = if args.quiet || !std::io::stderr().is_terminal() {
-        ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::hidden())
-    } else {
-        ProgressBar::new(total)
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} runs ({eta} left)")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = progress_bar(total, args.quiet);
     let tick = |n: u64| bar.inc(n);
     let options =
         RunOptions { threads: args.threads.map(std::num::NonZeroUsize::get), on_run_done: Some(&tick) };
@@ -150,6 +187,78 @@ fn run(args: &RunArgs) -> Result<()> {
     if !args.no_figures {
         written.extend(figures::draw(&scenario, &result, &args.out)?);
     }
+    for path in written {
+        writeln!(stdout, "wrote {}", path.display())?;
+    }
+    Ok(())
+}
+
+/// A bar over `total` runs on stderr, drawn only on a terminal and unless `quiet`.
+fn progress_bar(total: u64, quiet: bool) -> ProgressBar {
+    let bar = if quiet || !std::io::stderr().is_terminal() {
+        ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::hidden())
+    } else {
+        ProgressBar::new(total)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} runs ({eta} left)")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar
+}
+
+/// The scenario's TOML text and the name its errors give it (the file, or `preset:NAME`).
+fn scenario_text(choice: &ScenarioChoice) -> Result<(String, String)> {
+    match (&choice.scenario, &choice.preset) {
+        (Some(path), _) => {
+            let origin = path.display().to_string();
+            match std::fs::read_to_string(path) {
+                Ok(text) => Ok((text, origin)),
+                Err(cause) => Err(flotilla_scenario::ScenarioError::Io { origin, cause }.into()),
+            }
+        }
+        (None, Some(name)) => match presets::text(name) {
+            Some(text) => Ok((text.to_owned(), format!("preset:{name}"))),
+            None => bail!("unknown preset `{name}`; presets: {}", presets::names().join(", ")),
+        },
+        (None, None) => bail!("give a scenario file or --preset NAME"),
+    }
+}
+
+fn sweep(args: &SweepArgs) -> Result<()> {
+    use flotilla_repro::sweep;
+    let (text, origin) = scenario_text(&args.scenario)?;
+    let overrides = sweep::Overrides { runs: args.runs, seed: args.seed };
+    // Everything is validated before anything runs or is written.
+    let plan = sweep::plan(&text, &origin, &args.sets, overrides)?;
+    if !args.no_figures {
+        sweep::check_figures(&plan.axes)?;
+    }
+    let total = plan.total_runs();
+    let bar = progress_bar(total, args.quiet);
+    let tick = |n: u64| bar.inc(n);
+    let options =
+        RunOptions { threads: args.threads.map(std::num::NonZeroUsize::get), on_run_done: Some(&tick) };
+    let result = sweep::run_sweep(&plan, &options).context("a case cannot be simulated")?;
+    bar.finish_and_clear();
+    eprintln!("{} cases, {total} runs in {:.2} s", result.cases.len(), result.elapsed.as_secs_f64());
+
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    let mut written = vec![args.out.join("sweep.csv"), args.out.join("sweep.json")];
+    write(&written[0], &sweep::csv(&result)?)?;
+    write(&written[1], &sweep::json(&result)?)?;
+    if !args.no_figures {
+        let figures = sweep::draw_heatmaps(
+            &result,
+            &args.out,
+            &[flotilla_figures::Format::Png, flotilla_figures::Format::Svg],
+        )
+        .context("cannot draw the heatmaps")?;
+        written.extend(figures);
+    }
+    let mut stdout = std::io::stdout().lock();
+    write!(stdout, "{}", sweep::summary(&result))?;
+    writeln!(stdout)?;
     for path in written {
         writeln!(stdout, "wrote {}", path.display())?;
     }
@@ -216,6 +325,7 @@ fn main() -> ExitCode {
         },
         Command::Bench(args) => bench::run(args),
         Command::Switches(args) => switches(args),
+        Command::Sweep(args) => sweep(args),
     };
     match outcome {
         Ok(()) => ExitCode::SUCCESS,
