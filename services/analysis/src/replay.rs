@@ -33,7 +33,7 @@ use anyhow::{Context, Result, bail};
 use flotilla_core::control::ErrorPosture;
 use flotilla_core::formation::RobotId;
 use flotilla_core::rng::SeedTree;
-use flotilla_core::sim::{FleetSim, FollowerSample, Guard, RobotState, gather_neighbours};
+use flotilla_core::sim::{FleetSim, FollowerSample, Guard, Observed, RobotState, gather_neighbours};
 use flotilla_core::transition::{PlannedSlot, SlotTransition};
 use flotilla_proto::{ClockMode, FormationSettings, Stamped, TrackingError, v1};
 
@@ -477,7 +477,7 @@ fn per_component(
     // The plant.
     for ((k, robot), state) in &recorded.states {
         let Some(next) = recorded.states.get(&(k + 1, robot.clone())) else { continue };
-        let (sin, cos) = state.pose.theta.sin_cos();
+        let (sin, cos) = state.pose.heading_sin_cos();
         let pose = config.integrator.step_with_trig(&state.pose, sin, cos, next.velocity, config.dt);
         for (field, got, want) in [
             ("pose.x", next.pose.x, pose.x),
@@ -571,7 +571,7 @@ fn per_component(
                     Some(Guard { filter, apply: *apply, neighbours: &neighbours })
                 }
             };
-            let sample = controller.on_tick(k, leader, own, own.pose.theta.sin_cos(), measurement, guard);
+            let sample = controller.on_tick(k, Observed::new(leader), Observed::new(own), measurement, guard);
             if let (Some(estimate), Some(got)) = (sample.estimate, recorded.estimates.get(&(k, id.clone()))) {
                 for (field, got, want) in [
                     ("estimate.x", got.x, estimate.pose.x),

@@ -23,7 +23,7 @@ impl ErrorPosture {
     /// `(x_e, y_e, θ_e)` of `reference` seen from `pose` (eq. 3).
     #[must_use]
     pub fn between(reference: &Pose, pose: &Pose) -> Self {
-        let (s, c) = pose.theta.sin_cos();
+        let (s, c) = crate::trig::sin_cos(pose.theta);
         Self::with_trig(reference, pose, s, c)
     }
 
@@ -160,7 +160,7 @@ impl StableTracking {
     /// after the velocity limits.
     #[must_use]
     pub fn command(&self, e: &ErrorPosture, reference: Velocity) -> Velocity {
-        let (sin_e, cos_e) = e.theta.sin_cos();
+        let (sin_e, cos_e) = crate::trig::sin_cos(e.theta);
         let Gains { kx, ky, ktheta } = self.gains;
         let (vw, ww) = (reference.v, reference.omega);
         let v = vw * cos_e + kx * e.x;
@@ -176,7 +176,7 @@ impl StableTracking {
     /// `V = (x_e² + y_e²)/2 + (1 − cos θ_e)/K_y` for Kanayama's.
     #[must_use]
     pub fn lyapunov(&self, e: &ErrorPosture) -> f64 {
-        let heading = 1.0 - e.theta.cos();
+        let heading = 1.0 - crate::trig::cos(e.theta);
         let heading_weight = match self.law {
             TrackingLaw::Paper => 1.0,
             TrackingLaw::Kanayama => 1.0 / self.gains.ky,
@@ -189,7 +189,7 @@ impl StableTracking {
     /// Exact for an unlimited command tracking a feasible reference.
     #[must_use]
     pub fn lyapunov_rate(&self, e: &ErrorPosture, reference_speed: f64) -> f64 {
-        let s = e.theta.sin();
+        let s = crate::trig::sin(e.theta);
         let Gains { kx, ky, ktheta } = self.gains;
         match self.law {
             TrackingLaw::Paper => -kx * e.x * e.x - ktheta * s * s,

@@ -92,8 +92,21 @@ impl Estimate {
             truth.y - self.pose.y,
             angle_diff(truth.theta, self.pose.theta),
         );
-        let inv = self.covariance.try_inverse()?;
-        Some((e.transpose() * inv * e)[(0, 0)])
+        // eᵀ P⁻¹ e = eᵀ adj(P) e / det P for the symmetric 3 × 3 covariance.
+        let p = &self.covariance;
+        let (a, b, c) = (p[(0, 0)], p[(0, 1)], p[(0, 2)]);
+        let (d, f, g) = (p[(1, 1)], p[(1, 2)], p[(2, 2)]);
+        let adj = [d * g - f * f, c * f - b * g, b * f - c * d, a * g - c * c, b * c - a * f, a * d - b * b];
+        let det = a * adj[0] + b * adj[1] + c * adj[2];
+        if det == 0.0 || !det.is_finite() {
+            return None;
+        }
+        let (x, y, t) = (e.x, e.y, e.z);
+        let form = adj[0] * x * x
+            + adj[3] * y * y
+            + adj[5] * t * t
+            + 2.0 * (adj[1] * x * y + adj[2] * x * t + adj[4] * y * t);
+        Some(form / det)
     }
 }
 
@@ -139,15 +152,28 @@ impl Ekf {
     /// Predicts one step ahead under the commanded input.
     pub fn predict(&mut self, command: Velocity) {
         let pose = Pose { x: self.state.x, y: self.state.y, theta: self.state.z };
-        let (s, c) = pose.theta.sin_cos();
+        let (s, c) = crate::trig::sin_cos(pose.theta);
         let next = self.integrator.step_with_trig(&pose, s, c, command, self.dt);
         let (dx, dy) = (next.x - pose.x, next.y - pose.y);
-        // ∂f/∂θ is (−Δy, Δx) for both the Euler step and the exact arc.
-        let f = Matrix3::new(1.0, 0.0, -dy, 0.0, 1.0, dx, 0.0, 0.0, 1.0);
+        // P ← F P Fᵀ + G M Gᵀ, written out: ∂f/∂θ is (−Δy, Δx) for both the Euler step and
+        // the exact arc, so F is the identity plus that column, and G M Gᵀ has the input
+        // variances along (dt cos θ, dt sin θ, 0) and (0, 0, dt). Only the upper triangle is
+        // computed and mirrored, so the covariance stays exactly symmetric.
+        let p = &self.covariance;
+        let (a, b) = (-dy, dx);
+        // F P: rows 0 and 1 gain a and b times row 2.
+        let fp0 = [p[(0, 0)] + a * p[(2, 0)], p[(0, 1)] + a * p[(2, 1)], p[(0, 2)] + a * p[(2, 2)]];
+        let fp1 = [p[(1, 0)] + b * p[(2, 0)], p[(1, 1)] + b * p[(2, 1)], p[(1, 2)] + b * p[(2, 2)]];
+        let fp2 = [p[(2, 0)], p[(2, 1)], p[(2, 2)]];
         let dt = self.dt;
-        let g = SMatrix::<f64, 3, 2>::new(dt * c, 0.0, dt * s, 0.0, 0.0, dt);
-        let m = Matrix2::new(self.input_variance.0, 0.0, 0.0, self.input_variance.1);
-        self.covariance = f * self.covariance * f.transpose() + g * m * g.transpose();
+        let (mv, mw) = (self.input_variance.0 * dt * dt, self.input_variance.1 * dt * dt);
+        let p00 = fp0[0] + a * fp0[2] + mv * c * c;
+        let p01 = fp0[1] + b * fp0[2] + mv * c * s;
+        let p02 = fp0[2];
+        let p11 = fp1[1] + b * fp1[2] + mv * s * s;
+        let p12 = fp1[2];
+        let p22 = fp2[2] + mw;
+        self.covariance = Matrix3::new(p00, p01, p02, p01, p11, p12, p02, p12, p22);
         self.state = Vector3::new(next.x, next.y, next.theta);
     }
 
@@ -317,6 +343,41 @@ mod tests {
         assert!((e.covariance[(0, 0)] - (p0[(0, 0)] + (0.1f64 * 0.01).powi(2))).abs() < 1e-15);
         assert!((e.covariance[(1, 1)] - (p0[(1, 1)] + 0.01 * 0.01 * 0.1 * 0.1)).abs() < 1e-15);
         assert!((e.covariance[(1, 2)] - 0.1 * p0[(2, 2)]).abs() < 1e-15);
+    }
+
+    /// The prediction and the NEES are written out by hand for speed: they must equal the
+    /// matrix formulas they replace, `F P Fᵀ + G M Gᵀ` and `eᵀ P⁻¹ e`, to rounding.
+    #[test]
+    fn written_out_prediction_and_nees_equal_the_matrix_formulas() {
+        let c = config(MeasurementModel::Pose { sigma_xy: 0.01, sigma_theta: 0.01 });
+        for (i, integrator) in [Integrator::Euler, Integrator::ExactArc].into_iter().enumerate() {
+            let mut f = Ekf::new(Pose::new(0.3, -0.2, 0.7 + i as f64), &c, integrator, 0.05);
+            for k in 0..40 {
+                let before = f.estimate();
+                let u = Velocity::new(0.3 + 0.01 * f64::from(k), 0.4 - 0.03 * f64::from(k));
+                f.predict(u);
+                let (s, co) = before.pose.theta.sin_cos();
+                let after = f.estimate();
+                let (dx, dy) = (after.pose.x - before.pose.x, after.pose.y - before.pose.y);
+                let jf = Matrix3::new(1.0, 0.0, -dy, 0.0, 1.0, dx, 0.0, 0.0, 1.0);
+                let g = SMatrix::<f64, 3, 2>::new(0.05 * co, 0.0, 0.05 * s, 0.0, 0.0, 0.05);
+                let m = Matrix2::new(f.input_variance.0, 0.0, 0.0, f.input_variance.1);
+                let want = jf * before.covariance * jf.transpose() + g * m * g.transpose();
+                let scale = want.abs().max();
+                assert!((after.covariance - want).abs().max() <= 1e-14 * scale, "step {k}");
+                assert_eq!(after.covariance, after.covariance.transpose(), "exactly symmetric");
+                let truth = Pose::new(after.pose.x + 0.01, after.pose.y - 0.02, after.pose.theta + 0.003);
+                let e = Vector3::new(0.01, -0.02, 0.003);
+                let inv = after.covariance.try_inverse().unwrap();
+                let nees = (e.transpose() * inv * e)[(0, 0)];
+                let ours = after.nees(&truth).unwrap();
+                assert!((ours - nees).abs() <= 1e-9 * nees, "step {k}: {ours} against {nees}");
+            }
+        }
+        let singular = Estimate { pose: Pose::default(), covariance: Matrix3::zeros() };
+        assert_eq!(singular.nees(&Pose::new(1.0, 0.0, 0.0)), None);
+        let nan = Estimate { pose: Pose::default(), covariance: Matrix3::from_element(f64::NAN) };
+        assert_eq!(nan.nees(&Pose::default()), None);
     }
 
     #[test]

@@ -17,7 +17,8 @@
 //! - [`safety`]: separation queries and the unicycle barrier-certificate safety filter;
 //! - [`shape`] and [`transition`]: the named shapes a formation switches to, and switches
 //!   planned (followers matched to the new slots, each slot moved there smoothly);
-//! - [`sim`]: one deterministic run of a whole fleet, tick by tick.
+//! - [`sim`]: one deterministic run of a whole fleet, tick by tick;
+//! - [`trig`]: sine and cosine of our own, the same bits on every machine.
 //!
 //! Time is always passed in as a tick count and a step `dt`; randomness is always passed
 //! in as a seeded stream. The same inputs give the same bits.
@@ -39,6 +40,7 @@ pub mod shape;
 pub mod sim;
 pub mod stats;
 pub mod transition;
+pub mod trig;
 pub mod waypoint;
 
 pub use actuator::{ActuatorCounts, ActuatorLimits, ActuatorOutcome, Saturation};

@@ -82,9 +82,10 @@ impl PathFollower {
         let distance = (x - pose.x).hypot(y - pose.y);
         let alpha = angle_diff((y - pose.y).atan2(x - pose.x), pose.theta);
         // Curvature of the arc through the target tangent to the heading: 2 sin α / L.
-        let omega = (2.0 * self.speed * alpha.sin() / distance).clamp(-self.omega_max, self.omega_max);
+        let omega =
+            (2.0 * self.speed * crate::trig::sin(alpha) / distance).clamp(-self.omega_max, self.omega_max);
         // Slow down when the target is behind, so the robot turns on the spot-ish.
-        let v = self.speed * alpha.cos().max(0.1);
+        let v = self.speed * crate::trig::cos(alpha).max(0.1);
         Velocity::new(v, omega)
     }
 }

@@ -22,7 +22,7 @@ impl Integrator {
     /// The pose after holding `input` for `dt` seconds from `pose`.
     #[must_use]
     pub fn step(self, pose: &Pose, input: Velocity, dt: f64) -> Pose {
-        let (sin, cos) = pose.theta.sin_cos();
+        let (sin, cos) = crate::trig::sin_cos(pose.theta);
         self.step_with_trig(pose, sin, cos, input, dt)
     }
 
@@ -40,9 +40,9 @@ impl Integrator {
                 // The same as (v/ω)(sin θ₁ − sin θ₀, cos θ₀ − cos θ₁), without the
                 // cancellation that formula suffers when the turn is small.
                 let half = 0.5 * omega * dt;
-                let sinc = if half == 0.0 { 1.0 } else { half.sin() / half };
+                let sinc = if half == 0.0 { 1.0 } else { crate::trig::sin(half) / half };
                 let chord = v * dt * sinc;
-                let (s, c) = (pose.theta + half).sin_cos();
+                let (s, c) = crate::trig::sin_cos(pose.theta + half);
                 Pose::new(pose.x + chord * c, pose.y + chord * s, pose.theta + 2.0 * half)
             }
         }

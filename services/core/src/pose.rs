@@ -34,11 +34,19 @@ impl Pose {
         (self.x - other.x).hypot(self.y - other.y)
     }
 
+    /// `(sin θ, cos θ)` of the heading, by [`crate::trig::sin_cos`]: every component
+    /// that needs a robot's heading trigonometry computes it here, so all agree to the bit.
+    #[inline]
+    #[must_use]
+    pub fn heading_sin_cos(&self) -> (f64, f64) {
+        crate::trig::sin_cos(self.theta)
+    }
+
     /// The pose reached by moving `along` metres forward and `left` metres to the left in
     /// this pose's frame, and turning by `turn` radians.
     #[must_use]
     pub fn offset_local(&self, along: f64, left: f64, turn: f64) -> Pose {
-        let (s, c) = self.theta.sin_cos();
+        let (s, c) = self.heading_sin_cos();
         Pose::new(self.x + along * c - left * s, self.y + along * s + left * c, self.theta + turn)
     }
 }

@@ -348,14 +348,14 @@ impl SafetyFilter {
             return brake(nearest);
         }
 
-        let (s, c) = own.theta.sin_cos();
+        let (s, c) = crate::trig::sin_cos(own.theta);
         let p = [own.x + l * c, own.y + l * s];
         let u_nom = [c * nominal.v - s * l * nominal.omega, s * nominal.v + c * l * nominal.omega];
         let d2 = (2.0 * r + 2.0 * l) * (2.0 * r + 2.0 * l);
         self.constraints.clear();
         for &(_, k) in &self.near {
             let Neighbour { pose, velocity } = others[k];
-            let (sj, cj) = pose.theta.sin_cos();
+            let (sj, cj) = crate::trig::sin_cos(pose.theta);
             let pj = [pose.x + l * cj, pose.y + l * sj];
             let pj_dot =
                 [cj * velocity.v - sj * l * velocity.omega, sj * velocity.v + cj * l * velocity.omega];

@@ -31,7 +31,7 @@ use crate::rng::{NoiseStream, Purpose, SeedTree};
 use crate::safety::{BarrierConfig, FilterOutcome, Neighbour, SafetyFilter};
 use crate::sensor::MeasurementModel;
 use crate::transition::{Assignment, PlannedSlot, SlotTransition, SwitchError, plan_switch};
-use crate::waypoint::{ReferenceVelocity, waypoint};
+use crate::waypoint::{ReferenceVelocity, waypoint, waypoint_with_trig};
 
 /// How the fleet leader's angular velocity varies with time.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -71,7 +71,7 @@ impl LeaderMotion {
         let omega = match self.omega {
             OmegaProfile::Constant { omega } => omega,
             OmegaProfile::Sine { amplitude, period, phase } => {
-                amplitude * (std::f64::consts::TAU * t / period + phase).sin()
+                amplitude * crate::trig::sin(std::f64::consts::TAU * t / period + phase)
             }
         };
         Velocity::new(self.speed, omega)
@@ -145,8 +145,13 @@ pub struct SimConfig {
     pub ticks: u64,
     /// Plant integrator.
     pub integrator: Integrator,
-    /// Noise on every robot's commanded input.
+    /// Noise on every follower's commanded input (and the leader's, with
+    /// `leader_input_noise`).
     pub noise: InputNoise,
+    /// Whether the fleet leader's command gets the input noise too. The paper says the
+    /// leader's velocity "is kept at 0.3 m/s": without noise, the leader drives its
+    /// profile exactly (within the actuator limits).
+    pub leader_input_noise: bool,
     /// What every robot's motors can do: the plant applies these limits to every
     /// (noisy) command it integrates. [`ActuatorLimits::DEFAULT`] never binds in the
     /// paper's experiment.
@@ -526,6 +531,24 @@ pub struct RobotState {
     pub velocity: Velocity,
 }
 
+/// A robot's state as a controller reads it at a tick, with its heading's `(sin θ, cos θ)`
+/// (the plant keeps them; a follower process computes them once per state received).
+#[derive(Debug, Clone, Copy)]
+pub struct Observed<'a> {
+    /// The state.
+    pub state: &'a RobotState,
+    /// `state.pose.heading_sin_cos()`.
+    pub heading_sin_cos: (f64, f64),
+}
+
+impl<'a> Observed<'a> {
+    /// `state`, its heading's trigonometry computed.
+    #[must_use]
+    pub fn new(state: &'a RobotState) -> Self {
+        Self { state, heading_sin_cos: state.pose.heading_sin_cos() }
+    }
+}
+
 /// What one follower did at one tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FollowerSample {
@@ -586,6 +609,8 @@ struct EkfLocaliser {
 pub struct FollowerController {
     distance: f64,
     bearing: f64,
+    /// `(sin β, cos β)` of `bearing`, kept with it (a waypoint needs them every tick).
+    bearing_trig: (f64, f64),
     /// The slot's move to `(distance, bearing)` after a planned switch.
     transition: Option<SlotTransition>,
     tracking: StableTracking,
@@ -626,6 +651,7 @@ impl FollowerController {
         Self {
             distance: slot.distance,
             bearing: slot.bearing,
+            bearing_trig: crate::trig::sin_cos(slot.bearing),
             transition: None,
             tracking: config.tracking,
             reference: config.reference,
@@ -637,6 +663,7 @@ impl FollowerController {
     pub fn set_geometry(&mut self, distance: f64, bearing: f64) {
         self.distance = distance;
         self.bearing = bearing;
+        self.bearing_trig = crate::trig::sin_cos(bearing);
     }
 
     /// Sets the slot's move to the desired `(d, β)` (a planned switch), or none.
@@ -669,22 +696,28 @@ impl FollowerController {
         (self.distance, self.bearing)
     }
 
-    /// Tick `tick`: the leader's state, the follower's own true state with
-    /// `own_trig = own.pose.theta.sin_cos()`, and the measurement the plant drew for it at
+    /// Tick `tick`: the leader's state, the follower's own true state, and the measurement the plant drew for it at
     /// this tick, if any (EKF followers; it is delivered after the filter's latency). With
     /// a `guard` the command passes the safety filter (on the true poses) before it is sent
     /// (and before an EKF predicts with it).
     pub fn on_tick(
         &mut self,
         tick: u64,
-        leader: &RobotState,
-        own: &RobotState,
-        own_trig: (f64, f64),
+        leader: Observed<'_>,
+        own: Observed<'_>,
         measurement: Option<StampedMeasurement>,
         guard: Option<Guard<'_>>,
     ) -> FollowerSample {
-        let (distance, bearing) = self.geometry_at(tick);
-        let w = waypoint(&leader.pose, distance, bearing);
+        let (distance, bearing, bearing_trig) = match self.transition {
+            None => (self.distance, self.bearing, self.bearing_trig),
+            Some(_) => {
+                let (d, b) = self.geometry_at(tick);
+                (d, b, crate::trig::sin_cos(b))
+            }
+        };
+        let (leader_trig, own_trig) = (leader.heading_sin_cos, own.heading_sin_cos);
+        let (leader, own) = (leader.state, own.state);
+        let w = waypoint_with_trig(&leader.pose, leader_trig, distance, bearing_trig);
         let error = ErrorPosture::with_trig(&w, &own.pose, own_trig.0, own_trig.1);
         let reference = self.reference.reference(leader.velocity, distance, bearing);
         let mut safety = None;
@@ -745,6 +778,8 @@ pub struct Plant {
     dt: f64,
     integrator: Integrator,
     noise: InputNoise,
+    /// The fleet leader's input noise: `noise`, or none.
+    leader_noise: InputNoise,
     actuator: ActuatorLimits,
     states: Vec<RobotState>,
     /// Per robot: what its actuators did on the last step (`None`: held, or no step yet).
@@ -782,10 +817,11 @@ impl Plant {
             dt: config.dt,
             integrator: config.integrator,
             noise: config.noise,
+            leader_noise: if config.leader_input_noise { config.noise } else { InputNoise::NONE },
             actuator: config.actuator,
             outcomes: vec![None; states.len()],
             counts: vec![ActuatorCounts::default(); states.len()],
-            trig: states.iter().map(|s| s.pose.theta.sin_cos()).collect(),
+            trig: states.iter().map(|s| s.pose.heading_sin_cos()).collect(),
             noise_streams: names.iter().map(|n| seeds.stream(run, n, Purpose::InputNoise)).collect(),
             states,
             sensors,
@@ -865,7 +901,9 @@ impl Plant {
     /// made so) never reaches the integrator.
     pub fn step_holding(&mut self, commands: &[Velocity], held: &[bool]) {
         for (r, command) in commands.iter().enumerate().take(self.states.len()) {
-            let noisy = self.noise.apply(*command, self.dt, &mut self.noise_streams[r]);
+            // A noise-free leader still draws its noise, so every stream stays aligned.
+            let noise = if r == 0 { &self.leader_noise } else { &self.noise };
+            let noisy = noise.apply(*command, self.dt, &mut self.noise_streams[r]);
             if held.get(r).copied().unwrap_or(false) {
                 self.states[r].velocity = Velocity::ZERO;
                 self.outcomes[r] = None;
@@ -877,7 +915,7 @@ impl Plant {
             let (sin, cos) = self.trig[r];
             let pose = self.integrator.step_with_trig(&self.states[r].pose, sin, cos, applied, self.dt);
             self.states[r] = RobotState { pose, velocity: applied };
-            self.trig[r] = pose.theta.sin_cos();
+            self.trig[r] = pose.heading_sin_cos();
         }
     }
 }
@@ -1181,9 +1219,11 @@ impl FleetSim {
             };
             let sample = follower.on_tick(
                 k,
-                &states[self.leaders[i]],
-                &states[i + 1],
-                self.plant.trig(i + 1),
+                Observed {
+                    state: &states[self.leaders[i]],
+                    heading_sin_cos: self.plant.trig(self.leaders[i]),
+                },
+                Observed { state: &states[i + 1], heading_sin_cos: self.plant.trig(i + 1) },
                 measurement,
                 guard,
             );
@@ -1237,6 +1277,7 @@ mod tests {
             ticks: 2000,
             integrator: Integrator::Euler,
             noise: InputNoise { sigma_v: noise, sigma_omega: noise, scaling: NoiseScaling::PerStep },
+            leader_input_noise: true,
             actuator: ActuatorLimits::DEFAULT,
             leader_motion: LeaderMotion {
                 speed: 0.3,
@@ -1336,6 +1377,25 @@ mod tests {
             out.push((k, s.to_vec(), f.iter().map(|x| x.error).collect()))
         });
         out
+    }
+
+    /// With `leader_input_noise` off the leader drives its profile exactly, while every
+    /// follower's noise is drawn from the same streams as with it on.
+    #[test]
+    fn a_noise_free_leader_drives_its_profile_and_leaves_the_followers_noise_alone() {
+        let noisy = config(Localisation::TruePose, 0.1);
+        let quiet = SimConfig { leader_input_noise: false, ..noisy.clone() };
+        let (with, without) = (collect(&noisy, 3), collect(&quiet, 3));
+        for (k, states, _) in &without[1..] {
+            let profile = quiet.leader_motion.command_at((k - 1) as f64 * quiet.dt);
+            assert_eq!(states[0].velocity, profile, "tick {k}: the leader applied its profile");
+        }
+        assert_ne!(with[1].1[0].velocity, without[1].1[0].velocity, "the noisy leader's differs");
+        // Tick 1's follower velocities are their tick-0 commands plus noise; the commands
+        // are equal (the same start), so the noise drawn is too.
+        for r in 1..4 {
+            assert_eq!(with[1].1[r].velocity, without[1].1[r].velocity, "follower {r}'s noise");
+        }
     }
 
     #[test]

@@ -188,6 +188,58 @@ impl ErrorStats {
     }
 }
 
+/// The sums of squares of error samples, per axis: all an RMS needs, at the cost of
+/// three multiply-adds a sample (Welford's [`ErrorStats`] divides three times a sample,
+/// for a mean and variance the RMS does not need). For the Monte Carlo's hot loop.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct SquareSums {
+    count: u64,
+    /// Σ x_e², Σ y_e², Σ θ_e² (θ wrapped, radians).
+    sums: [f64; 3],
+}
+
+impl SquareSums {
+    /// Adds one error sample whose θ is already wrapped into `(−π, π]`.
+    #[inline]
+    pub fn push_wrapped(&mut self, x: f64, y: f64, theta: f64) {
+        self.count += 1;
+        self.sums[0] += x * x;
+        self.sums[1] += y * y;
+        self.sums[2] += theta * theta;
+    }
+
+    /// Adds one error sample.
+    #[inline]
+    pub fn push(&mut self, e: &ErrorPosture) {
+        self.push_wrapped(e.x, e.y, wrap_angle(e.theta));
+    }
+
+    /// Combines with another set of sums.
+    pub fn merge(&mut self, other: &SquareSums) {
+        self.count += other.count;
+        for (a, b) in self.sums.iter_mut().zip(other.sums) {
+            *a += b;
+        }
+    }
+
+    /// Number of samples.
+    #[must_use]
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+
+    /// RMS per axis, θ in degrees (zero for no samples).
+    #[must_use]
+    pub fn rms(&self) -> RmsTriple {
+        if self.count == 0 {
+            return RmsTriple::default();
+        }
+        let n = self.count as f64;
+        let [x, y, t] = self.sums.map(|s| (s / n).sqrt());
+        RmsTriple { x, y, theta_deg: t.to_degrees() }
+    }
+}
+
 /// Per-instant sums of error samples, for ensemble-average-then-RMS.
 ///
 /// Merging adds sums instant by instant; do it in a fixed order for bit-identical results.
@@ -209,15 +261,23 @@ impl EnsembleSeries {
     /// Adds one sample at instant `index` (instants may arrive in any order).
     #[inline]
     pub fn add(&mut self, index: usize, e: &ErrorPosture) {
+        self.add_sums(index, [e.x, e.y, wrap_angle(e.theta)], 1);
+    }
+
+    /// Adds `count` samples at instant `index` at once, by their sums `[x, y, θ]` (θ
+    /// wrapped into `(−π, π]` before summing): a caller with all of an instant's samples
+    /// sums them in registers and touches the series once.
+    #[inline]
+    pub fn add_sums(&mut self, index: usize, sums: [f64; 3], count: u64) {
         if index >= self.sums.len() {
             self.sums.resize(index + 1, [0.0; 3]);
             self.counts.resize(index + 1, 0);
         }
         let s = &mut self.sums[index];
-        s[0] += e.x;
-        s[1] += e.y;
-        s[2] += wrap_angle(e.theta);
-        self.counts[index] += 1;
+        s[0] += sums[0];
+        s[1] += sums[1];
+        s[2] += sums[2];
+        self.counts[index] += count;
     }
 
     /// Adds another series instant by instant.
@@ -304,6 +364,27 @@ mod tests {
         assert_eq!(ens.rms().x, 0.0);
         assert!((ens.rms().y - 0.2).abs() < 1e-15);
         assert!((pooled.rms().x - 0.1).abs() < 1e-15);
+    }
+
+    #[test]
+    fn square_sums_agree_with_welford() {
+        let (mut sums, mut welford) = (SquareSums::default(), ErrorStats::default());
+        let (mut a, mut b) = (SquareSums::default(), SquareSums::default());
+        for i in 0..1000 {
+            let t = f64::from(i) * 0.01;
+            let e = ErrorPosture { x: 1e-3 * t.sin() + 2e-4, y: -3e-3 * t.cos(), theta: 7.0 + 0.01 * t };
+            sums.push(&e);
+            welford.push(&e);
+            if i < 400 { a.push(&e) } else { b.push(&e) }
+        }
+        a.merge(&b);
+        let (r, w) = (sums.rms(), welford.rms());
+        assert_eq!((sums.count(), a.count()), (1000, 1000));
+        assert!((a.rms().y - r.y).abs() <= 1e-12 * r.y);
+        for (r, w) in [(r.x, w.x), (r.y, w.y), (r.theta_deg, w.theta_deg)] {
+            assert!((r - w).abs() <= 1e-12 * w, "{r} vs {w}");
+        }
+        assert_eq!(SquareSums::default().rms(), RmsTriple::default());
     }
 
     proptest! {

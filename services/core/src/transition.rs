@@ -31,7 +31,7 @@ use crate::formation::{FollowerSlot, FormationError, FormationSpec, RobotId};
 /// metres. Eq. 2 puts the waypoint at `−d (cos β, sin β)`.
 #[must_use]
 pub fn offset_of(distance: f64, bearing: f64) -> (f64, f64) {
-    let (s, c) = bearing.sin_cos();
+    let (s, c) = crate::trig::sin_cos(bearing);
     (-distance * c, -distance * s)
 }
 

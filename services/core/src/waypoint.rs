@@ -13,7 +13,23 @@ use crate::pose::{Pose, Velocity};
 /// The follower's waypoint for a leader pose, desired distance `d` and bearing `β`.
 #[must_use]
 pub fn waypoint(leader: &Pose, distance: f64, bearing: f64) -> Pose {
-    let (s, c) = (bearing + leader.theta).sin_cos();
+    waypoint_with_trig(leader, leader.heading_sin_cos(), distance, crate::trig::sin_cos(bearing))
+}
+
+/// [`waypoint`] from `(sin θ_L, cos θ_L)` and `(sin β, cos β)` already known: the plant
+/// keeps every robot's heading trigonometry and a slot's bearing rarely changes, so a
+/// follower-step needs no trigonometry of its own here. `cos(β + θ_L)` and `sin(β + θ_L)`
+/// are expanded, the same bits whichever of the two functions is called.
+#[inline]
+#[must_use]
+pub fn waypoint_with_trig(
+    leader: &Pose,
+    (leader_sin, leader_cos): (f64, f64),
+    distance: f64,
+    (bearing_sin, bearing_cos): (f64, f64),
+) -> Pose {
+    let c = bearing_cos * leader_cos - bearing_sin * leader_sin;
+    let s = bearing_sin * leader_cos + bearing_cos * leader_sin;
     Pose { x: leader.x - distance * c, y: leader.y - distance * s, theta: leader.theta }
 }
 
@@ -35,7 +51,7 @@ impl ReferenceVelocity {
         match self {
             ReferenceVelocity::Leader => leader,
             ReferenceVelocity::Waypoint => {
-                Velocity::new(leader.v + distance * leader.omega * bearing.sin(), leader.omega)
+                Velocity::new(leader.v + distance * leader.omega * crate::trig::sin(bearing), leader.omega)
             }
         }
     }

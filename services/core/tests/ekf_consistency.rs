@@ -45,6 +45,7 @@ fn config(measurement: MeasurementModel, latency_ticks: u64, sigma: f64) -> SimC
         ticks: 2001,
         integrator: Integrator::Euler,
         noise,
+        leader_input_noise: true,
         actuator: flotilla_core::ActuatorLimits::DEFAULT,
         leader_motion: LeaderMotion {
             speed: 0.3,

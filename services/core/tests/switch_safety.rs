@@ -52,6 +52,7 @@ fn config(
         ticks: 1400,
         integrator: Integrator::ExactArc,
         noise: InputNoise { sigma_v: 0.0, sigma_omega: 0.0, scaling: NoiseScaling::PerStep },
+        leader_input_noise: true,
         actuator: flotilla_core::ActuatorLimits::DEFAULT,
         leader_motion: LeaderMotion { speed: 0.3, omega: OmegaProfile::Constant { omega: 0.05 } },
         leader_start: Pose::default(),

@@ -21,7 +21,7 @@ use flotilla_core::pose::Velocity;
 use flotilla_core::rng::SeedTree;
 use flotilla_core::safety::{FilterOutcome, Neighbour};
 use flotilla_core::sim::{
-    FollowerController, Guard, Localisation, Method, RobotState, SimConfig, gather_neighbours,
+    FollowerController, Guard, Localisation, Method, Observed, RobotState, SimConfig, gather_neighbours,
 };
 use flotilla_core::transition::SlotTransition;
 use flotilla_proto::{ClockTick, FormationSettings, Stamp, Stamped, TrackingError, decode, v1};
@@ -408,9 +408,8 @@ pub async fn run(
                 };
                 let sample = controller.on_tick(
                     k,
-                    leader,
-                    own,
-                    own.pose.theta.sin_cos(),
+                    Observed::new(leader),
+                    Observed::new(own),
                     tick_meas.remove(&h.id),
                     guard,
                 );

@@ -2,9 +2,10 @@
 
 use std::time::{Duration, Instant};
 
+use flotilla_core::angle::wrap_angle;
 use flotilla_core::rng::SeedTree;
 use flotilla_core::sim::{FleetSim, FollowerSample, RobotState, SampleSink, SimConfig, SimConfigError};
-use flotilla_core::stats::{EnsembleSeries, ErrorStats, RmsTriple, RunningStats};
+use flotilla_core::stats::{EnsembleSeries, RmsTriple, RunningStats, SquareSums};
 use flotilla_scenario::{Aggregation, Method, Scenario};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -109,36 +110,44 @@ impl ExperimentResult {
 /// What one job (a chunk of runs of one case) hands back, to be merged in order.
 struct ChunkResult {
     series: EnsembleSeries,
-    followers: Vec<ErrorStats>,
+    followers: Vec<SquareSums>,
     max_abs: Vec<[f64; 3]>,
     /// One pooled statistic per run, in run order.
-    runs: Vec<ErrorStats>,
+    runs: Vec<SquareSums>,
     nees: RunningStats,
 }
 
 struct RunSink<'a> {
     chunk: &'a mut ChunkResult,
-    run_followers: Vec<ErrorStats>,
+    run_followers: Vec<SquareSums>,
 }
 
 impl SampleSink for RunSink<'_> {
     #[inline]
     fn on_tick(&mut self, tick: u64, states: &[RobotState], followers: &[FollowerSample]) {
         let index = usize::try_from(tick).unwrap_or(usize::MAX);
+        // The tick's samples are summed here and added to the series once.
+        let mut tick_sums = [0.0; 3];
         for (i, sample) in followers.iter().enumerate() {
             let e = &sample.error;
-            self.chunk.series.add(index, e);
-            self.run_followers[i].push(e);
+            // Wrapped once for every statistic (the error posture's θ already is, but a
+            // statistic must not rely on it).
+            let theta = wrap_angle(e.theta);
+            tick_sums[0] += e.x;
+            tick_sums[1] += e.y;
+            tick_sums[2] += theta;
+            self.run_followers[i].push_wrapped(e.x, e.y, theta);
             let m = &mut self.chunk.max_abs[i];
             m[0] = m[0].max(e.x.abs());
             m[1] = m[1].max(e.y.abs());
-            m[2] = m[2].max(e.theta.abs());
+            m[2] = m[2].max(theta.abs());
             if let Some(estimate) = &sample.estimate
                 && let Some(nees) = estimate.nees(&states[i + 1].pose)
             {
                 self.chunk.nees.push(nees);
             }
         }
+        self.chunk.series.add_sums(index, tick_sums, followers.len() as u64);
     }
 }
 
@@ -151,17 +160,17 @@ fn run_chunk(
     let n = config.formation.followers().len();
     let mut chunk = ChunkResult {
         series: EnsembleSeries::with_capacity(usize::try_from(config.ticks).unwrap_or(0)),
-        followers: vec![ErrorStats::default(); n],
+        followers: vec![SquareSums::default(); n],
         max_abs: vec![[0.0; 3]; n],
         runs: Vec::with_capacity(runs.len()),
         nees: RunningStats::default(),
     };
     for run in runs {
         let mut sim = FleetSim::new(config, seeds, u64::from(run))?;
-        let mut sink = RunSink { chunk: &mut chunk, run_followers: vec![ErrorStats::default(); n] };
+        let mut sink = RunSink { chunk: &mut chunk, run_followers: vec![SquareSums::default(); n] };
         sim.run(&mut sink);
         let run_followers = sink.run_followers;
-        let mut pooled = ErrorStats::default();
+        let mut pooled = SquareSums::default();
         for (total, this_run) in chunk.followers.iter_mut().zip(&run_followers) {
             total.merge(this_run);
             pooled.merge(this_run);
@@ -221,9 +230,9 @@ pub fn run_experiment(
     for (method, level, config) in &cases {
         let n = names.len();
         let mut series = EnsembleSeries::with_capacity(usize::try_from(config.ticks).unwrap_or(0));
-        let mut followers = vec![ErrorStats::default(); n];
+        let mut followers = vec![SquareSums::default(); n];
         let mut max_abs = vec![[0.0f64; 3]; n];
-        let mut per_run = ErrorStats::default();
+        let mut per_run = SquareSums::default();
         let mut run_rms = [RunningStats::default(); 3];
         let mut nees = RunningStats::default();
         // Jobs were made case by case, each case split into the same number of chunks.

@@ -93,3 +93,42 @@ fn ensemble_is_smaller_than_per_run_and_ekf_is_consistent() {
         }
     }
 }
+
+/// Issue 15 made the core faster (its own sine and cosine, sums of squares instead of
+/// Welford in the hot loop, the EKF's products written out): every number moved in its
+/// last bits, and a chaotic closed loop may carry that further. The Table 1 of today must
+/// still be the Table 1 of before within its sampling error: each per-run RMS within four
+/// standard errors of the difference of two estimates (`σ_run √(2 / runs)`, σ_run the
+/// spread of the runs' own RMS), the filter's NEES within 0.05, and the ensemble figures
+/// within 2 %. Compared with the leader's input noise on, as it was then.
+#[test]
+fn table1_is_statistically_unchanged_by_the_speed_work() {
+    let before: serde_json::Value =
+        serde_json::from_str(include_str!("fixtures/table1_before_issue_15.json")).unwrap();
+    let text = presets::text("paper-fit").unwrap().replace("input_noise = false", "input_noise = true");
+    assert!(text.contains("input_noise = true"), "paper-fit names the leader's noise");
+    let scenario = flotilla_scenario::parse(&text, "paper-fit, leader noisy").unwrap();
+    let now = run_experiment(&scenario, &RunOptions::default()).unwrap();
+    let runs = before["runs"].as_f64().unwrap();
+    assert_eq!(runs, f64::from(now.runs));
+    let cases = before["cases"].as_array().unwrap();
+    assert_eq!(cases.len(), now.cases.len());
+    for (old, new) in cases.iter().zip(&now.cases) {
+        let case = format!("{} σ {}", new.method.as_str(), new.sigma_v);
+        assert_eq!(old["method"].as_str().unwrap(), new.method.as_str());
+        let axes = |t: &flotilla_core::stats::RmsTriple| [("x", t.x), ("y", t.y), ("theta_deg", t.theta_deg)];
+        for (axis, value) in axes(&new.per_run) {
+            let (was, spread) =
+                (old["per_run"][axis].as_f64().unwrap(), old["per_run_std"][axis].as_f64().unwrap());
+            let bound = 4.0 * spread * (2.0 / runs).sqrt();
+            assert!((value - was).abs() <= bound, "{case} per-run {axis}: {value} against {was} (±{bound})");
+        }
+        for (axis, value) in axes(&new.ensemble) {
+            let was = old["ensemble"][axis].as_f64().unwrap();
+            assert!((value - was).abs() <= 0.02 * was, "{case} ensemble {axis}: {value} against {was}");
+        }
+        if let (Some(was), Some(nees)) = (old["mean_nees"].as_f64(), new.mean_nees) {
+            assert!((nees - was).abs() <= 0.05, "{case} NEES {nees} against {was}");
+        }
+    }
+}

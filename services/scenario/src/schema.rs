@@ -228,6 +228,14 @@ pub struct LeaderSection {
     /// Start pose (x, y in metres, theta in radians).
     #[serde(default)]
     pub start: PoseEntry,
+    /// Whether the plant adds the input noise to the leader's command too (default true,
+    /// as to every robot). The paper keeps the leader's velocity "at 0.3 m/s": false.
+    #[serde(default = "default_true")]
+    pub input_noise: bool,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 /// The leader's angular velocity profile.
@@ -771,6 +779,7 @@ impl Scenario {
             ticks: self.ticks(),
             integrator: self.integrator,
             noise,
+            leader_input_noise: self.leader.input_noise,
             actuator,
             leader_motion: LeaderMotion { speed: self.leader.speed.get(), omega },
             leader_start: Pose::new(or_zero(start.x), or_zero(start.y), or_zero(start.theta)),

@@ -21,6 +21,20 @@ fn presets_parse_and_build() {
 }
 
 #[test]
+fn the_leader_input_noise_is_a_choice_the_paper_presets_make_off() {
+    for name in ["paper-fit", "paper-printed"] {
+        let s = presets::load(name).unwrap().unwrap();
+        assert!(!s.sim_config(Method::StableTracking, 0).unwrap().leader_input_noise, "{name}");
+    }
+    // Absent, the leader is noisy like every robot (the behaviour of files written before).
+    let s = presets::load("switches").unwrap().unwrap();
+    assert!(s.sim_config(Method::StableTracking, 0).unwrap().leader_input_noise);
+    let text = presets::text("paper-fit").unwrap().replace("input_noise = false", "input_noise = 0");
+    let message = parse(&text, "bad.toml").unwrap_err().to_string();
+    assert!(message.contains("bad.toml:") && message.contains("input_noise"), "{message}");
+}
+
+#[test]
 fn the_large_fleet_presets_generate_their_trees() {
     for (name, count, branching) in [("fleet-100", 100, 2), ("fleet-1000", 1000, 4)] {
         let s = presets::load(name).unwrap().unwrap_or_else(|e| panic!("{name}: {e}"));
