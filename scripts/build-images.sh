@@ -5,6 +5,8 @@
 #   scripts/build-images.sh                 # cargo build --release, then image flotilla:local
 #   scripts/build-images.sh --tag NAME:TAG  # another tag (the compose file reads FLOTILLA_IMAGE)
 #   scripts/build-images.sh --no-build      # use the binaries already in target/release
+#   scripts/build-images.sh --profile debug # the debug binaries instead (the test script's
+#                                           # image: the same code, one profile to build)
 #
 # One image holds every service; docker-compose picks the binary per container.
 set -euo pipefail
@@ -12,11 +14,18 @@ cd "$(dirname "$0")/.."
 
 tag=flotilla:local
 build=1
+profile=release
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --tag) tag="${2:?--tag needs NAME:TAG}"; shift 2 ;;
         --no-build) build=0; shift ;;
-        -h|--help) sed -n '2,10p' "$0"; exit 0 ;;
+        --profile)
+            profile="${2:?--profile needs release or debug}"; shift 2
+            [[ $profile == release || $profile == debug ]] || {
+                echo "build-images.sh: --profile is release or debug, not '$profile'" >&2
+                exit 2
+            } ;;
+        -h|--help) sed -n '2,12p' "$0"; exit 0 ;;
         *) echo "build-images.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
     esac
 done
@@ -24,12 +33,16 @@ done
 binaries=(flotilla flotilla-plant flotilla-leader flotilla-follower flotilla-recorder flotilla-analysis flotilla-live)
 target_dir="${CARGO_TARGET_DIR:-target}"
 if [[ $build == 1 ]]; then
-    # The same command as scripts/up.sh and the tests, so target/release is built once.
-    cargo build --release --workspace --bins --locked
+    # The same commands as scripts/up.sh and the tests, so each profile is built once.
+    if [[ $profile == release ]]; then
+        cargo build --release --workspace --bins --locked
+    else
+        cargo build --workspace --bins --locked
+    fi
 fi
 for b in "${binaries[@]}"; do
-    [[ -x "$target_dir/release/$b" ]] || {
-        echo "build-images.sh: $target_dir/release/$b is missing: run without --no-build" >&2
+    [[ -x "$target_dir/$profile/$b" ]] || {
+        echo "build-images.sh: $target_dir/$profile/$b is missing: run without --no-build" >&2
         exit 1
     }
 done
@@ -41,11 +54,11 @@ mkdir -p "$context/rootfs/usr/local/bin" "$context/rootfs/recordings" "$context/
 cp deploy/docker/Dockerfile "$context/"
 for b in "${binaries[@]}"; do
     # Stripped: the image carries no debug info (the host's target/ keeps it).
-    strip -o "$context/rootfs/usr/local/bin/$b" "$target_dir/release/$b"
+    strip -o "$context/rootfs/usr/local/bin/$b" "$target_dir/$profile/$b"
 done
 cp scenarios/*.toml "$context/rootfs/etc/flotilla/scenarios/"
 # Every library a binary links, at the path the dynamic loader looks for it.
-libraries=$(for b in "${binaries[@]}"; do ldd "$target_dir/release/$b"; done \
+libraries=$(for b in "${binaries[@]}"; do ldd "$target_dir/$profile/$b"; done \
     | grep -o '/[^ ]*' | sort -u)
 for lib in $libraries; do
     mkdir -p "$context/rootfs$(dirname "$lib")"

@@ -57,22 +57,26 @@ if ! docker info >/dev/null 2>&1; then
   exit 1
 fi
 
-echo "== cargo fmt --check"
+echo "== cargo fmt --check (${SECONDS} s into the run)"
 cargo fmt --all --check
 
-echo "== cargo clippy"
+echo "== cargo clippy (${SECONDS} s into the run)"
 cargo clippy --workspace --all-targets --locked -- -D warnings
 
-echo "== cargo build (binaries for the end-to-end tests)"
+echo "== cargo build (binaries for the end-to-end tests) (${SECONDS} s into the run)"
 cargo build --workspace --bins --locked
 
-echo "== cargo build --release (the binaries the fleet's container image carries)"
+# The compose tests build the fleet's image from the release binaries: the image users
+# run. (FLOTILLA_IMAGE_PROFILE=debug uses the debug ones and saves this build, but with
+# debug binaries the three-host real-time test's far follower never formed: 2026-12-20.)
+echo "== cargo build --release (the binaries the fleet's container image carries) (${SECONDS} s into the run)"
 cargo build --release --workspace --bins --locked
+export FLOTILLA_IMAGE_PROFILE=release
 
 # Property tests draw their cases from a fixed seed here, so a run is repeatable; unset
 # it (or choose another) to explore new cases. Failures found are kept in each crate's
 # proptest-regressions/ and re-run first.
 export PROPTEST_RNG_SEED="${PROPTEST_RNG_SEED:-2010}"
 
-echo "== cargo test"
+echo "== cargo test (${SECONDS} s into the run)"
 cargo test --workspace --locked --no-fail-fast

@@ -49,7 +49,7 @@ async fn refusals(fleet: &ComposeFleet, operator: &zenoh::Session) -> usize {
     // another CA (a PKI made on the host for the same fleet name).
     let other = tempfile::tempdir().unwrap();
     let made = run_with_timeout(
-        Command::new(workspace_root().join("target/release/flotilla"))
+        Command::new(flotilla_e2e::compose::host_flotilla())
             .args(["pki", "init", "--fleet", &fleet.fleet, "--scenario", "preset:paper-fit", "--out"])
             .arg(other.path().join("pki")),
         Duration::from_secs(60),
@@ -175,7 +175,7 @@ async fn compose_fleet_end_to_end() {
     let (endpoint, name, operator_pki) = (fleet.endpoint(), fleet.fleet.clone(), fleet.operator_pki());
     let cli = blocking(move || {
         // The release CLI, the one the image carries.
-        let flotilla = workspace_root().join("target/release/flotilla");
+        let flotilla = flotilla_e2e::compose::host_flotilla();
         run_with_timeout(
             Command::new(flotilla).args([
                 "formation",

@@ -28,6 +28,23 @@ fn compose_command() -> Vec<String> {
     vec!["docker-compose".into()]
 }
 
+/// The build profile whose binaries the image carries and the host's operator CLI runs:
+/// `FLOTILLA_IMAGE_PROFILE`, `release` unless it says `debug` (the test script's choice:
+/// the same code, and the one profile it builds).
+#[must_use]
+pub fn image_profile() -> &'static str {
+    match std::env::var("FLOTILLA_IMAGE_PROFILE").as_deref() {
+        Ok("debug") => "debug",
+        _ => "release",
+    }
+}
+
+/// The host's `flotilla` binary of [`image_profile`].
+#[must_use]
+pub fn host_flotilla() -> PathBuf {
+    workspace_root().join("target").join(image_profile()).join("flotilla")
+}
+
 fn text(out: &Output) -> String {
     format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
 }
@@ -63,7 +80,8 @@ impl ComposeFleet {
     /// Builds the image (tagged for this test run) and brings the fleet up.
     ///
     /// # Panics
-    /// When the release binaries are missing, the image does not build or Compose fails.
+    /// When the binaries of [`image_profile`] are missing, the image does not build or
+    /// Compose fails.
     #[must_use]
     pub fn up(fleet: &str) -> Self {
         Self::up_file(fleet, "deploy/docker-compose.yml", &[])
@@ -82,14 +100,15 @@ impl ComposeFleet {
         let build = run_with_timeout(
             Command::new("bash")
                 .arg(workspace_root().join("scripts/build-images.sh"))
-                .args(["--no-build", "--tag", &image])
+                .args(["--no-build", "--profile", image_profile(), "--tag", &image])
                 .current_dir(workspace_root()),
             Duration::from_secs(300),
         );
         assert!(
             build.status.success(),
-            "image build failed (the test script builds the release binaries first: \
-             cargo build --release --workspace --bins):\n{}",
+            "image build failed (it needs the {} binaries built first: cargo build{} --workspace --bins):\n{}",
+            image_profile(),
+            if image_profile() == "release" { " --release" } else { "" },
             text(&build)
         );
         let this = Self {

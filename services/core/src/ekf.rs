@@ -114,6 +114,9 @@ impl Estimate {
 #[derive(Debug, Clone)]
 pub struct Ekf {
     state: Vector3<f64>,
+    /// `(sin θ, cos θ)` of the estimated heading, kept with it: the tracking law's error
+    /// and the next prediction both need it.
+    heading_trig: (f64, f64),
     covariance: Matrix3<f64>,
     integrator: Integrator,
     dt: f64,
@@ -130,6 +133,7 @@ impl Ekf {
         let (pxy, pth) = (config.initial_sigma_xy.powi(2), config.initial_sigma_theta.powi(2));
         Self {
             state: Vector3::new(initial.x, initial.y, initial.theta),
+            heading_trig: initial.heading_sin_cos(),
             covariance: Matrix3::from_diagonal(&Vector3::new(pxy, pxy, pth)),
             integrator,
             dt,
@@ -144,15 +148,26 @@ impl Ekf {
         Estimate { pose: Pose::new(self.state.x, self.state.y, self.state.z), covariance: self.covariance }
     }
 
+    /// `(sin θ, cos θ)` of the estimated heading (`estimate().pose.heading_sin_cos()`).
+    #[must_use]
+    pub fn heading_sin_cos(&self) -> (f64, f64) {
+        self.heading_trig
+    }
+
+    fn set_state(&mut self, x: f64, y: f64, theta: f64) {
+        self.state = Vector3::new(x, y, theta);
+        self.heading_trig = crate::trig::sin_cos(theta);
+    }
+
     fn restore(&mut self, estimate: &Estimate) {
-        self.state = Vector3::new(estimate.pose.x, estimate.pose.y, estimate.pose.theta);
+        self.set_state(estimate.pose.x, estimate.pose.y, estimate.pose.theta);
         self.covariance = estimate.covariance;
     }
 
     /// Predicts one step ahead under the commanded input.
     pub fn predict(&mut self, command: Velocity) {
         let pose = Pose { x: self.state.x, y: self.state.y, theta: self.state.z };
-        let (s, c) = crate::trig::sin_cos(pose.theta);
+        let (s, c) = self.heading_trig;
         let next = self.integrator.step_with_trig(&pose, s, c, command, self.dt);
         let (dx, dy) = (next.x - pose.x, next.y - pose.y);
         // P ← F P Fᵀ + G M Gᵀ, written out: ∂f/∂θ is (−Δy, Δx) for both the Euler step and
@@ -174,7 +189,7 @@ impl Ekf {
         let p12 = fp1[2];
         let p22 = fp2[2] + mw;
         self.covariance = Matrix3::new(p00, p01, p02, p01, p11, p12, p02, p12, p22);
-        self.state = Vector3::new(next.x, next.y, next.theta);
+        self.set_state(next.x, next.y, next.theta);
     }
 
     /// Corrects the estimate with a measurement taken now. On error nothing changes.
@@ -229,7 +244,7 @@ impl Ekf {
         let i_kh = Matrix3::identity() - k * h;
         let state = self.state + k * innovation;
         self.covariance = i_kh * self.covariance * i_kh.transpose() + k * r * k.transpose();
-        self.state = Vector3::new(state.x, state.y, wrap_angle(state.z));
+        self.set_state(state.x, state.y, wrap_angle(state.z));
         Ok(())
     }
 }
@@ -274,6 +289,12 @@ impl DelayedEkf {
     #[must_use]
     pub fn estimate(&self) -> Estimate {
         self.filter.estimate()
+    }
+
+    /// `(sin θ, cos θ)` of the estimated heading.
+    #[must_use]
+    pub fn heading_sin_cos(&self) -> (f64, f64) {
+        self.filter.heading_sin_cos()
     }
 
     /// Fuses a measurement taken at `stamp` into the estimate of tick `now`. On error the

@@ -747,7 +747,8 @@ impl FollowerController {
                     }
                 }
                 let estimate = ekf.filter.estimate();
-                let believed = ErrorPosture::between(&w, &estimate.pose);
+                let (sin, cos) = ekf.filter.heading_sin_cos();
+                let believed = ErrorPosture::with_trig(&w, &estimate.pose, sin, cos);
                 let command = guarded(self.tracking.command(&believed, reference));
                 ekf.filter.advance(tick, command);
                 (command, Some(estimate))

@@ -3,17 +3,18 @@
 //! A run's bits must not depend on the C library it links against: the system `libm`'s
 //! `sin` and `cos` differ between versions and CPUs (glibc picks an FMA variant at run
 //! time), and every heading of every robot goes through them at every tick. They are also
-//! the largest cost of a follower-step, and a call into `libm` cannot be inlined or
-//! vectorised. So the core computes them here, with plain IEEE additions and
-//! multiplications only (Rust never contracts them into fused multiply-adds): the result
-//! is the same on any x86-64 or ARM machine and at any optimisation level.
+//! a large part of a follower-step's cost, and a call into `libm` cannot be inlined. So
+//! the core computes them here, with plain IEEE additions and multiplications only (Rust
+//! never contracts them into fused multiply-adds): the result is the same on any machine
+//! and at any optimisation level.
 //!
 //! The method is the classic one of Sun's fdlibm: round `x · 2/π` to the nearest integer
-//! `k`, reduce `y = x − k π/2` with π/2 split in three parts (Cody and Waite), and evaluate
-//! the minimax polynomials of `sin` and `cos` on `[−π/4, π/4]`; the quadrant `k mod 4`
-//! picks and signs the pair. Errors are within 1 ulp of the true value for
+//! `k`, reduce `y = x − k π/2` with π/2 split in three parts (Cody and Waite) into a head
+//! and a tail, and evaluate the minimax polynomials of `sin` and `cos` on `[−π/4, π/4]`;
+//! the quadrant `k mod 4` picks and signs the pair. The results are within 1 ulp of the
+//! system's (tests: a dense grid and a property over the whole range) for
 //! `|x| < 2²⁰ · π/2` (about 1.6 · 10⁶ rad, far beyond any heading a run reaches); beyond
-//! that, and for non-finite input, the system's functions are used.
+//! that, and for non-finite input, the system's functions answer.
 
 #![allow(clippy::excessive_precision)] // fdlibm's constants, digit for digit
 
@@ -57,6 +58,13 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
     if x.is_nan() || x.abs() >= REDUCTION_LIMIT {
         return x.sin_cos();
     }
+    // Most angles a run takes the sine of (heading errors, small headings) need no
+    // reduction: skip it. The result is the same bits the reduction gives, which is exact
+    // for k = 0 (head = x, tail = 0); 0.78 stays clear of π/4, where x · 2/π might round
+    // up to k = 1.
+    if x.abs() < 0.78 {
+        return (sin_kernel(x, 0.0), cos_kernel(x, 0.0));
+    }
     let shifted = x * FRAC_2_PI + ROUNDING_MAGIC;
     let k = shifted - ROUNDING_MAGIC;
     let quadrant = shifted.to_bits() & 3;
@@ -70,7 +78,7 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
     let tail = (r - head) - w;
     let (s, c) = (sin_kernel(head, tail), cos_kernel(head, tail));
     // Quadrant q: (sin, cos) of x is (s, c), (c, −s), (−s, −c) or (−c, s); chosen with
-    // bit operations rather than a branch, so a loop over many angles can vectorise.
+    // bit operations rather than a four-way branch the predictor cannot learn.
     let swap = quadrant & 1 == 1;
     let (sin_x, cos_x) = if swap { (c, s) } else { (s, c) };
     let sin_sign = (quadrant >> 1) << 63;
@@ -167,6 +175,26 @@ mod tests {
             }
         }
         assert!(worst <= 1);
+    }
+
+    /// The shortcut for small angles gives the bits the full reduction would.
+    #[test]
+    fn small_angles_skip_the_reduction_bit_for_bit() {
+        let reduced = |x: f64| {
+            let shifted = x * FRAC_2_PI + ROUNDING_MAGIC;
+            let k = shifted - ROUNDING_MAGIC;
+            assert_eq!(k, 0.0, "{x}");
+            let (t, w1) = (x - k * P1, k * P2);
+            let r = t - w1;
+            let w = k * P2_TAIL - ((t - r) - w1);
+            let head = r - w;
+            (sin_kernel(head, (r - head) - w), cos_kernel(head, (r - head) - w))
+        };
+        for i in -10_000i32..=10_000 {
+            let x = f64::from(i) * 0.78 / 10_000.0;
+            let x = if i.abs() == 10_000 { x - x.signum() * 1e-12 } else { x };
+            assert_eq!(sin_cos(x), reduced(x), "{x}");
+        }
     }
 
     #[test]

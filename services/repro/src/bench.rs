@@ -95,6 +95,20 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         median,
     });
 
+    // Each method alone: its cost per follower-step (the stable-tracking step and the EKF
+    // step differ by about two).
+    for method in [flotilla_scenario::Method::StableTracking, flotilla_scenario::Method::Ekf] {
+        eprintln!("{} alone…", method.as_str());
+        let mut s = base.clone();
+        s.methods = vec![method];
+        let (steps, best, median) = time(&s, args.repeat, threads)?;
+        rows.push(Timing {
+            label: format!("Table 1 `{}`, {} rows only", args.preset, method.as_str()),
+            steps,
+            best,
+            median,
+        });
+    }
     for runs in [25u32, 50, 100] {
         eprintln!("runs = {runs}…");
         let mut s = base.clone();
