@@ -696,10 +696,10 @@ impl FollowerController {
         (self.distance, self.bearing)
     }
 
-    /// Tick `tick`: the leader's state, the follower's own true state, and the measurement the plant drew for it at
-    /// this tick, if any (EKF followers; it is delivered after the filter's latency). With
-    /// a `guard` the command passes the safety filter (on the true poses) before it is sent
-    /// (and before an EKF predicts with it).
+    /// Tick `tick`: the leader's state, the follower's own true state, and the measurement
+    /// the plant drew for it at this tick, if any (EKF followers; it is delivered after the
+    /// filter's latency). With a `guard` the command passes the safety filter (on the true
+    /// poses) before it is sent (and before an EKF predicts with it).
     pub fn on_tick(
         &mut self,
         tick: u64,
