@@ -23,7 +23,11 @@ fn close(a: f64, b: f64, what: &str) {
 fn equals_the_in_process_monte_carlo_grouped_with_the_paper_beside() {
     let dir = tempfile::tempdir().unwrap();
     let (scenario, files) = common::record_all(dir.path());
-    let expected = run_experiment(&scenario, &RunOptions { threads: Some(1), on_run_done: None }).unwrap();
+    let expected = run_experiment(
+        &scenario,
+        &RunOptions { threads: Some(1), on_run_done: None, ..RunOptions::default() },
+    )
+    .unwrap();
     let report = analyse(&files, &ReportOptions::default()).unwrap();
     assert!(report.warnings.is_empty(), "{:?}", report.warnings);
     // Two methods × two noise levels, stable tracking first, σ ascending: the repro's order.

@@ -17,7 +17,8 @@
 //! - [`safety`]: separation queries and the unicycle barrier-certificate safety filter;
 //! - [`shape`] and [`transition`]: the named shapes a formation switches to, and switches
 //!   planned (followers matched to the new slots, each slot moved there smoothly);
-//! - [`sim`]: one deterministic run of a whole fleet, tick by tick;
+//! - [`sim`]: one deterministic run of a whole fleet, tick by tick, and [`batch`]: several
+//!   stable-tracking runs stepped together, each equal to its `sim` run bit for bit;
 //! - [`trig`]: sine and cosine of our own, the same bits on every machine.
 //!
 //! Time is always passed in as a tick count and a step `dt`; randomness is always passed
@@ -26,6 +27,7 @@
 pub mod actuator;
 pub mod angle;
 pub mod assignment;
+pub mod batch;
 pub mod control;
 pub mod ekf;
 pub mod formation;

@@ -312,6 +312,9 @@ pub enum SimConfigError {
     /// The safety filter's configuration is unusable.
     #[error("safety: {0}")]
     Safety(String),
+    /// The configuration needs what this runner does not do.
+    #[error("{0}")]
+    Unsupported(&'static str),
     /// A scheduled change is out of order or names a robot the run does not have.
     #[error("schedule: {0}")]
     Schedule(String),

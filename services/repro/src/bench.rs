@@ -12,7 +12,7 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use flotilla_scenario::{Scenario, presets};
 
-use crate::{RunOptions, run_experiment};
+use crate::{Engine, RunOptions, run_experiment};
 
 /// Benchmark options.
 #[derive(clap::Args)]
@@ -43,7 +43,16 @@ struct Timing {
 }
 
 fn time(scenario: &Scenario, repeat: u32, threads: Option<usize>) -> Result<(u64, Duration, Duration)> {
-    let options = RunOptions { threads, on_run_done: None };
+    time_with(scenario, repeat, threads, Engine::Fastest)
+}
+
+fn time_with(
+    scenario: &Scenario,
+    repeat: u32,
+    threads: Option<usize>,
+    engine: Engine,
+) -> Result<(u64, Duration, Duration)> {
+    let options = RunOptions { threads, on_run_done: None, engine };
     let mut times = Vec::new();
     let mut steps = 0;
     for _ in 0..repeat.max(1) {
@@ -96,14 +105,20 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     });
 
     // Each method alone: its cost per follower-step (the stable-tracking step and the EKF
-    // step differ by about two).
-    for method in [flotilla_scenario::Method::StableTracking, flotilla_scenario::Method::Ekf] {
-        eprintln!("{} alone…", method.as_str());
+    // step differ by about two); stable tracking also one simulation a run, the path the
+    // batched runs replace (the same bits), in the same run.
+    let methods = [
+        (flotilla_scenario::Method::StableTracking, Engine::Fastest, "batched runs"),
+        (flotilla_scenario::Method::StableTracking, Engine::PerRun, "one simulation a run"),
+        (flotilla_scenario::Method::Ekf, Engine::Fastest, "one simulation a run"),
+    ];
+    for (method, engine, how) in methods {
+        eprintln!("{} alone, {how}…", method.as_str());
         let mut s = base.clone();
         s.methods = vec![method];
-        let (steps, best, median) = time(&s, args.repeat, threads)?;
+        let (steps, best, median) = time_with(&s, args.repeat, threads, engine)?;
         rows.push(Timing {
-            label: format!("Table 1 `{}`, {} rows only", args.preset, method.as_str()),
+            label: format!("Table 1 `{}`, {} rows only, {how}", args.preset, method.as_str()),
             steps,
             best,
             median,

@@ -14,4 +14,4 @@ pub mod report;
 pub mod sweep;
 pub mod switches;
 
-pub use montecarlo::{CaseResult, ExperimentResult, RunOptions, run_experiment};
+pub use montecarlo::{CaseResult, Engine, ExperimentResult, RunOptions, run_experiment};

@@ -166,8 +166,11 @@ fn run(args: &RunArgs) -> Result<()> {
         * (scenario.methods.len() * scenario.noise.levels.get_ref().len()) as u64;
     let bar = progress_bar(total, args.quiet);
     let tick = |n: u64| bar.inc(n);
-    let options =
-        RunOptions { threads: args.threads.map(std::num::NonZeroUsize::get), on_run_done: Some(&tick) };
+    let options = RunOptions {
+        threads: args.threads.map(std::num::NonZeroUsize::get),
+        on_run_done: Some(&tick),
+        ..RunOptions::default()
+    };
     let result = run_experiment(&scenario, &options).context("scenario cannot be simulated")?;
     bar.finish_and_clear();
 
@@ -237,8 +240,11 @@ fn sweep(args: &SweepArgs) -> Result<()> {
     let total = plan.total_runs();
     let bar = progress_bar(total, args.quiet);
     let tick = |n: u64| bar.inc(n);
-    let options =
-        RunOptions { threads: args.threads.map(std::num::NonZeroUsize::get), on_run_done: Some(&tick) };
+    let options = RunOptions {
+        threads: args.threads.map(std::num::NonZeroUsize::get),
+        on_run_done: Some(&tick),
+        ..RunOptions::default()
+    };
     let result = sweep::run_sweep(&plan, &options).context("a case cannot be simulated")?;
     bar.finish_and_clear();
     eprintln!("{} cases, {total} runs in {:.2} s", result.cases.len(), result.elapsed.as_secs_f64());

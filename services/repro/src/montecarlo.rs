@@ -3,6 +3,8 @@
 use std::time::{Duration, Instant};
 
 use flotilla_core::angle::wrap_angle;
+use flotilla_core::batch::StableTrackingBatch;
+use flotilla_core::control::ErrorPosture;
 use flotilla_core::rng::SeedTree;
 use flotilla_core::sim::{FleetSim, FollowerSample, RobotState, SampleSink, SimConfig, SimConfigError};
 use flotilla_core::stats::{EnsembleSeries, RmsTriple, RunningStats, SquareSums};
@@ -22,6 +24,19 @@ pub struct RunOptions<'a> {
     pub threads: Option<usize>,
     /// Called with 1 after each run finishes, from any thread.
     pub on_run_done: Option<&'a (dyn Fn(u64) + Sync)>,
+    /// Which simulation runs the runs (the result is the same bits either way).
+    pub engine: Engine,
+}
+
+/// Which simulation steps an experiment's runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Engine {
+    /// The job's runs stepped together ([`StableTrackingBatch`]) where the case allows it
+    /// (stable tracking, no schedule, no safety filter), one [`FleetSim`] a run otherwise.
+    #[default]
+    Fastest,
+    /// One [`FleetSim`] a run, always: the reference the batch is checked against.
+    PerRun,
 }
 
 /// The statistics of one follower over every run of a case.
@@ -117,6 +132,21 @@ struct ChunkResult {
     nees: RunningStats,
 }
 
+impl ChunkResult {
+    /// Adds a finished run's per-follower statistics, in run order.
+    fn finish_run(&mut self, run_followers: &[SquareSums], on_run_done: Option<&(dyn Fn(u64) + Sync)>) {
+        let mut pooled = SquareSums::default();
+        for (total, this_run) in self.followers.iter_mut().zip(run_followers) {
+            total.merge(this_run);
+            pooled.merge(this_run);
+        }
+        self.runs.push(pooled);
+        if let Some(done) = on_run_done {
+            done(1);
+        }
+    }
+}
+
 struct RunSink<'a> {
     chunk: &'a mut ChunkResult,
     run_followers: Vec<SquareSums>,
@@ -126,37 +156,55 @@ impl SampleSink for RunSink<'_> {
     #[inline]
     fn on_tick(&mut self, tick: u64, states: &[RobotState], followers: &[FollowerSample]) {
         let index = usize::try_from(tick).unwrap_or(usize::MAX);
-        // The tick's samples are summed here and added to the series once.
-        let mut tick_sums = [0.0; 3];
+        let chunk = &mut *self.chunk;
+        let errors = followers.iter().map(|sample| &sample.error);
+        record_tick(&mut chunk.series, &mut chunk.max_abs, &mut self.run_followers, index, errors);
         for (i, sample) in followers.iter().enumerate() {
-            let e = &sample.error;
-            // Wrapped once for every statistic (the error posture's θ already is, but a
-            // statistic must not rely on it).
-            let theta = wrap_angle(e.theta);
-            tick_sums[0] += e.x;
-            tick_sums[1] += e.y;
-            tick_sums[2] += theta;
-            self.run_followers[i].push_wrapped(e.x, e.y, theta);
-            let m = &mut self.chunk.max_abs[i];
-            m[0] = m[0].max(e.x.abs());
-            m[1] = m[1].max(e.y.abs());
-            m[2] = m[2].max(theta.abs());
             if let Some(estimate) = &sample.estimate
                 && let Some(nees) = estimate.nees(&states[i + 1].pose)
             {
-                self.chunk.nees.push(nees);
+                chunk.nees.push(nees);
             }
         }
-        self.chunk.series.add_sums(index, tick_sums, followers.len() as u64);
     }
+}
+
+/// One run's error samples of one tick (follower by follower) into the statistics: the
+/// run's sums of squares and the largest errors per follower, and the instant's ensemble
+/// sums, added to the series once. Both engines call it, so both give the same bits.
+#[inline]
+fn record_tick<'e>(
+    series: &mut EnsembleSeries,
+    max_abs: &mut [[f64; 3]],
+    run_followers: &mut [SquareSums],
+    index: usize,
+    errors: impl Iterator<Item = &'e ErrorPosture>,
+) {
+    let mut tick_sums = [0.0; 3];
+    let mut count = 0;
+    for ((e, stats), m) in errors.zip(run_followers.iter_mut()).zip(max_abs.iter_mut()) {
+        // Wrapped once for every statistic (the error posture's θ already is, but a
+        // statistic must not rely on it).
+        let theta = wrap_angle(e.theta);
+        tick_sums[0] += e.x;
+        tick_sums[1] += e.y;
+        tick_sums[2] += theta;
+        stats.push_wrapped(e.x, e.y, theta);
+        m[0] = m[0].max(e.x.abs());
+        m[1] = m[1].max(e.y.abs());
+        m[2] = m[2].max(theta.abs());
+        count += 1;
+    }
+    series.add_sums(index, tick_sums, count);
 }
 
 fn run_chunk(
     config: &SimConfig,
     seeds: &SeedTree,
     runs: std::ops::Range<u32>,
-    on_run_done: Option<&(dyn Fn(u64) + Sync)>,
+    options: &RunOptions<'_>,
 ) -> Result<ChunkResult, SimConfigError> {
+    let on_run_done = options.on_run_done;
     let n = config.formation.followers().len();
     let mut chunk = ChunkResult {
         series: EnsembleSeries::with_capacity(usize::try_from(config.ticks).unwrap_or(0)),
@@ -165,20 +213,43 @@ fn run_chunk(
         runs: Vec::with_capacity(runs.len()),
         nees: RunningStats::default(),
     };
+    if options.engine == Engine::Fastest && StableTrackingBatch::supports(config) {
+        return run_chunk_batched(config, seeds, runs, chunk, on_run_done);
+    }
     for run in runs {
         let mut sim = FleetSim::new(config, seeds, u64::from(run))?;
         let mut sink = RunSink { chunk: &mut chunk, run_followers: vec![SquareSums::default(); n] };
         sim.run(&mut sink);
         let run_followers = sink.run_followers;
-        let mut pooled = SquareSums::default();
-        for (total, this_run) in chunk.followers.iter_mut().zip(&run_followers) {
-            total.merge(this_run);
-            pooled.merge(this_run);
+        chunk.finish_run(&run_followers, on_run_done);
+    }
+    Ok(chunk)
+}
+
+/// [`run_chunk`] with the runs stepped together: the same statistics, fed in the same
+/// order (each instant's ensemble sums run by run), so the same bits.
+fn run_chunk_batched(
+    config: &SimConfig,
+    seeds: &SeedTree,
+    runs: std::ops::Range<u32>,
+    mut chunk: ChunkResult,
+    on_run_done: Option<&(dyn Fn(u64) + Sync)>,
+) -> Result<ChunkResult, SimConfigError> {
+    let n = config.formation.followers().len();
+    let lanes = runs.len();
+    let mut batch = StableTrackingBatch::new(config, seeds, u64::from(runs.start)..u64::from(runs.end))?;
+    let mut per_lane = vec![vec![SquareSums::default(); n]; lanes];
+    let (series, max_abs) = (&mut chunk.series, &mut chunk.max_abs);
+    batch.run(|tick, errors| {
+        let index = usize::try_from(tick).unwrap_or(usize::MAX);
+        // Run by run, as one FleetSim a run would add them.
+        for (lane, run_followers) in per_lane.iter_mut().enumerate() {
+            let of_lane = errors.iter().skip(lane).step_by(lanes.max(1));
+            record_tick(series, max_abs, run_followers, index, of_lane);
         }
-        chunk.runs.push(pooled);
-        if let Some(done) = on_run_done {
-            done(1);
-        }
+    });
+    for run_followers in per_lane {
+        chunk.finish_run(&run_followers, on_run_done);
     }
     Ok(chunk)
 }
@@ -208,7 +279,7 @@ pub fn run_experiment(
     let started = Instant::now();
     let work = || -> Result<Vec<ChunkResult>, SimConfigError> {
         jobs.par_iter()
-            .map(|(case, range)| run_chunk(&cases[*case].2, &seeds, range.clone(), options.on_run_done))
+            .map(|(case, range)| run_chunk(&cases[*case].2, &seeds, range.clone(), options))
             .collect()
     };
     let chunks = match options.threads {

@@ -21,9 +21,15 @@ fn short(runs: u32, duration: f64) -> Scenario {
 #[test]
 fn bit_identical_at_one_and_two_threads() {
     let s = short(9, 4.0);
-    let one = run_experiment(&s, &RunOptions { threads: Some(1), on_run_done: None }).unwrap();
-    let two = run_experiment(&s, &RunOptions { threads: Some(2), on_run_done: None }).unwrap();
-    let three = run_experiment(&s, &RunOptions { threads: Some(3), on_run_done: None }).unwrap();
+    let one =
+        run_experiment(&s, &RunOptions { threads: Some(1), on_run_done: None, ..RunOptions::default() })
+            .unwrap();
+    let two =
+        run_experiment(&s, &RunOptions { threads: Some(2), on_run_done: None, ..RunOptions::default() })
+            .unwrap();
+    let three =
+        run_experiment(&s, &RunOptions { threads: Some(3), on_run_done: None, ..RunOptions::default() })
+            .unwrap();
     assert_eq!(one.cases, two.cases);
     assert_eq!(one.cases, three.cases);
     // Bit-identical, not merely equal within tolerance: compare the encoded floats.
@@ -130,5 +136,49 @@ fn table1_is_statistically_unchanged_by_the_speed_work() {
         if let (Some(was), Some(nees)) = (old["mean_nees"].as_f64(), new.mean_nees) {
             assert!((nees - was).abs() <= 0.05, "{case} NEES {nees} against {was}");
         }
+    }
+}
+
+/// The stable-tracking cases run as batches of runs stepped together; a batch must give
+/// what one `FleetSim` a run gives, bit for bit — at both noise levels, with the motors'
+/// acceleration limits binding, Kanayama's law, the waypoint's reference, the exact-arc
+/// integrator and a chained formation, and with a run count that leaves a short last job.
+#[test]
+fn batched_runs_equal_one_simulation_a_run_bit_for_bit() {
+    let base = presets::text("paper-fit")
+        .unwrap()
+        .replace("runs = 100", "runs = 7")
+        .replace("duration = 240.0", "duration = 6.0");
+    let variants = [
+        base.clone(),
+        base.replace("input_noise = false", "input_noise = true")
+            .replace("law = \"paper\"", "law = \"kanayama\""),
+        base.replace("reference = \"leader\"", "reference = \"waypoint\"")
+            .replace("integrator = \"euler\"", "integrator = \"exact-arc\""),
+        base.replace(
+            "# [robot]\n# v_max = 2.0",
+            "[robot]\nv_max = 0.31\nomega_max = 0.5\naccel_max = 0.2\nalpha_max = 1.0\n#",
+        ),
+        base.replace(
+            "  { id = \"f3\", distance = 0.28284271247461906, bearing_deg = 0.0 },",
+            "  { id = \"f3\", leader = \"f1\", distance = 0.2, bearing_deg = -45.0 },",
+        ),
+    ];
+    for (i, text) in variants.iter().enumerate() {
+        assert!(i == 0 || *text != base, "variant {i} changed nothing");
+        let scenario =
+            flotilla_scenario::parse(text, "variant").unwrap_or_else(|e| panic!("variant {i}: {e}"));
+        let batched = run_experiment(&scenario, &RunOptions::default()).unwrap();
+        let per_run = run_experiment(
+            &scenario,
+            &RunOptions { engine: flotilla_repro::Engine::PerRun, ..RunOptions::default() },
+        )
+        .unwrap();
+        assert_eq!(batched.cases, per_run.cases, "variant {i}");
+        assert_eq!(
+            flotilla_repro::report::json(&batched).unwrap(),
+            flotilla_repro::report::json(&per_run).unwrap(),
+            "variant {i}: the bytes"
+        );
     }
 }
