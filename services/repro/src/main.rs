@@ -63,15 +63,8 @@ struct SweepArgs {
     /// a list `a,b,c`. Repeat for more axes; the first given is the outermost.
     #[arg(long = "set", value_name = "PATH=SPEC", required = true)]
     sets: Vec<String>,
-    /// Override the scenario's number of runs per case.
-    #[arg(long, value_name = "N")]
-    runs: Option<std::num::NonZeroU32>,
-    /// Override the scenario's seed.
-    #[arg(long, value_name = "SEED")]
-    seed: Option<u64>,
-    /// Worker threads (default: one per core). The result does not depend on it.
-    #[arg(long, value_name = "N")]
-    threads: Option<std::num::NonZeroUsize>,
+    #[command(flatten)]
+    monte_carlo: MonteCarloArgs,
     /// Directory for sweep.csv, sweep.json and the heatmaps (created if missing).
     #[arg(long, value_name = "DIR", default_value = "results/sweep")]
     out: PathBuf,
@@ -113,10 +106,9 @@ struct ScenarioChoice {
     preset: Option<String>,
 }
 
+/// What `run` and `sweep` let the command line change about the Monte Carlo.
 #[derive(Args)]
-struct RunArgs {
-    #[command(flatten)]
-    scenario: ScenarioChoice,
+struct MonteCarloArgs {
     /// Override the scenario's number of runs per case.
     #[arg(long, value_name = "N")]
     runs: Option<std::num::NonZeroU32>,
@@ -126,6 +118,14 @@ struct RunArgs {
     /// Worker threads (default: one per core). The result does not depend on it.
     #[arg(long, value_name = "N")]
     threads: Option<std::num::NonZeroUsize>,
+}
+
+#[derive(Args)]
+struct RunArgs {
+    #[command(flatten)]
+    scenario: ScenarioChoice,
+    #[command(flatten)]
+    monte_carlo: MonteCarloArgs,
     /// Directory for table.json, table.csv and the figures (created if missing).
     #[arg(long, value_name = "DIR", default_value = "results")]
     out: PathBuf,
@@ -138,14 +138,8 @@ struct RunArgs {
 }
 
 fn load_scenario(choice: &ScenarioChoice) -> Result<Scenario> {
-    match (&choice.scenario, &choice.preset) {
-        (Some(path), _) => Ok(flotilla_scenario::load(path)?),
-        (None, Some(name)) => match presets::load(name) {
-            Some(result) => Ok(result?),
-            None => bail!("unknown preset `{name}`; presets: {}", presets::names().join(", ")),
-        },
-        (None, None) => bail!("give a scenario file or --preset NAME"),
-    }
+    let (text, origin) = scenario_text(choice)?;
+    Ok(flotilla_scenario::parse(&text, &origin)?)
 }
 
 fn write(path: &Path, text: &str) -> Result<()> {
@@ -154,10 +148,10 @@ fn write(path: &Path, text: &str) -> Result<()> {
 
 fn run(args: &RunArgs) -> Result<()> {
     let mut scenario = load_scenario(&args.scenario)?;
-    if let Some(runs) = args.runs {
+    if let Some(runs) = args.monte_carlo.runs {
         scenario.runs = runs;
     }
-    if let Some(seed) = args.seed {
+    if let Some(seed) = args.monte_carlo.seed {
         scenario.seed = seed;
     }
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
@@ -167,7 +161,7 @@ fn run(args: &RunArgs) -> Result<()> {
     let bar = progress_bar(total, args.quiet);
     let tick = |n: u64| bar.inc(n);
     let options = RunOptions {
-        threads: args.threads.map(std::num::NonZeroUsize::get),
+        threads: args.monte_carlo.threads.map(std::num::NonZeroUsize::get),
         on_run_done: Some(&tick),
         ..RunOptions::default()
     };
@@ -231,7 +225,7 @@ fn scenario_text(choice: &ScenarioChoice) -> Result<(String, String)> {
 fn sweep(args: &SweepArgs) -> Result<()> {
     use flotilla_repro::sweep;
     let (text, origin) = scenario_text(&args.scenario)?;
-    let overrides = sweep::Overrides { runs: args.runs, seed: args.seed };
+    let overrides = sweep::Overrides { runs: args.monte_carlo.runs, seed: args.monte_carlo.seed };
     // Everything is validated before anything runs or is written.
     let plan = sweep::plan(&text, &origin, &args.sets, overrides)?;
     if !args.no_figures {
@@ -241,7 +235,7 @@ fn sweep(args: &SweepArgs) -> Result<()> {
     let bar = progress_bar(total, args.quiet);
     let tick = |n: u64| bar.inc(n);
     let options = RunOptions {
-        threads: args.threads.map(std::num::NonZeroUsize::get),
+        threads: args.monte_carlo.threads.map(std::num::NonZeroUsize::get),
         on_run_done: Some(&tick),
         ..RunOptions::default()
     };
