@@ -6,15 +6,12 @@
 
 #![allow(clippy::unwrap_used)] // test: a panic is the failure report
 
-use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use flotilla_core::sim::{Method, RobotState};
+use flotilla_core::sim::Method;
 use flotilla_e2e::fleet::{Finish, Fleet, client, get_text};
-use flotilla_e2e::lockstep::{Expected, Samples};
+use flotilla_e2e::lockstep::{Expected, LiveSamples};
 use flotilla_fleet::FleetKeys;
-use flotilla_fleet::wire::decode_sample;
-use flotilla_proto::{Stamped, TrackingError, v1};
 
 const TICKS: u64 = 300;
 
@@ -91,36 +88,9 @@ async fn equals_in_process(
 ) {
     let session = client(fleet).await;
     let keys = FleetKeys::new(&fleet.name).unwrap();
-    // Every key it receives, declared (`wire::declare_route`), as the fleet's own services do.
     let scenario = flotilla_scenario::presets::load(preset).unwrap().unwrap();
     let robots: Vec<String> = scenario.formation().unwrap().robots().map(ToString::to_string).collect();
-    let _routes = flotilla_fleet::wire::declare_robot_routes(
-        &session,
-        &keys,
-        robots.iter().map(String::as_str),
-        &["state", "error"],
-    )
-    .await
-    .unwrap();
-    let seen: Arc<Mutex<Samples>> = Arc::default();
-    let s = Arc::clone(&seen);
-    let _states_sub = session
-        .declare_subscriber(keys.every_robot("state"))
-        .callback(move |sample| {
-            let m = decode_sample::<v1::RobotState>(&sample).unwrap();
-            s.lock().unwrap().state(Stamped::<RobotState>::try_from(m).unwrap());
-        })
-        .await
-        .unwrap();
-    let e = Arc::clone(&seen);
-    let _errors_sub = session
-        .declare_subscriber(keys.every_robot("error"))
-        .callback(move |sample| {
-            let m = decode_sample::<v1::TrackingErrorSample>(&sample).unwrap();
-            e.lock().unwrap().error(&Stamped::<TrackingError>::try_from(m).unwrap());
-        })
-        .await
-        .unwrap();
+    let live = LiveSamples::subscribe(&session, &keys, robots.iter().map(String::as_str)).await;
     let finished = Finish::watch(&session, &keys).await;
     // A subscription reaches the follower processes through the plant, and a process that
     // publishes its first error samples before it has heard of it sends them to no one
@@ -134,5 +104,5 @@ async fn equals_in_process(
     for label in ["plant", "leader"].iter().chain(labels) {
         assert!(fleet.wait(label, Duration::from_secs(20)), "{label} failed\n{}", fleet.logs());
     }
-    Expected::simulate(preset, method, level, run, ticks).assert_equal(&seen.lock().unwrap());
+    Expected::simulate(preset, method, level, run, ticks).assert_equal(&live.samples.lock().unwrap());
 }

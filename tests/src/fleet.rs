@@ -25,6 +25,8 @@ pub struct Fleet {
     /// The fleet's PKI folder: every link mutual TLS with access control. `None`: the
     /// fleet runs `--insecure` (plain TCP), as the tests of other things do.
     pki: Option<PathBuf>,
+    /// Zenoh link options appended to the plant's listening endpoint (`#so_sndbuf=…`).
+    plant_link_options: String,
 }
 
 impl Fleet {
@@ -39,6 +41,7 @@ impl Fleet {
             dir: tempfile::tempdir().unwrap_or_else(|e| panic!("tempdir: {e}")),
             children: BTreeMap::new(),
             pki: None,
+            plant_link_options: String::new(),
         }
     }
 
@@ -104,7 +107,11 @@ impl Fleet {
         let mut a =
             vec!["--fleet".to_owned(), self.name.clone(), "--scenario".to_owned(), self.scenario.clone()];
         a.push(if listen { "--listen".to_owned() } else { "--connect".to_owned() });
-        a.push(self.endpoint());
+        a.push(if listen {
+            format!("{}{}", self.endpoint(), self.plant_link_options)
+        } else {
+            self.endpoint()
+        });
         a.extend(self.security());
         a.extend(self.run_args.iter().cloned());
         a
@@ -125,6 +132,38 @@ impl Fleet {
         a.extend(self.security());
         a.extend(self.run_args.iter().cloned());
         a
+    }
+
+    /// Starts `program` under `label` as a Zenoh *client* of `endpoint` (a
+    /// [`crate::faultlink::FaultLink`] in front of the plant, say): its one link is that
+    /// endpoint, and the plant routes everything it sends and receives, so every byte of it
+    /// crosses that link. `leading` come first (a subcommand), `extra` last.
+    pub fn spawn_client(
+        &mut self,
+        label: &str,
+        program: &str,
+        endpoint: &str,
+        leading: &[&str],
+        extra: &[&str],
+    ) {
+        let mut args: Vec<String> = leading.iter().map(|s| (*s).to_owned()).collect();
+        args.extend(self.common_via(endpoint));
+        args.extend(["--zenoh-mode".to_owned(), "client".to_owned()]);
+        args.extend(extra.iter().map(|s| (*s).to_owned()));
+        self.spawn(label, program, &args);
+    }
+
+    /// The process id of `label`, while it runs.
+    #[must_use]
+    pub fn pid(&self, label: &str) -> Option<u32> {
+        self.children.get(label).map(Child::id)
+    }
+
+    /// Gives the plant's listening endpoint zenoh's link options `options`, e.g.
+    /// `so_sndbuf=65536` (the socket buffers of every link the plant accepts). Call before
+    /// [`Fleet::plant`].
+    pub fn set_plant_link_options(&mut self, options: &str) {
+        self.plant_link_options = format!("#{options}");
     }
 
     /// Starts the plant with `extra` arguments, and waits (up to 60 s) until it holds its

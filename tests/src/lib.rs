@@ -11,6 +11,7 @@ use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 pub mod compose;
+pub mod faultlink;
 pub mod fleet;
 pub mod lockstep;
 pub mod recording;

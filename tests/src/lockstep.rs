@@ -55,6 +55,58 @@ impl Samples {
     }
 }
 
+/// Every state and error sample a fleet publishes, kept as they arrive (for a comparison
+/// with [`Expected`] once the run is over).
+pub struct LiveSamples {
+    /// What has arrived.
+    pub samples: std::sync::Arc<std::sync::Mutex<Samples>>,
+    _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    _routes: Vec<zenoh::key_expr::KeyExpr<'static>>,
+}
+
+impl LiveSamples {
+    /// Subscribes `session` to every state and error sample of fleet `keys`, whose robots
+    /// are `robots` (their keys declared, as the fleet's own services do:
+    /// `wire::declare_route`).
+    ///
+    /// # Panics
+    /// When a subscription fails, or a sample does not decode.
+    pub async fn subscribe<'r>(
+        session: &zenoh::Session,
+        keys: &flotilla_fleet::FleetKeys,
+        robots: impl IntoIterator<Item = &'r str>,
+    ) -> Self {
+        use flotilla_fleet::wire::decode_sample;
+        use flotilla_proto::v1;
+        let routes = flotilla_fleet::wire::declare_robot_routes(session, keys, robots, &["state", "error"])
+            .await
+            .unwrap_or_else(|e| panic!("declare routes: {e}"));
+        let samples: std::sync::Arc<std::sync::Mutex<Samples>> = std::sync::Arc::default();
+        let s = std::sync::Arc::clone(&samples);
+        let states = session
+            .declare_subscriber(keys.every_robot("state"))
+            .callback(move |sample| {
+                let m = decode_sample::<v1::RobotState>(&sample).unwrap_or_else(|e| panic!("state: {e}"));
+                let state = Stamped::<RobotState>::try_from(m).unwrap_or_else(|e| panic!("state: {e}"));
+                s.lock().unwrap_or_else(std::sync::PoisonError::into_inner).state(state);
+            })
+            .await
+            .unwrap_or_else(|e| panic!("state subscriber: {e}"));
+        let e = std::sync::Arc::clone(&samples);
+        let errors = session
+            .declare_subscriber(keys.every_robot("error"))
+            .callback(move |sample| {
+                let m = decode_sample::<v1::TrackingErrorSample>(&sample)
+                    .unwrap_or_else(|e| panic!("error: {e}"));
+                let error = Stamped::<TrackingError>::try_from(m).unwrap_or_else(|e| panic!("error: {e}"));
+                e.lock().unwrap_or_else(std::sync::PoisonError::into_inner).error(&error);
+            })
+            .await
+            .unwrap_or_else(|e| panic!("error subscriber: {e}"));
+        Self { samples, _subscribers: vec![states, errors], _routes: routes }
+    }
+}
+
 /// The in-process run a lockstep fleet must equal.
 pub struct Expected {
     /// The robots, leader first.

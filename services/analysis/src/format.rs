@@ -9,7 +9,8 @@
 //! that came closer than `2r`, closest first, then by names; metres and seconds; `null`s
 //! when no tick had two robots —, `events` —
 //! each `{ tick, time_s, kind, subject, role, formation_epoch, detail }` —,
-//! `events_not_listed`); `groups` (per
+//! `events_not_listed`, `gaps` — `null` when the file has no gap record (its recorder was
+//! killed), else `{ topic: samples lost }` from the recorder's sequence numbers —); `groups` (per
 //! method × noise level: `method`, `sigma_v`, `sigma_omega`, `files`, `dt`, `ticks`,
 //! `followers` and `overall` — each `{ id, samples, per_run, ensemble, max_abs,
 //! final_error, convergence_time_s, unconverged }` where every triple is
@@ -338,6 +339,16 @@ fn render(report: &Report, style: Style) -> String {
             let _ = writeln!(out, "… and {more} more pair(s): `--format json` lists them all");
         }
     }
+    // What each file lost on its way to the recorder, as the recorder counted it.
+    let lost: Vec<String> = report.files.iter().map(gap_line).collect();
+    match style {
+        Style::Text => writeln!(out, "\nSamples lost before the recorder (sequence gaps):"),
+        Style::Markdown => writeln!(out, "\n**Samples lost before the recorder (sequence gaps)**\n"),
+    }
+    .ok();
+    for line in lost {
+        let _ = writeln!(out, "{}{line}", if style == Style::Markdown { "- " } else { "  " });
+    }
     // The fleet's events, per file that has any.
     for f in report.files.iter().filter(|f| !f.events.is_empty()) {
         let title = format!("Events of {} ({} listed", f.path, f.events.len());
@@ -443,4 +454,19 @@ pub fn csv(report: &Report) -> Result<String, AnalysisError> {
     }
     let bytes = w.into_inner().map_err(|e| err(csv::Error::from(e.into_error())))?;
     Ok(String::from_utf8_lossy(&bytes).into_owned())
+}
+
+/// One file's lost samples, in words: the total and each topic that lost any.
+fn gap_line(f: &crate::report::FileReport) -> String {
+    match (&f.gaps, f.samples_lost()) {
+        (Some(gaps), Some(lost)) if lost > 0 => {
+            let topics: Vec<String> =
+                gaps.iter().filter(|(_, n)| **n > 0).map(|(topic, n)| format!("{topic} {n}")).collect();
+            format!("{}: {lost} ({})", f.path, topics.join(", "))
+        }
+        (Some(_), _) => format!("{}: none", f.path),
+        (None, _) => {
+            format!("{}: not counted (the file has no gap record: its recorder did not close it)", f.path)
+        }
+    }
 }

@@ -21,7 +21,7 @@ use anyhow::{Result, anyhow, bail};
 use flotilla_fleet::FleetKeys;
 use flotilla_fleet::keys::Role;
 use flotilla_fleet::run_info::{self, RunDescription, ScenarioSource};
-use flotilla_fleet::wire::MessagePublisher;
+use flotilla_fleet::wire::{Delivery, MessagePublisher};
 use flotilla_proto::{WireMessage, decode, v1};
 use tracing::{info, warn};
 
@@ -412,7 +412,9 @@ async fn wait_for_listeners(
         }
         // A peer's token can come before its subscriptions reach this session's
         // publishers: wait, as long as there is time, until the clock has a subscriber.
-        if let Ok(probe) = MessagePublisher::<v1::Clock>::on_demand(session, keys.clock()).await {
+        if let Ok(probe) =
+            MessagePublisher::<v1::Clock>::on_demand(session, keys.clock(), Delivery::Lossless).await
+        {
             while !probe.wanted() && tokio::time::Instant::now() < deadline {
                 tokio::time::sleep(Duration::from_millis(20)).await;
             }
@@ -425,7 +427,12 @@ async fn wait_for_listeners(
         return;
     }
     let Some(first) = run.config.formation.followers().first().map(|f| f.id.to_string()) else { return };
-    let Ok(probe) = MessagePublisher::<v1::TrackingErrorSample>::on_demand(session, keys.error(&first)).await
+    let Ok(probe) = MessagePublisher::<v1::TrackingErrorSample>::on_demand(
+        session,
+        keys.error(&first),
+        Delivery::Lossless,
+    )
+    .await
     else {
         return;
     };

@@ -36,7 +36,7 @@ use flotilla_core::sim::{Method, RobotState};
 use flotilla_core::stats::{ErrorStats, RmsTriple};
 use flotilla_proto::{Stamped, TrackingError, v1};
 use flotilla_record::limits::{MAX_TEXT_BYTES, clip};
-use flotilla_record::{RUN_METADATA, TOML_MEDIA_TYPE};
+use flotilla_record::{GAPS_METADATA, RUN_METADATA, TOML_MEDIA_TYPE};
 use flotilla_scenario::paper;
 use serde::{Deserialize, Serialize};
 
@@ -152,6 +152,18 @@ pub struct FileReport {
     pub events: Vec<EventReport>,
     /// Events beyond [`MAX_EVENTS`], counted but not listed.
     pub events_not_listed: u64,
+    /// Samples lost in transit, per topic, as the recorder counted them (missing sequence
+    /// numbers: the file's `flotilla.gaps` record); `None` when the file has no such record
+    /// (a recorder killed before it closed the file).
+    pub gaps: Option<BTreeMap<String, u64>>,
+}
+
+impl FileReport {
+    /// Every sample the recorder counted as lost, over all topics (saturating).
+    #[must_use]
+    pub fn samples_lost(&self) -> Option<u64> {
+        self.gaps.as_ref().map(|g| g.values().fold(0u64, |sum, n| sum.saturating_add(*n)))
+    }
 }
 
 /// Events listed per file; more are counted in [`FileReport::events_not_listed`].
@@ -277,6 +289,9 @@ struct FileVisitor<'a> {
     /// Events that make the run other than the paper's experiment (formation changes,
     /// robots stopped), listed or not.
     departures: u64,
+    /// The `flotilla.gaps` record, read; values that are not counts are named here.
+    gaps: Option<BTreeMap<String, u64>>,
+    malformed_gaps: Vec<String>,
 }
 
 fn parse_f64(fields: Option<&BTreeMap<String, String>>, key: &str) -> Option<f64> {
@@ -388,6 +403,18 @@ impl Visitor for FileVisitor<'_> {
         if name == RUN_METADATA && self.run.is_none() {
             self.run = Some(fields.clone());
         }
+        if name == GAPS_METADATA && self.gaps.is_none() {
+            let mut gaps = BTreeMap::new();
+            for (topic, count) in fields {
+                match count.parse::<u64>() {
+                    Ok(n) => {
+                        gaps.insert(clip(topic, MAX_TEXT_BYTES), n);
+                    }
+                    Err(_) => self.malformed_gaps.push(clip(topic, MAX_TEXT_BYTES)),
+                }
+            }
+            self.gaps = Some(gaps);
+        }
     }
 
     fn attachment(&mut self, name: &str, media_type: &str, data: &[u8]) {
@@ -484,11 +511,21 @@ pub(crate) fn accumulate(files: &[PathBuf], options: &ReportOptions) -> Result<A
             events: Vec::new(),
             events_not_listed: 0,
             departures: 0,
+            gaps: None,
+            malformed_gaps: Vec::new(),
         };
         let read = read_recording(path, &mut visitor)?;
         let run = visitor.run.clone();
         let events = std::mem::take(&mut visitor.events);
         let events_not_listed = visitor.events_not_listed;
+        let gaps = visitor.gaps.take();
+        if !visitor.malformed_gaps.is_empty() {
+            warnings.push(format!(
+                "warning: {}: the {GAPS_METADATA} record counts no whole number for {}: those topics are left out",
+                path.display(),
+                visitor.malformed_gaps.join(", ")
+            ));
+        }
         let shown = path.display().to_string();
         let (group, safety) = visitor.finish(&shown);
         warnings.extend(read.warnings(path));
@@ -517,7 +554,17 @@ pub(crate) fn accumulate(files: &[PathBuf], options: &ReportOptions) -> Result<A
             safety,
             events,
             events_not_listed,
+            gaps,
         });
+        if let Some(report) = reports.last()
+            && let Some(lost) = report.samples_lost().filter(|n| *n > 0)
+        {
+            warnings.push(format!(
+                "warning: {}: {lost} samples were lost before they reached the recorder (sequence gaps, per topic in \
+                 the report): the figures are over what was recorded",
+                path.display()
+            ));
+        }
     }
     Ok((groups, reports, warnings))
 }

@@ -29,8 +29,8 @@ use tracing::{info, warn};
 use zenoh::Session;
 
 use crate::keys::{FleetKeys, Role};
-use crate::tick::{ClockRules, Throttle, TickAssembly};
-use crate::wire::{MessagePublisher, decode_sample};
+use crate::tick::{ClockDeadMan, ClockRules, ClockVerdict, Throttle, TickAssembly};
+use crate::wire::{Delivery, MessagePublisher, decode_sample};
 
 /// How the follower process runs.
 #[derive(Debug, Clone)]
@@ -41,6 +41,9 @@ pub struct FollowerOptions {
     pub brake_ticks: u64,
     /// Where the robots' states are read.
     pub state_feed: StateFeed,
+    /// Real time: how long without the plant's clock before the controllers count
+    /// themselves cut off ([`ClockDeadMan`]).
+    pub clock_timeout: Duration,
 }
 
 /// Where a follower process reads the robots' states from.
@@ -114,6 +117,11 @@ async fn fetch_formation(
         tokio::time::sleep(Duration::from_millis(20 * attempt.min(10))).await;
     }
     bail!("cannot fetch formation {selector}: {last_error}")
+}
+
+/// Whole milliseconds of `d`, for logs.
+fn millis(d: Duration) -> u64 {
+    u64::try_from(d.as_millis()).unwrap_or(u64::MAX)
 }
 
 /// How long one formation fetch may take before the tick goes on with the formation held.
@@ -266,6 +274,7 @@ pub async fn run(
     let mut refused_log = Throttle::new(Duration::from_secs(1));
     // A formation that could not be fetched is asked for again at most this often.
     let mut fetch_failed: Option<(u64, Instant)> = None;
+    let mut dead_man = ClockDeadMan::new(options.clock_timeout);
     loop {
         tokio::select! {
             sample = recv(&states, "state") => {
@@ -311,7 +320,38 @@ pub async fn run(
             sample = recv(&clock, "clock") => {
                 let sample = sample?;
                 let decoded = decode_sample::<v1::Clock>(&sample).map_err(anyhow::Error::from).and_then(|c| Ok(ClockTick::try_from(c)?));
-                ticks.take_clock(decoded, &mut refused_log, Instant::now());
+                let heard = decoded.as_ref().ok().map(|c| (c.mode, c.finished));
+                let now = Instant::now();
+                let verdict = ticks.take_clock(decoded, &mut refused_log, now);
+                if let (Some((mode, finished)), Some(ClockVerdict::Accepted | ClockVerdict::Resynchronised)) = (heard, verdict) {
+                    if let Some(silent) = dead_man.clock(mode, finished, now) {
+                        info!(silent_ms = millis(silent), followers = ?options.ids, "the plant's clock is back: controlling again");
+                    }
+                    // The clock's mode says how samples meet a slow link (wire::Delivery).
+                    let delivery = Delivery::of(mode);
+                    for h in &mut hosted {
+                        h.cmd.set_delivery(&session, delivery).await?;
+                        h.error.set_delivery(&session, delivery).await?;
+                        h.estimate.set_delivery(&session, delivery).await?;
+                    }
+                }
+            }
+            () = crate::tick::until(dead_man.deadline()) => {
+                if let Some(silent) = dead_man.poll(Instant::now()) {
+                    // The plant (the robots' side) holds every robot whose commands stop; a
+                    // controller cut off from it has nothing to act on and must not resume
+                    // from a command it gave before the silence.
+                    warn!(
+                        silent_ms = millis(silent),
+                        outages = dead_man.trips(),
+                        followers = ?options.ids,
+                        "no clock from the plant: cut off from the robots, braking to a stop until it returns"
+                    );
+                    for h in &mut hosted {
+                        h.braking = None;
+                        h.last_command = Velocity::ZERO;
+                    }
+                }
             }
         }
         // Compute every tick whose inputs are complete, oldest first.

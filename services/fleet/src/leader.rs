@@ -19,8 +19,8 @@ use tracing::{info, warn};
 use zenoh::Session;
 
 use crate::keys::{FleetKeys, Role};
-use crate::tick::{ClockRules, Throttle, TickAssembly};
-use crate::wire::{MessagePublisher, decode_sample};
+use crate::tick::{ClockDeadMan, ClockRules, ClockVerdict, Throttle, TickAssembly};
+use crate::wire::{Delivery, MessagePublisher, decode_sample};
 
 /// Where the leader's commands come from.
 #[derive(Debug, Clone, PartialEq)]
@@ -92,6 +92,7 @@ pub async fn run(
     dt: f64,
     run_index: Option<u64>,
     mut source: LeaderSource,
+    clock_timeout: Duration,
 ) -> Result<()> {
     let clock = session
         .declare_subscriber(keys.clock())
@@ -126,12 +127,34 @@ pub async fn run(
         .map_err(|e| anyhow::anyhow!("liveliness token: {e}"))?;
     info!(leader = leader_id, "leader up");
     let mut manual = Velocity::ZERO;
+    let mut dead_man = ClockDeadMan::new(clock_timeout);
     loop {
         tokio::select! {
             sample = clock.recv_async() => {
                 let sample = sample.map_err(|e| anyhow::anyhow!("clock closed: {e}"))?;
                 let decoded = decode_sample::<v1::Clock>(&sample).map_err(anyhow::Error::from).and_then(|c| Ok(ClockTick::try_from(c)?));
-                ticks.take_clock(decoded, &mut refused_log, Instant::now());
+                let heard = decoded.as_ref().ok().map(|c| (c.mode, c.finished));
+                let now = Instant::now();
+                let verdict = ticks.take_clock(decoded, &mut refused_log, now);
+                if let (Some((mode, finished)), Some(ClockVerdict::Accepted | ClockVerdict::Resynchronised)) = (heard, verdict) {
+                    if let Some(silent) = dead_man.clock(mode, finished, now) {
+                        info!(silent_ms = u64::try_from(silent.as_millis()).unwrap_or(u64::MAX), "the plant's clock is back: driving again");
+                    }
+                    // The clock's mode says how samples meet a slow link (wire::Delivery).
+                    cmd.set_delivery(&session, Delivery::of(mode)).await?;
+                }
+            }
+            () = crate::tick::until(dead_man.deadline()) => {
+                if let Some(silent) = dead_man.poll(Instant::now()) {
+                    // An operator's last velocity must not drive the robot again when the
+                    // link returns: teleop starts again from a stop, at the next command.
+                    warn!(
+                        silent_ms = u64::try_from(silent.as_millis()).unwrap_or(u64::MAX),
+                        outages = dead_man.trips(),
+                        "no clock from the plant: cut off from the robot, braking to a stop until it returns"
+                    );
+                    manual = Velocity::ZERO;
+                }
             }
             sample = own_state.recv_async() => {
                 let sample = sample.map_err(|e| anyhow::anyhow!("state closed: {e}"))?;

@@ -41,7 +41,7 @@ use crate::keys::{FleetKeys, Role};
 use crate::run_info::RunDescription;
 use crate::separation::{SeparationMonitor, SeparationStatus};
 use crate::tick::Throttle;
-use crate::wire::{MessagePublisher, decode_sample};
+use crate::wire::{Delivery, MessagePublisher, decode_sample};
 
 /// How the plant runs.
 #[derive(Debug, Clone)]
@@ -359,25 +359,37 @@ pub async fn run(
 
     // One simulator per fleet.
     crate::presence::refuse_duplicate(&session, &keys, Role::Plant, crate::presence::Identities::Any).await?;
+    // In real time a peer on a slow link loses samples rather than holding up the clock.
+    let delivery = Delivery::of(options.mode);
     let mut state_pubs = Vec::new();
     let mut measurement_pubs = BTreeMap::new();
     for id in &ids {
         // Per-robot states for whoever subscribes to them; the controllers read `states`.
-        state_pubs.push(MessagePublisher::<v1::RobotState>::on_demand(&session, keys.state(id)).await?);
+        state_pubs
+            .push(MessagePublisher::<v1::RobotState>::on_demand(&session, keys.state(id), delivery).await?);
     }
-    let mut fleet_state_pub = MessagePublisher::<v1::FleetState>::declare(&session, keys.states()).await?;
-    let mut separation_pub = MessagePublisher::<v1::Separation>::declare(&session, keys.separation()).await?;
+    let mut fleet_state_pub =
+        MessagePublisher::<v1::FleetState>::declare_delivered(&session, keys.states(), delivery).await?;
+    let mut separation_pub =
+        MessagePublisher::<v1::Separation>::declare_delivered(&session, keys.separation(), delivery).await?;
     for (i, fc) in config.followers.iter().enumerate() {
         if matches!(fc.localisation, flotilla_core::sim::Localisation::Ekf(_)) {
             let id = &ids[i + 1];
             measurement_pubs.insert(
                 i + 1,
-                MessagePublisher::<v1::Measurement>::declare(&session, keys.measurement(id)).await?,
+                MessagePublisher::<v1::Measurement>::declare_delivered(
+                    &session,
+                    keys.measurement(id),
+                    delivery,
+                )
+                .await?,
             );
         }
     }
-    let mut clock_pub = MessagePublisher::<v1::Clock>::declare(&session, keys.clock()).await?;
-    let mut event_pub = MessagePublisher::<v1::FleetEvent>::declare(&session, keys.events()).await?;
+    let mut clock_pub =
+        MessagePublisher::<v1::Clock>::declare_delivered(&session, keys.clock(), delivery).await?;
+    let mut event_pub =
+        MessagePublisher::<v1::FleetEvent>::declare_delivered(&session, keys.events(), delivery).await?;
     let command_sub = session
         .declare_subscriber(keys.every_robot("cmd"))
         .await

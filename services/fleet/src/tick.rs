@@ -623,6 +623,124 @@ impl Throttle {
     }
 }
 
+/// A controller's dead-man timer on the plant's clock.
+///
+/// In real time the plant's clock comes every tick; a controller that has heard none for
+/// `timeout` is cut off from its robot (a link down, stalled or black-holed, or the plant
+/// gone) and must not act on what it last knew. The timer arms on the first real-time clock
+/// and trips once per silence; the next clock ends the outage. A lockstep clock never arms
+/// it: there the plant waits for the slowest peer, and a long wait is not a fault. Time is
+/// passed in: the timer does no I/O.
+#[derive(Debug, Clone)]
+pub struct ClockDeadMan {
+    timeout: Duration,
+    /// When the last real-time clock came; `None` while disarmed.
+    last: Option<Instant>,
+    /// When the current outage tripped the timer.
+    tripped_at: Option<Instant>,
+    trips: u64,
+}
+
+impl ClockDeadMan {
+    /// How long a controller waits for the clock by default: twice the plant's default
+    /// command timeout, so the plant (the robots' side) holds a robot before its
+    /// controller gives up on the link.
+    pub const DEFAULT_TIMEOUT: Duration = Duration::from_millis(1000);
+
+    /// A disarmed timer that trips after `timeout` without a clock.
+    #[must_use]
+    pub fn new(timeout: Duration) -> Self {
+        Self { timeout, last: None, tripped_at: None, trips: 0 }
+    }
+
+    /// A believed clock of `mode` arrived at `now`. Returns how long the plant was silent
+    /// when this clock ends an outage the timer had tripped on.
+    pub fn clock(&mut self, mode: ClockMode, finished: bool, now: Instant) -> Option<Duration> {
+        let silent = self.last.map(|last| now.saturating_duration_since(last));
+        self.last = (mode == ClockMode::RealTime && !finished).then_some(now);
+        self.tripped_at.take().and(silent)
+    }
+
+    /// When the timer trips if no clock comes first; `None` while disarmed or tripped.
+    #[must_use]
+    pub fn deadline(&self) -> Option<Instant> {
+        if self.tripped_at.is_some() {
+            return None;
+        }
+        self.last.map(|last| last + self.timeout)
+    }
+
+    /// Trips the timer if its deadline has passed at `now`: then returns how long the clock
+    /// has been silent (once per outage).
+    pub fn poll(&mut self, now: Instant) -> Option<Duration> {
+        let deadline = self.deadline()?;
+        if now < deadline {
+            return None;
+        }
+        self.tripped_at = Some(now);
+        self.trips += 1;
+        self.last.map(|last| now.saturating_duration_since(last))
+    }
+
+    /// Whether the clock is silent past the timeout now.
+    #[must_use]
+    pub fn tripped(&self) -> bool {
+        self.tripped_at.is_some()
+    }
+
+    /// Outages so far.
+    #[must_use]
+    pub fn trips(&self) -> u64 {
+        self.trips
+    }
+}
+
+/// Waits until `deadline`; forever when there is none (a `select!` arm that never fires).
+pub async fn until(deadline: Option<Instant>) {
+    match deadline {
+        Some(at) => tokio::time::sleep_until(at.into()).await,
+        None => std::future::pending().await,
+    }
+}
+
+#[cfg(test)]
+mod dead_man_tests {
+    use super::*;
+
+    #[test]
+    fn trips_once_per_silence_and_reports_the_outage_when_the_clock_returns() {
+        let t0 = Instant::now();
+        let ms = Duration::from_millis;
+        let mut timer = ClockDeadMan::new(ms(1000));
+        assert_eq!(timer.deadline(), None, "disarmed until a clock comes");
+        assert_eq!(timer.clock(ClockMode::RealTime, false, t0), None);
+        assert_eq!(timer.deadline(), Some(t0 + ms(1000)));
+        assert_eq!(timer.poll(t0 + ms(999)), None);
+        assert_eq!(timer.poll(t0 + ms(1200)), Some(ms(1200)));
+        assert!(timer.tripped());
+        assert_eq!(timer.poll(t0 + ms(3000)), None, "once per outage");
+        assert_eq!(timer.deadline(), None);
+        assert_eq!(timer.clock(ClockMode::RealTime, false, t0 + ms(5000)), Some(ms(5000)));
+        assert!(!timer.tripped());
+        assert_eq!(timer.trips(), 1);
+        // A clock in time ends nothing.
+        assert_eq!(timer.clock(ClockMode::RealTime, false, t0 + ms(5010)), None);
+        assert_eq!(timer.poll(t0 + ms(6100)), Some(ms(1090)));
+        assert_eq!(timer.trips(), 2);
+    }
+
+    #[test]
+    fn lockstep_and_the_last_clock_disarm_it() {
+        let t0 = Instant::now();
+        let mut timer = ClockDeadMan::new(Duration::from_millis(100));
+        timer.clock(ClockMode::Lockstep, false, t0);
+        assert_eq!(timer.poll(t0 + Duration::from_secs(60)), None, "lockstep waits are not faults");
+        timer.clock(ClockMode::RealTime, false, t0);
+        timer.clock(ClockMode::RealTime, true, t0 + Duration::from_millis(10));
+        assert_eq!(timer.poll(t0 + Duration::from_secs(60)), None, "a finished run is silent on purpose");
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

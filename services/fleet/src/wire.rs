@@ -18,12 +18,47 @@ pub fn encoding_of<M: WireMessage>() -> Encoding {
     Encoding::APPLICATION_PROTOBUF.with_schema(M::FULL_NAME)
 }
 
+/// What a publisher does when a link cannot take its samples as fast as they come.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Delivery {
+    /// Wait for room (zenoh's `Block`): lockstep needs every sample, and the fleet waits
+    /// for its slowest peer anyway.
+    #[default]
+    Lossless,
+    /// Drop the sample for that link only (zenoh's `Drop`): in real time a slow peer (a
+    /// recorder on a poor link, say) must not hold up the plant or the controllers, and a
+    /// late sample is worth nothing. Its receiver counts what it missed from the sequence
+    /// numbers.
+    Latest,
+}
+
+impl Delivery {
+    /// The delivery a fleet running on `mode`'s clock needs.
+    #[must_use]
+    pub fn of(mode: flotilla_proto::ClockMode) -> Self {
+        match mode {
+            flotilla_proto::ClockMode::Lockstep => Self::Lossless,
+            flotilla_proto::ClockMode::RealTime => Self::Latest,
+        }
+    }
+
+    fn congestion_control(self) -> CongestionControl {
+        match self {
+            Self::Lossless => CongestionControl::Block,
+            Self::Latest => CongestionControl::Drop,
+        }
+    }
+}
+
 /// A publisher of one message type on one key, counting sequence numbers. Samples are
-/// sent reliably and block rather than drop under congestion (in lockstep every sample is
-/// needed). Not express: zenoh batches the plant's per-tick burst (every state, then the
-/// clock) into few writes, which measured faster for lockstep than express sends.
+/// sent reliably; under congestion they wait or are dropped as its [`Delivery`] says
+/// (a process that learns the fleet's clock mode later changes it with
+/// [`MessagePublisher::set_delivery`]). Not express: zenoh batches the plant's per-tick
+/// burst (every state, then the clock) into few writes, which measured faster for lockstep
+/// than express sends.
 pub struct MessagePublisher<M> {
     publisher: zenoh::pubsub::Publisher<'static>,
+    delivery: Delivery,
     next_sequence: u64,
     /// Whether any subscriber matches the key, for a publisher declared
     /// [`MessagePublisher::on_demand`] (kept current by zenoh's matching listener).
@@ -32,23 +67,42 @@ pub struct MessagePublisher<M> {
 }
 
 impl<M: WireMessage> MessagePublisher<M> {
-    /// Declares the publisher on `key`.
+    /// Declares the publisher on `key`, [`Delivery::Lossless`].
     pub async fn declare(session: &Session, key: String) -> Result<Self> {
-        let declared = declare_route(session, &key).await?;
-        let publisher = session
-            .declare_publisher(declared)
-            .encoding(encoding_of::<M>())
-            .congestion_control(CongestionControl::Block)
-            .await
-            .map_err(|e| anyhow::anyhow!("cannot declare publisher on {key}: {e}"))?;
-        Ok(Self { publisher, next_sequence: 0, matched: None, _message: PhantomData })
+        Self::declare_delivered(session, key, Delivery::Lossless).await
+    }
+
+    /// Declares the publisher on `key` with `delivery`.
+    pub async fn declare_delivered(session: &Session, key: String, delivery: Delivery) -> Result<Self> {
+        let publisher = publisher_for::<M>(session, &key, delivery).await?;
+        Ok(Self { publisher, delivery, next_sequence: 0, matched: None, _message: PhantomData })
+    }
+
+    /// Changes how samples meet congestion from now on (zenoh fixes it when a publisher is
+    /// declared, so the key is declared again); the sequence numbers go on. Does nothing
+    /// when `delivery` is already this publisher's. Not for a publisher declared
+    /// [`MessagePublisher::on_demand`] (its matching listener belongs to the first).
+    pub async fn set_delivery(&mut self, session: &Session, delivery: Delivery) -> Result<()> {
+        if delivery == self.delivery || self.matched.is_some() {
+            return Ok(());
+        }
+        let key = self.publisher.key_expr().to_string();
+        self.publisher = publisher_for::<M>(session, &key, delivery).await?;
+        self.delivery = delivery;
+        Ok(())
+    }
+
+    /// How samples meet congestion.
+    #[must_use]
+    pub fn delivery(&self) -> Delivery {
+        self.delivery
     }
 
     /// Declares the publisher on `key` for messages that are worth sending only while some
     /// subscriber matches the key ([`MessagePublisher::wanted`]): zenoh tells the publisher
     /// when the first subscriber comes and the last goes, wherever they are in the network.
-    pub async fn on_demand(session: &Session, key: String) -> Result<Self> {
-        let mut this = Self::declare(session, key.clone()).await?;
+    pub async fn on_demand(session: &Session, key: String, delivery: Delivery) -> Result<Self> {
+        let mut this = Self::declare_delivered(session, key.clone(), delivery).await?;
         let matched = Arc::new(AtomicBool::new(false));
         let flag = Arc::clone(&matched);
         this.publisher
@@ -85,6 +139,20 @@ impl<M: WireMessage> MessagePublisher<M> {
     pub async fn put(&self, message: &M) -> Result<()> {
         self.publisher.put(encode(message)).await.map_err(|e| anyhow::anyhow!("publish failed: {e}"))
     }
+}
+
+async fn publisher_for<M: WireMessage>(
+    session: &Session,
+    key: &str,
+    delivery: Delivery,
+) -> Result<zenoh::pubsub::Publisher<'static>> {
+    let declared = declare_route(session, key).await?;
+    session
+        .declare_publisher(declared)
+        .encoding(encoding_of::<M>())
+        .congestion_control(delivery.congestion_control())
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot declare publisher on {key}: {e}"))
 }
 
 /// The plant's clock a sample carries, if it decodes and passes `ClockTick`'s checks.

@@ -32,6 +32,11 @@ struct Args {
     /// or `per-robot`, each robot's `robot/<id>/state` (to measure the difference).
     #[arg(long, env = "FLOTILLA_STATE_FEED", value_enum, default_value_t = StateFeed::Fleet)]
     state_feed: StateFeed,
+    /// Real time: milliseconds without the plant's clock after which the controllers count
+    /// themselves cut off from their robots and say so (a dead-man timer; the plant holds
+    /// the robots), until the clock returns.
+    #[arg(long, env = "FLOTILLA_CLOCK_TIMEOUT_MS", default_value_t = 1000, value_name = "MS")]
+    clock_timeout_ms: u64,
 }
 
 fn main() -> ExitCode {
@@ -54,6 +59,9 @@ fn main() -> ExitCode {
             if !(args.brake_time.is_finite() && args.brake_time >= 0.0) {
                 bail!("--brake-time must be finite and non-negative");
             }
+            if args.clock_timeout_ms == 0 {
+                bail!("--clock-timeout-ms must be at least 1");
+            }
             // One process hosting several followers speaks as the all-followers identity.
             let who = match ids.as_slice() {
                 [one] => flotilla_fleet::security::Identity::follower(one)?,
@@ -64,6 +72,7 @@ fn main() -> ExitCode {
                 ids,
                 brake_ticks: (args.brake_time / config.dt).round() as u64,
                 state_feed: args.state_feed,
+                clock_timeout: std::time::Duration::from_millis(args.clock_timeout_ms),
             };
             Ok((zenoh_config, keys, config, SeedTree::new(scenario.seed), options))
         },

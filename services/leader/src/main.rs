@@ -30,6 +30,11 @@ struct Args {
     /// Path mode: largest turn rate, rad/s.
     #[arg(long, default_value_t = 1.0)]
     omega_max: f64,
+    /// Real time: milliseconds without the plant's clock after which the leader counts
+    /// itself cut off from its robot (a dead-man timer): it says so, and a teleop leader
+    /// forgets the operator's last velocity, so the robot starts again from a stop.
+    #[arg(long, env = "FLOTILLA_CLOCK_TIMEOUT_MS", default_value_t = 1000, value_name = "MS")]
+    clock_timeout_ms: u64,
 }
 
 fn main() -> ExitCode {
@@ -56,11 +61,15 @@ fn main() -> ExitCode {
                 }
                 _ => LeaderSource::Profile(config.leader_motion),
             };
-            Ok((zenoh_config, keys, config.formation.leader().to_string(), config.dt, source))
+            if args.clock_timeout_ms == 0 {
+                anyhow::bail!("--clock-timeout-ms must be at least 1");
+            }
+            let clock_timeout = std::time::Duration::from_millis(args.clock_timeout_ms);
+            Ok((zenoh_config, keys, config.formation.leader().to_string(), config.dt, source, clock_timeout))
         },
-        |(zenoh_config, keys, leader_id, dt, source)| async move {
+        |(zenoh_config, keys, leader_id, dt, source, clock_timeout)| async move {
             let session = flotilla_fleet::args::open(zenoh_config).await?;
-            leader::run(session, keys, &leader_id, dt, None, source).await
+            leader::run(session, keys, &leader_id, dt, None, source, clock_timeout).await
         },
     )
 }
