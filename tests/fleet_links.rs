@@ -475,6 +475,20 @@ async fn a_recorder_behind_a_slow_link_in_real_time_counts_exactly_what_it_lost(
         lost_total += lacks;
     }
     assert!(lost_total > 0, "a {RATE} B/s link carried the whole recording: make it slower");
+    // `report` says the same, from the same record.
+    let file = &mcap_files(&slow_dir)[0];
+    let out = flotilla_e2e::run_with_timeout(
+        std::process::Command::new(flotilla_e2e::binary("flotilla-analysis"))
+            .args(["report", "--format", "json"])
+            .arg(file),
+        Duration::from_secs(120),
+    );
+    assert!(out.status.success(), "report failed: {}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let reported: BTreeMap<String, u64> = serde_json::from_value(report["files"][0]["gaps"].clone()).unwrap();
+    assert_eq!(reported, slow_gaps, "report's gaps differ from the file's record");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("samples were lost before they reached the recorder"), "no warning: {stderr}");
     // The loss was in the middle: the recorder heard the run's end.
     assert!(
         slow.states.keys().any(|(t, _)| *t >= TICKS - 10),
