@@ -29,7 +29,7 @@ use tracing::{info, warn};
 use zenoh::Session;
 
 use crate::keys::{FleetKeys, Role};
-use crate::tick::{ClockDeadMan, ClockRules, ClockVerdict, Throttle, TickAssembly};
+use crate::tick::{ClockDeadMan, ClockRules, Throttle, TickAssembly, millis};
 use crate::wire::{Delivery, MessagePublisher, decode_sample};
 
 /// How the follower process runs.
@@ -117,11 +117,6 @@ async fn fetch_formation(
         tokio::time::sleep(Duration::from_millis(20 * attempt.min(10))).await;
     }
     bail!("cannot fetch formation {selector}: {last_error}")
-}
-
-/// Whole milliseconds of `d`, for logs.
-fn millis(d: Duration) -> u64 {
-    u64::try_from(d.as_millis()).unwrap_or(u64::MAX)
 }
 
 /// How long one formation fetch may take before the tick goes on with the formation held.
@@ -323,8 +318,8 @@ pub async fn run(
                 let heard = decoded.as_ref().ok().map(|c| (c.mode, c.finished));
                 let now = Instant::now();
                 let verdict = ticks.take_clock(decoded, &mut refused_log, now);
-                if let (Some((mode, finished)), Some(ClockVerdict::Accepted | ClockVerdict::Resynchronised)) = (heard, verdict) {
-                    if let Some(silent) = dead_man.clock(mode, finished, now) {
+                if let Some((mode, outage)) = dead_man.judge(heard, verdict.as_ref(), now) {
+                    if let Some(silent) = outage {
                         info!(silent_ms = millis(silent), followers = ?options.ids, "the plant's clock is back: controlling again");
                     }
                     // The clock's mode says how samples meet a slow link (wire::Delivery).

@@ -19,7 +19,7 @@ use tracing::{info, warn};
 use zenoh::Session;
 
 use crate::keys::{FleetKeys, Role};
-use crate::tick::{ClockDeadMan, ClockRules, ClockVerdict, Throttle, TickAssembly};
+use crate::tick::{ClockDeadMan, ClockRules, Throttle, TickAssembly, millis};
 use crate::wire::{Delivery, MessagePublisher, decode_sample};
 
 /// Where the leader's commands come from.
@@ -136,9 +136,9 @@ pub async fn run(
                 let heard = decoded.as_ref().ok().map(|c| (c.mode, c.finished));
                 let now = Instant::now();
                 let verdict = ticks.take_clock(decoded, &mut refused_log, now);
-                if let (Some((mode, finished)), Some(ClockVerdict::Accepted | ClockVerdict::Resynchronised)) = (heard, verdict) {
-                    if let Some(silent) = dead_man.clock(mode, finished, now) {
-                        info!(silent_ms = u64::try_from(silent.as_millis()).unwrap_or(u64::MAX), "the plant's clock is back: driving again");
+                if let Some((mode, outage)) = dead_man.judge(heard, verdict.as_ref(), now) {
+                    if let Some(silent) = outage {
+                        info!(silent_ms = millis(silent), "the plant's clock is back: driving again");
                     }
                     // The clock's mode says how samples meet a slow link (wire::Delivery).
                     cmd.set_delivery(&session, Delivery::of(mode)).await?;
@@ -149,7 +149,7 @@ pub async fn run(
                     // An operator's last velocity must not drive the robot again when the
                     // link returns: teleop starts again from a stop, at the next command.
                     warn!(
-                        silent_ms = u64::try_from(silent.as_millis()).unwrap_or(u64::MAX),
+                        silent_ms = millis(silent),
                         outages = dead_man.trips(),
                         "no clock from the plant: cut off from the robot, braking to a stop until it returns"
                     );

@@ -670,6 +670,24 @@ impl ClockDeadMan {
         self.last.map(|last| last + self.timeout)
     }
 
+    /// Takes a clock as [`TickAssembly::take_clock`] judged it (`heard`: its mode and
+    /// whether it is the run's last): a believed one (accepted, or the first of a restarted
+    /// plant) resets the timer. Returns the fleet's mode for a believed clock, with how long
+    /// the plant was silent when it ends an outage.
+    pub fn judge(
+        &mut self,
+        heard: Option<(ClockMode, bool)>,
+        verdict: Option<&ClockVerdict>,
+        now: Instant,
+    ) -> Option<(ClockMode, Option<Duration>)> {
+        match (heard, verdict) {
+            (Some((mode, finished)), Some(ClockVerdict::Accepted | ClockVerdict::Resynchronised)) => {
+                Some((mode, self.clock(mode, finished, now)))
+            }
+            _ => None,
+        }
+    }
+
     /// Trips the timer if its deadline has passed at `now`: then returns how long the clock
     /// has been silent (once per outage).
     pub fn poll(&mut self, now: Instant) -> Option<Duration> {
@@ -693,6 +711,12 @@ impl ClockDeadMan {
     pub fn trips(&self) -> u64 {
         self.trips
     }
+}
+
+/// Whole milliseconds of `d`, for logs.
+#[must_use]
+pub fn millis(d: Duration) -> u64 {
+    u64::try_from(d.as_millis()).unwrap_or(u64::MAX)
 }
 
 /// Waits until `deadline`; forever when there is none (a `select!` arm that never fires).
@@ -727,6 +751,15 @@ mod dead_man_tests {
         assert_eq!(timer.clock(ClockMode::RealTime, false, t0 + ms(5010)), None);
         assert_eq!(timer.poll(t0 + ms(6100)), Some(ms(1090)));
         assert_eq!(timer.trips(), 2);
+        // Only a believed clock counts.
+        let rejected = ClockVerdict::Rejected(ClockRejection::Backwards { last: 9, got: 3 });
+        let heard = Some((ClockMode::RealTime, false));
+        assert_eq!(timer.judge(heard, Some(&rejected), t0 + ms(6200)), None);
+        assert!(timer.tripped());
+        assert_eq!(
+            timer.judge(heard, Some(&ClockVerdict::Accepted), t0 + ms(6300)),
+            Some((ClockMode::RealTime, Some(ms(1290))))
+        );
     }
 
     #[test]
