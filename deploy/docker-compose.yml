@@ -24,8 +24,9 @@
 #
 # Settings (environment or deploy/.env): FLOTILLA_IMAGE, FLOTILLA_FLEET, FLOTILLA_SCENARIO
 # (a preset, or a file under /etc/flotilla/scenarios), FLOTILLA_PORT, FLOTILLA_RECORD_DIR
-# (host folder of the MCAP files, default deploy/recordings), FLOTILLA_OPERATOR_PKI,
-# RUST_LOG. More followers: deploy/docker-compose.six.yml (README: "More followers").
+# (host folder of the MCAP files, default deploy/recordings), FLOTILLA_ROTATE_SECONDS and
+# FLOTILLA_ROTATE_MIB (the recorder starts a new file after 600 s or 256 MiB),
+# FLOTILLA_OPERATOR_PKI, RUST_LOG. More followers: deploy/docker-compose.six.yml (README: "More followers").
 
 x-peer: &peer
   image: ${FLOTILLA_IMAGE:-flotilla:local}
@@ -148,7 +149,19 @@ services:
   recorder:
     <<: *peer
     hostname: recorder
-    command: [flotilla-recorder, record, --out, /recordings]
+    # A new file every FLOTILLA_ROTATE_SECONDS of log time (default 10 min, about 65 MB for
+    # the paper's fleet) or FLOTILLA_ROTATE_MIB (default 256), whichever comes first: the
+    # fleet runs until taken down, and no file may grow without bound. Each file is complete
+    # on its own (metadata, scenario, gap counts).
+    command:
+      - flotilla-recorder
+      - record
+      - --out
+      - /recordings
+      - --rotate-seconds
+      - "${FLOTILLA_ROTATE_SECONDS:-600}"
+      - --rotate-mib
+      - "${FLOTILLA_ROTATE_MIB:-256}"
     depends_on:
       plant: { condition: service_healthy }
     # SIGTERM finishes the file (footer, index, gap counts); give it time to.

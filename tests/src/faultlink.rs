@@ -137,7 +137,7 @@ impl FaultPlan {
     /// `shortest` and `longest` (kept within its slot, so the link is up between cuts).
     #[must_use]
     pub fn flapping(seed: u64, count: u32, over: Duration, shortest: Duration, longest: Duration) -> Self {
-        let mut random = SplitMix64(seed);
+        let mut random = SplitMix64::new(seed);
         let slot = over / count.max(1);
         let longest = longest.min(slot / 2).max(shortest);
         let steps = (0..count)
@@ -403,8 +403,9 @@ async fn accept_loop(
             let epoch = control.borrow().epoch;
             let (down_read, down_write) = downstream.into_split();
             let (up_read, up_write) = upstream.into_split();
-            let jitter_seed =
-                |direction: u64| SplitMix64(seed ^ number.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ direction);
+            let jitter_seed = |direction: u64| {
+                SplitMix64::new(seed ^ number.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ direction)
+            };
             let towards_upstream = pump(down_read, up_write, &control, &counters, 0, epoch, jitter_seed(1));
             let towards_downstream = pump(up_read, down_write, &control, &counters, 1, epoch, jitter_seed(2));
             let (a, b) = tokio::join!(towards_upstream, towards_downstream);
@@ -538,22 +539,18 @@ async fn closed_by_fault(watch: &mut watch::Receiver<Control>, epoch: u64) {
     }
 }
 
-/// SplitMix64 (Steele, Lea, Flood 2014): the jitter's seeded stream.
+/// The jitter's and the plans' seeded stream: the test kit's SplitMix64.
 #[derive(Debug, Clone)]
-struct SplitMix64(u64);
+struct SplitMix64(flotilla_testkit::FuzzRng);
 
 impl SplitMix64 {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+    fn new(seed: u64) -> Self {
+        Self(flotilla_testkit::FuzzRng::new(seed))
     }
 
     /// Uniform in `[0, 1)`.
     fn unit(&mut self) -> f64 {
-        (self.next() >> 11) as f64 / (1u64 << 53) as f64
+        (self.0.next_u64() >> 11) as f64 / (1u64 << 53) as f64
     }
 
     /// Uniform in `[-1, 1)`.

@@ -16,6 +16,7 @@ pub mod fleet;
 pub mod lockstep;
 pub mod recording;
 pub mod refusals;
+pub mod soak;
 
 /// The workspace root.
 #[must_use]

@@ -87,7 +87,9 @@ struct RecordArgs {
     /// Folder for the recordings (created if missing).
     #[arg(long, env = "FLOTILLA_RECORD_DIR", default_value = "recordings")]
     out: PathBuf,
-    /// File name (default: <fleet>-<scenario>-<method>-level<L>-run<N>-<start>.mcap).
+    /// File name (default: <fleet>-<scenario>-<method>-level<L>-run<N>-<start>.mcap, or
+    /// <…>-<start>-restart<K>.mcap when that file is there already: a recorder restarted in
+    /// the same run).
     #[arg(long)]
     file: Option<String>,
     /// Start a new file after this many MiB.
@@ -199,13 +201,15 @@ fn recording_of(args: &RecordArgs, fleet_run: &FleetRun) -> Result<(Recording, R
     let fleet = args.common.fleet.clone();
     let (scenario_name, level, run_index) = (d.scenario.clone(), d.level, d.run);
     let chosen_file = args.file.clone();
+    let folder = args.out.clone();
     let file_name = move |run_start_ns: u64| {
         chosen_file.clone().unwrap_or_else(|| {
-            format!(
+            let name = format!(
                 "{fleet}-{scenario_name}-{}-level{level}-run{run_index}-{}.mcap",
                 method.as_str(),
                 run_start_ns / 1_000_000_000
-            )
+            );
+            free_name(&folder, name)
         })
     };
 
@@ -267,6 +271,24 @@ fn recording_of(args: &RecordArgs, fleet_run: &FleetRun) -> Result<(Recording, R
         ack_timeout: Duration::from_millis(args.ack_timeout_ms),
     };
     Ok((recording, service))
+}
+
+/// `name`, or the first `<stem>-restart<K>.mcap` (K = 1, 2, …) not in `folder` when a file
+/// called `name` is there already. A recorder restarted in a running real-time fleet (after
+/// a crash, by its restart policy) places its run start where the files before it did, to
+/// within the plant's lag behind the wall clock, so its default name usually repeats the
+/// one of the file it was cut from: without this it would fail to create it, exit, be
+/// restarted, and fail again, and the run would stay unrecorded. A `--file` given is kept
+/// as it is (it was checked before the start).
+fn free_name(folder: &std::path::Path, name: String) -> String {
+    if !folder.join(&name).exists() {
+        return name;
+    }
+    let stem = name.strip_suffix(".mcap").unwrap_or(&name);
+    (1_u32..)
+        .map(|k| format!("{stem}-restart{k}.mcap"))
+        .find(|candidate| !folder.join(candidate).exists())
+        .unwrap_or(name)
 }
 
 /// How a recording ended badly: refused at its start (exit 2), or failed (exit 1, or 2
@@ -353,5 +375,26 @@ fn main() -> ExitCode {
             ExitCode::from(2)
         }
         Err(Failure::Failed(e)) => flotilla_fleet::args::exit_code(Err(e)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::free_name;
+
+    #[test]
+    fn a_restarted_recorder_takes_the_next_free_name_and_keeps_a_free_one() {
+        // A folder of this test's own (no tempfile crate in this package's tree).
+        let dir = std::env::temp_dir().join(format!("flotilla-recorder-free-name-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+        let name = "demo-paper-fit-stable-tracking-level0-run0-1798034751.mcap".to_owned();
+        assert_eq!(free_name(&dir, name.clone()), name);
+        std::fs::write(dir.join(&name), b"").unwrap_or_else(|e| panic!("write: {e}"));
+        let first = free_name(&dir, name.clone());
+        assert_eq!(first, "demo-paper-fit-stable-tracking-level0-run0-1798034751-restart1.mcap");
+        std::fs::write(dir.join(&first), b"").unwrap_or_else(|e| panic!("write: {e}"));
+        let second = free_name(&dir, name);
+        std::fs::remove_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+        assert_eq!(second, "demo-paper-fit-stable-tracking-level0-run0-1798034751-restart2.mcap");
     }
 }
