@@ -164,6 +164,31 @@ impl Observer {
         }
     }
 
+    /// Waits until `robot`, out of formation after `since`, has been back in formation for
+    /// 3 s, at most `within` after `since`; `after` names the fault for the failure.
+    async fn until_formed_again(
+        &self,
+        fleet: &Fleet,
+        robot: &str,
+        since: Instant,
+        within: Duration,
+        after: &str,
+    ) {
+        let deadline = since + within;
+        loop {
+            let back = self.seen.lock().unwrap().formed_again(robot, since);
+            if back.is_some_and(|t| t.elapsed() >= Duration::from_secs(3)) {
+                return;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "{robot} not back in formation {within:?} after {after}\n{}",
+                fleet.logs()
+            );
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+
     /// Waits until the plant lists every one of `peers` (`role/id`) alive.
     async fn until_alive(&self, fleet: &Fleet, peers: &[&str], within: Duration) {
         let deadline = Instant::now() + within;
@@ -303,16 +328,7 @@ async fn a_follower_behind_a_stalling_link_is_held_then_catches_up() {
     tokio::time::sleep(Duration::from_secs(3)).await;
     link.set_state(LinkState::Up);
     let stall_end = Instant::now();
-    // Back within 15 s, then in formation for 3 s more.
-    let deadline = stall_end + Duration::from_secs(15);
-    loop {
-        let back = observer.seen.lock().unwrap().formed_again("f1", stall_end);
-        if back.is_some_and(|t| t.elapsed() >= Duration::from_secs(3)) {
-            break;
-        }
-        assert!(Instant::now() < deadline, "f1 not back in formation 15 s after the stall\n{}", fleet.logs());
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
+    observer.until_formed_again(&fleet, "f1", stall_end, Duration::from_secs(15), "the stall").await;
     let seen = observer.seen.lock().unwrap();
     let stopped = seen.events_of(v1::FleetEventKind::RobotStopped, "f1");
     let resumed = seen.events_of(v1::FleetEventKind::RobotResumed, "f1");
@@ -515,7 +531,6 @@ async fn the_plant_cut_off_from_everyone_holds_every_robot_and_everything_resume
     fleet.spawn_client("recorder", "flotilla-recorder", &via, &["record"], &["--out", out.to_str().unwrap()]);
     observer.until_tick(&fleet, 300, Duration::from_secs(90)).await;
 
-    let cut_start = Instant::now();
     link.set_state(LinkState::BlackHoled);
     tokio::time::sleep(Duration::from_secs(5)).await;
     link.set_state(LinkState::Up);
@@ -565,7 +580,6 @@ async fn the_plant_cut_off_from_everyone_holds_every_robot_and_everything_resume
         assert!(log.contains("no clock from the plant"), "{label}'s dead-man timer never tripped:\n{log}");
         assert!(log.contains("the plant's clock is back"), "{label} never saw the clock return:\n{log}");
     }
-    let _ = cut_start;
     for label in ["plant", "leader", "f1", "f2", "f3", "recorder"] {
         assert!(fleet.is_running(label), "{label} died\n{}", fleet.logs());
     }
@@ -622,16 +636,7 @@ async fn a_link_cut_fifty_times_in_a_minute_crashes_nothing_and_grows_nothing() 
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
     let flapped_end = Instant::now();
-    // Back in formation, and stays so for 3 s.
-    let deadline = flapped_end + Duration::from_secs(20);
-    loop {
-        let back = observer.seen.lock().unwrap().formed_again("f1", flapped_end);
-        if back.is_some_and(|t| t.elapsed() >= Duration::from_secs(3)) {
-            break;
-        }
-        assert!(Instant::now() < deadline, "f1 not back in formation after the flapping\n{}", fleet.logs());
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
+    observer.until_formed_again(&fleet, "f1", flapped_end, Duration::from_secs(20), "the flapping").await;
     let after: Vec<(u64, usize)> = watched.iter().map(|l| footprint(fleet.pid(l).unwrap())).collect();
     let stats = link.stats();
     println!("flapping link: {stats:?}");
