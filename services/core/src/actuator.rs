@@ -234,7 +234,7 @@ fn sanitise(x: f64, max: f64) -> f64 {
 
 /// The largest change one step may make under an optional rate limit. A limit times an
 /// infinite or huge `dt` may be `+∞` (no effective limit), never NaN.
-fn max_change(limit: Option<f64>, dt: f64) -> Option<f64> {
+pub(crate) fn max_change(limit: Option<f64>, dt: f64) -> Option<f64> {
     let limit = limit?;
     Some(if dt > 0.0 { limit * dt } else { 0.0 })
 }

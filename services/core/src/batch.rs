@@ -1,20 +1,29 @@
-//! Several runs of one stable-tracking configuration stepped together, tick by tick.
+//! Several runs of one stable-tracking configuration stepped together, four to a vector.
 //!
 //! The tick protocol and the functions are [`crate::sim::FleetSim`]'s (the waypoint from
 //! the plant's cached heading trigonometry, the error posture, the tracking law, the input
-//! noise, the motors' limits, the integrator), applied lane by lane: each lane is one run
-//! and equals a `FleetSim` run of the same configuration, seed and run number bit for bit.
-//! What it saves is everything a general run carries per follower and tick and this case
-//! does not need (a sample with its estimate and safety outcome, braking, holds, the
-//! schedule, actuator counts); laid out robot-major and lane-minor, the lanes' independent
-//! arithmetic overlaps. It is the shape a vectorised step would take.
+//! noise, the motors' limits, the integrator), applied to [`crate::lanes`]: each lane is
+//! one run and equals a `FleetSim` run of the same configuration, seed and run number bit
+//! for bit. The state is a structure of arrays — per group of four runs and robot, one
+//! vector per quantity — and a step has no branch that depends on a run: the quadrant of a
+//! sine, a cut at a limit, the choice of a noise sample's quarter circle are all selects.
+//!
+//! A lane leaves the vector path only where the scalar functions would take a rare branch
+//! the lanes do not have: a heading beyond the sine's reduction range, an error angle that
+//! needs wrapping, a non-finite command. Then that group's robot takes the scalar step of
+//! the same functions for that tick (the `…_scalar` methods), so the bits stay the same.
+//! What the batch saves over `FleetSim` is, besides the vectors, everything a general run
+//! carries per follower and tick (a sample with its estimate and safety outcome, braking,
+//! holds, the schedule, actuator counts).
 
-use crate::actuator::ActuatorLimits;
-use crate::control::{ErrorPosture, StableTracking};
+use crate::actuator::{ActuatorLimits, max_change};
+use crate::control::{ErrorPosture, StableTracking, TrackingLaw};
+use crate::lanes::{F64s, LANES, U64s};
 use crate::plant::{InputNoise, Integrator};
 use crate::pose::{Pose, Velocity};
-use crate::rng::{NoiseStream, Purpose, SeedTree};
+use crate::rng::{NoiseStream, Purpose, SeedTree, normal_pair, xoshiro256pp};
 use crate::sim::{FilterMode, LeaderMotion, Localisation, SimConfig, SimConfigError};
+use crate::trig::sin_cos_lanes;
 use crate::waypoint::{ReferenceVelocity, waypoint_with_trig};
 
 /// One follower's place (fixed: no schedule) and law.
@@ -23,14 +32,85 @@ struct Slot {
     distance: f64,
     bearing: f64,
     bearing_trig: (f64, f64),
+    /// `sin β`, for the waypoint's reference velocity.
+    bearing_sin: f64,
     tracking: StableTracking,
     reference: ReferenceVelocity,
+}
+
+/// One robot in four runs: its state, the trigonometry of its heading, its noise stream.
+#[derive(Debug, Clone, Copy, Default)]
+struct RobotLanes {
+    x: F64s,
+    y: F64s,
+    theta: F64s,
+    sin: F64s,
+    cos: F64s,
+    /// The velocity applied during the last step.
+    v: F64s,
+    omega: F64s,
+    /// The command for this tick.
+    command_v: F64s,
+    command_omega: F64s,
+    /// xoshiro256++ states, one stream a lane.
+    rng: [U64s; 4],
+}
+
+impl RobotLanes {
+    fn pose(&self, lane: usize) -> Pose {
+        Pose::new(self.x.0[lane], self.y.0[lane], self.theta.0[lane])
+    }
+
+    fn velocity(&self, lane: usize) -> Velocity {
+        Velocity::new(self.v.0[lane], self.omega.0[lane])
+    }
+
+    fn set_pose(&mut self, lane: usize, pose: Pose) {
+        (self.x.0[lane], self.y.0[lane], self.theta.0[lane]) = (pose.x, pose.y, pose.theta);
+        (self.sin.0[lane], self.cos.0[lane]) = pose.heading_sin_cos();
+    }
+
+    fn stream(&self, lane: usize) -> NoiseStream {
+        NoiseStream::from_pair_aligned_state(self.rng.map(|word| word.0[lane]))
+    }
+
+    fn set_stream(&mut self, lane: usize, stream: &NoiseStream) {
+        // An input-noise stream is only drawn a pair at a time, so it is always aligned.
+        if let Some(state) = stream.pair_aligned_state() {
+            for (word, w) in self.rng.iter_mut().zip(state) {
+                word.0[lane] = w;
+            }
+        }
+    }
+}
+
+/// A robot's input noise for this tick in the four runs of a group: the normals and the
+/// streams' states after them.
+#[derive(Debug, Clone, Copy, Default)]
+struct Draw {
+    normals: (F64s, F64s),
+    rng: [U64s; 4],
+    /// Whether the robot is the leader (whose noise may differ).
+    leader: bool,
+}
+
+/// One follower's error posture in the four runs of a group.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ErrorLanes {
+    /// Along the follower's heading, metres.
+    pub x: F64s,
+    /// To its left, metres.
+    pub y: F64s,
+    /// Heading error, radians, wrapped into `(−π, π]` (as [`crate::angle::wrap_angle`]
+    /// leaves it).
+    pub theta: F64s,
 }
 
 /// Runs `runs` of a configuration whose followers all track on their true pose, with no
 /// schedule and the safety filter off ([`StableTrackingBatch::supports`]).
 pub struct StableTrackingBatch {
-    lanes: usize,
+    runs: usize,
+    groups: usize,
     robots: usize,
     dt: f64,
     ticks: u64,
@@ -41,14 +121,15 @@ pub struct StableTrackingBatch {
     actuator: ActuatorLimits,
     leader_motion: LeaderMotion,
     slots: Vec<Slot>,
-    /// Per robot (leader first), per lane: index `robot * lanes + lane`.
-    poses: Vec<Pose>,
-    velocities: Vec<Velocity>,
-    trig: Vec<(f64, f64)>,
-    streams: Vec<NoiseStream>,
-    commands: Vec<Velocity>,
-    /// Per follower, per lane: index `follower * lanes + lane`.
-    errors: Vec<ErrorPosture>,
+    /// Per group of runs, per robot (leader first): index `group * robots + robot`.
+    lanes: Vec<RobotLanes>,
+    /// Per group, per follower: index `group * followers + follower`.
+    errors: Vec<ErrorLanes>,
+    /// This tick's noise, indexed as `lanes`.
+    draws: Vec<Draw>,
+    /// Whether the followers' and the leader's noise is zero (no normals to compute).
+    quiet: bool,
+    leader_quiet: bool,
 }
 
 impl StableTrackingBatch {
@@ -62,6 +143,7 @@ impl StableTrackingBatch {
     }
 
     /// Runs number `runs` of `config`, one lane each, with the randomness of `seeds`.
+    /// The last group's spare lanes repeat its last run; nothing reports them.
     pub fn new(
         config: &SimConfig,
         seeds: &SeedTree,
@@ -74,15 +156,20 @@ impl StableTrackingBatch {
                  safety filter need FleetSim",
             ));
         }
-        let lanes = usize::try_from(runs.end.saturating_sub(runs.start)).unwrap_or(0);
+        let count = usize::try_from(runs.end.saturating_sub(runs.start)).unwrap_or(0);
+        let groups = count.div_ceil(LANES);
         let names: Vec<&str> = config.formation.robots().map(|r| r.as_str()).collect();
         let start = config.initial_states();
-        let (mut poses, mut velocities, mut streams) = (Vec::new(), Vec::new(), Vec::new());
-        for (state, name) in start.iter().zip(&names) {
-            for run in runs.clone() {
-                poses.push(state.pose);
-                velocities.push(state.velocity);
-                streams.push(seeds.stream(run, name, Purpose::InputNoise));
+        let mut lanes = vec![RobotLanes::default(); groups * names.len()];
+        for group in 0..groups {
+            for (r, (state, name)) in start.iter().zip(&names).enumerate() {
+                let robot = &mut lanes[group * names.len() + r];
+                for lane in 0..LANES {
+                    let run = runs.start + (group * LANES + lane).min(count - 1) as u64;
+                    robot.set_pose(lane, state.pose);
+                    (robot.v.0[lane], robot.omega.0[lane]) = (state.velocity.v, state.velocity.omega);
+                    robot.set_stream(lane, &seeds.stream(run, name, Purpose::InputNoise));
+                }
             }
         }
         let slots: Vec<Slot> = config
@@ -95,70 +182,268 @@ impl StableTrackingBatch {
                 distance: slot.distance,
                 bearing: slot.bearing,
                 bearing_trig: crate::trig::sin_cos(slot.bearing),
+                bearing_sin: crate::trig::sin(slot.bearing),
                 tracking: follower.tracking,
                 reference: follower.reference,
             })
             .collect();
+        let leader_noise = if config.leader_input_noise { config.noise } else { InputNoise::NONE };
+        let quiet = |noise: &InputNoise| noise.per_step(config.dt) == (0.0, 0.0);
+        let draws =
+            (0..lanes.len()).map(|i| Draw { leader: i % names.len() == 0, ..Draw::default() }).collect();
         Ok(Self {
-            lanes,
+            draws,
+            quiet: quiet(&config.noise),
+            leader_quiet: quiet(&leader_noise),
+            runs: count,
+            groups,
             robots: names.len(),
             dt: config.dt,
             ticks: config.ticks,
             tick: 0,
             integrator: config.integrator,
             noise: config.noise,
-            leader_noise: if config.leader_input_noise { config.noise } else { InputNoise::NONE },
+            leader_noise,
             actuator: config.actuator,
             leader_motion: config.leader_motion,
-            trig: poses.iter().map(Pose::heading_sin_cos).collect(),
-            commands: vec![Velocity::ZERO; poses.len()],
-            errors: vec![ErrorPosture::default(); slots.len() * lanes],
+            errors: vec![ErrorLanes::default(); groups * slots.len()],
             slots,
-            poses,
-            velocities,
-            streams,
+            lanes,
         })
     }
 
-    /// Runs every tick, handing `sink(tick, errors)` each tick's error postures (index
-    /// `follower * lanes + lane`) before the plant steps, as [`crate::sim::SampleSink`]
-    /// sees them.
-    pub fn run(&mut self, mut sink: impl FnMut(u64, &[ErrorPosture])) {
-        let lanes = self.lanes;
+    /// The runs stepped (lanes that report).
+    #[must_use]
+    pub fn runs(&self) -> usize {
+        self.runs
+    }
+
+    /// Runs every tick, handing `sink(tick, errors)` each tick's error postures before
+    /// the plant steps, as [`crate::sim::SampleSink`] sees them: index
+    /// `group * followers + follower`, run `group * LANES + lane` in lane `lane` (lanes of
+    /// runs beyond [`StableTrackingBatch::runs`] are padding).
+    ///
+    /// On an x86-64 CPU with AVX2 the step is compiled for it (a lane vector is one
+    /// register); elsewhere for the baseline (two SSE2 registers). The bits are the same
+    /// either way: the operations are the same IEEE operations, and neither path fuses a
+    /// multiply with an add.
+    pub fn run(&mut self, sink: impl FnMut(u64, &[ErrorLanes])) {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            #[allow(unsafe_code)]
+            // SAFETY: `run_avx2` only needs AVX2, and this CPU has it (checked above).
+            unsafe {
+                self.run_avx2(sink);
+            }
+            return;
+        }
+        self.run_baseline(sink);
+    }
+
+    /// [`StableTrackingBatch::run`] compiled for AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn run_avx2(&mut self, sink: impl FnMut(u64, &[ErrorLanes])) {
+        self.run_baseline(sink);
+    }
+
+    /// [`StableTrackingBatch::run`] for the baseline instruction set, whatever the CPU:
+    /// for the test that both give the same bits.
+    #[inline(always)]
+    pub fn run_baseline(&mut self, mut sink: impl FnMut(u64, &[ErrorLanes])) {
         while self.tick < self.ticks {
             let k = self.tick;
-            self.commands[..lanes].fill(self.leader_motion.command_at(k as f64 * self.dt));
-            for (f, slot) in self.slots.iter().enumerate() {
-                let (leader, own) = (slot.leader * lanes, (f + 1) * lanes);
-                for l in 0..lanes {
-                    let w = waypoint_with_trig(
-                        &self.poses[leader + l],
-                        self.trig[leader + l],
-                        slot.distance,
-                        slot.bearing_trig,
-                    );
-                    let (sin, cos) = self.trig[own + l];
-                    let error = ErrorPosture::with_trig(&w, &self.poses[own + l], sin, cos);
-                    let reference =
-                        slot.reference.reference(self.velocities[leader + l], slot.distance, slot.bearing);
-                    self.commands[own + l] = slot.tracking.command(&error, reference);
-                    self.errors[f * lanes + l] = error;
+            let leader_command = self.leader_motion.command_at(k as f64 * self.dt);
+            for group in 0..self.groups {
+                let base = group * self.robots;
+                self.lanes[base].command_v = F64s::splat(leader_command.v);
+                self.lanes[base].command_omega = F64s::splat(leader_command.omega);
+                for f in 0..self.slots.len() {
+                    if !self.control_lanes(group, f) {
+                        self.control_scalar(group, f);
+                    }
                 }
             }
             sink(k, &self.errors);
-            for r in 0..self.robots {
-                let noise = if r == 0 { &self.leader_noise } else { &self.noise };
-                for i in r * lanes..(r + 1) * lanes {
-                    let noisy = noise.apply(self.commands[i], self.dt, &mut self.streams[i]);
-                    let (applied, _) = self.actuator.limit(noisy, self.velocities[i], self.dt);
-                    let (sin, cos) = self.trig[i];
-                    let pose = self.integrator.step_with_trig(&self.poses[i], sin, cos, applied, self.dt);
-                    self.poses[i] = pose;
-                    self.velocities[i] = applied;
-                    self.trig[i] = pose.heading_sin_cos();
+            // Every robot's noise first, in a pass of its own: the draws are independent
+            // of each other and of the state, and apart from the step's long dependent
+            // chain they overlap in the pipeline.
+            for (robot, draw) in self.lanes.iter().zip(&mut self.draws) {
+                let mut rng = robot.rng;
+                let (a, b) = (xoshiro256pp(&mut rng), xoshiro256pp(&mut rng));
+                let quiet = if draw.leader { self.leader_quiet } else { self.quiet };
+                let normals = if quiet { (F64s::default(), F64s::default()) } else { normal_pair(a, b) };
+                (draw.normals, draw.rng) = (normals, rng);
+            }
+            for i in 0..self.lanes.len() {
+                if !self.plant_lanes(i) {
+                    self.plant_scalar(i);
                 }
             }
             self.tick += 1;
+        }
+    }
+
+    /// Follower `f`'s waypoint, error and command in group `group`'s four runs; `false`,
+    /// with nothing written, where a lane needs the scalar path.
+    #[inline(always)]
+    fn control_lanes(&mut self, group: usize, f: usize) -> bool {
+        let slot = &self.slots[f];
+        let base = group * self.robots;
+        let (lead, own) = (&self.lanes[base + slot.leader], &self.lanes[base + f + 1]);
+        // waypoint_with_trig
+        let (bearing_sin, bearing_cos) = (F64s::splat(slot.bearing_trig.0), F64s::splat(slot.bearing_trig.1));
+        let c = bearing_cos * lead.cos - bearing_sin * lead.sin;
+        let s = bearing_sin * lead.cos + bearing_cos * lead.sin;
+        let distance = F64s::splat(slot.distance);
+        let (wx, wy) = (lead.x - distance * c, lead.y - distance * s);
+        // ErrorPosture::with_trig; the heading error must need no wrapping.
+        let (dx, dy) = (wx - own.x, wy - own.y);
+        let ex = own.cos * dx + own.sin * dy;
+        let ey = -own.sin * dx + own.cos * dy;
+        let etheta = lead.theta - own.theta;
+        let pi = F64s::splat(std::f64::consts::PI);
+        if !((-pi).lt(etheta) & etheta.compare(pi, |a, b| a <= b)).all() {
+            return false;
+        }
+        // ReferenceVelocity::reference
+        let (vw, ww) = match slot.reference {
+            ReferenceVelocity::Leader => (lead.v, lead.omega),
+            ReferenceVelocity::Waypoint => {
+                (lead.v + distance * lead.omega * F64s::splat(slot.bearing_sin), lead.omega)
+            }
+        };
+        // StableTracking::command
+        let Some((sin_e, cos_e)) = sin_cos_lanes(etheta) else { return false };
+        let gains = slot.tracking.gains;
+        let v = vw * cos_e + F64s::splat(gains.kx) * ex;
+        let omega = match slot.tracking.law {
+            TrackingLaw::Paper => ww + vw * ey + F64s::splat(gains.ktheta) * sin_e,
+            TrackingLaw::Kanayama => {
+                ww + vw * (F64s::splat(gains.ky) * ey + F64s::splat(gains.ktheta) * sin_e)
+            }
+        };
+        if !(v.all_finite() && omega.all_finite()) {
+            return false;
+        }
+        // VelocityLimits::apply: scaled as a whole, the curvature kept.
+        // With no limits (infinite) the scale is 1 and the command itself: skip the divisions.
+        let limits = slot.tracking.limits;
+        let (v, omega) = if limits.v_max.is_finite() || limits.omega_max.is_finite() {
+            let (v_max, omega_max) = (F64s::splat(limits.v_max), F64s::splat(limits.omega_max));
+            let one = F64s::splat(1.0);
+            let scale = F64s::select(v.abs().gt(v_max), one.min(v_max / v.abs()), one);
+            let scale = F64s::select(omega.abs().gt(omega_max), scale.min(omega_max / omega.abs()), scale);
+            (v * scale, omega * scale)
+        } else {
+            (v, omega)
+        };
+        let own = &mut self.lanes[base + f + 1];
+        (own.command_v, own.command_omega) = (v, omega);
+        self.errors[group * self.slots.len() + f] = ErrorLanes { x: ex, y: ey, theta: etheta };
+        true
+    }
+
+    /// [`Self::control_lanes`] lane by lane, with the scalar functions.
+    fn control_scalar(&mut self, group: usize, f: usize) {
+        let slot = &self.slots[f];
+        let base = group * self.robots;
+        for lane in 0..LANES {
+            let lead = &self.lanes[base + slot.leader];
+            let w = waypoint_with_trig(
+                &lead.pose(lane),
+                (lead.sin.0[lane], lead.cos.0[lane]),
+                slot.distance,
+                slot.bearing_trig,
+            );
+            let reference = slot.reference.reference(lead.velocity(lane), slot.distance, slot.bearing);
+            let own = &mut self.lanes[base + f + 1];
+            let error = ErrorPosture::with_trig(&w, &own.pose(lane), own.sin.0[lane], own.cos.0[lane]);
+            let command = slot.tracking.command(&error, reference);
+            (own.command_v.0[lane], own.command_omega.0[lane]) = (command.v, command.omega);
+            let errors = &mut self.errors[group * self.slots.len() + f];
+            (errors.x.0[lane], errors.y.0[lane], errors.theta.0[lane]) = (error.x, error.y, error.theta);
+        }
+    }
+
+    /// The input noise, the motors' limits and the integration for robot lanes `i`;
+    /// `false`, with nothing written, where a lane needs the scalar path.
+    #[inline(always)]
+    fn plant_lanes(&mut self, i: usize) -> bool {
+        let noise = if i.is_multiple_of(self.robots) { &self.leader_noise } else { &self.noise };
+        let (sigma_v, sigma_omega) = noise.per_step(self.dt);
+        let robot = &self.lanes[i];
+        // InputNoise::apply: one normal pair a step (drawn before), none added when quiet.
+        let Draw { normals: (nv, nw), rng, leader } = self.draws[i];
+        let (noisy_v, noisy_omega) = if (leader && self.leader_quiet) || (!leader && self.quiet) {
+            (robot.command_v, robot.command_omega)
+        } else {
+            (robot.command_v + F64s::splat(sigma_v) * nv, robot.command_omega + F64s::splat(sigma_omega) * nw)
+        };
+        if !(noisy_v.all_finite() && noisy_omega.all_finite()) {
+            return false;
+        }
+        // ActuatorLimits::limit of a finite command.
+        let dt = F64s::splat(self.dt);
+        let cut = |x: F64s, max: f64| {
+            let max = F64s::splat(max);
+            F64s::select(x.gt(max), max, F64s::select(x.lt(-max), -max, x))
+        };
+        let rate = |x: F64s, previous: F64s, step: Option<f64>| match step {
+            None => x,
+            Some(step) => {
+                let step = F64s::splat(step);
+                let down = F64s::select((previous - x).gt(step), previous - step, x);
+                F64s::select((x - previous).gt(step), previous + step, down)
+            }
+        };
+        let sanitise = |x: F64s, max: f64| cut(F64s::select(x.eq(x), x, F64s::splat(0.0)), max);
+        let (v_max, omega_max) = (self.actuator.v_max(), self.actuator.omega_max());
+        let (previous_v, previous_omega) = (sanitise(robot.v, v_max), sanitise(robot.omega, omega_max));
+        let v = rate(cut(noisy_v, v_max), previous_v, max_change(self.actuator.accel_max(), self.dt));
+        let omega =
+            rate(cut(noisy_omega, omega_max), previous_omega, max_change(self.actuator.alpha_max(), self.dt));
+        // Integrator::step_with_trig
+        let (x, y, theta) = match self.integrator {
+            Integrator::Euler => {
+                (robot.x + v * dt * robot.cos, robot.y + v * dt * robot.sin, robot.theta + omega * dt)
+            }
+            Integrator::ExactArc => {
+                let half = F64s::splat(0.5) * omega * dt;
+                let Some((sin_half, _)) = sin_cos_lanes(half) else { return false };
+                let zero = F64s::splat(0.0);
+                let sinc = F64s::select(half.eq(zero), F64s::splat(1.0), sin_half / half);
+                let chord = v * dt * sinc;
+                let Some((s, c)) = sin_cos_lanes(robot.theta + half) else { return false };
+                (robot.x + chord * c, robot.y + chord * s, robot.theta + F64s::splat(2.0) * half)
+            }
+        };
+        let Some((sin, cos)) = sin_cos_lanes(theta) else { return false };
+        let robot = &mut self.lanes[i];
+        (robot.x, robot.y, robot.theta, robot.sin, robot.cos) = (x, y, theta, sin, cos);
+        (robot.v, robot.omega, robot.rng) = (v, omega, rng);
+        true
+    }
+
+    /// [`Self::plant_lanes`] lane by lane, with the scalar functions.
+    fn plant_scalar(&mut self, i: usize) {
+        let noise = if i.is_multiple_of(self.robots) { self.leader_noise } else { self.noise };
+        let robot = &mut self.lanes[i];
+        for lane in 0..LANES {
+            let mut stream = robot.stream(lane);
+            let command = Velocity::new(robot.command_v.0[lane], robot.command_omega.0[lane]);
+            let noisy = noise.apply(command, self.dt, &mut stream);
+            let (applied, _) = self.actuator.limit(noisy, robot.velocity(lane), self.dt);
+            let pose = self.integrator.step_with_trig(
+                &robot.pose(lane),
+                robot.sin.0[lane],
+                robot.cos.0[lane],
+                applied,
+                self.dt,
+            );
+            robot.set_pose(lane, pose);
+            (robot.v.0[lane], robot.omega.0[lane]) = (applied.v, applied.omega);
+            robot.set_stream(lane, &stream);
         }
     }
 }

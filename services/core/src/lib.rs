@@ -31,6 +31,7 @@ pub mod batch;
 pub mod control;
 pub mod ekf;
 pub mod formation;
+pub mod lanes;
 pub mod layout;
 pub mod path;
 pub mod plant;

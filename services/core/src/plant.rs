@@ -98,9 +98,16 @@ impl InputNoise {
     /// The input the plant applies for `command`: the command plus one noise draw.
     ///
     /// Two standard normals are drawn whatever the σ, so streams stay aligned between a
-    /// noise-free and a noisy run of the same seed.
+    /// noise-free and a noisy run of the same seed; with no noise at all they are skipped
+    /// as drawn, not computed, and the command is returned unchanged.
     pub fn apply(&self, command: Velocity, dt: f64, stream: &mut NoiseStream) -> Velocity {
         let (sv, sw) = self.per_step(dt);
+        if sv == 0.0 && sw == 0.0 {
+            // No noise: the command as it is, the stream moved on as a draw would move it
+            // (two normals are one pair, two `u64`s).
+            stream.skip_normal_pair();
+            return command;
+        }
         let (nv, nw) = (stream.standard_normal(), stream.standard_normal());
         Velocity::new(command.v + sv * nv, command.omega + sw * nw)
     }

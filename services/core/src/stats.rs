@@ -199,6 +199,13 @@ pub struct SquareSums {
 }
 
 impl SquareSums {
+    /// Sums of `count` samples formed elsewhere (`[Σ x², Σ y², Σ θ²]`, each added in
+    /// sample order as [`SquareSums::push_wrapped`] adds them), e.g. one lane of a batch.
+    #[must_use]
+    pub fn from_sums(count: u64, sums: [f64; 3]) -> Self {
+        Self { count, sums }
+    }
+
     /// Adds one error sample whose θ is already wrapped into `(−π, π]`.
     #[inline]
     pub fn push_wrapped(&mut self, x: f64, y: f64, theta: f64) {

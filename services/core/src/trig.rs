@@ -20,8 +20,10 @@
 
 use std::f64::consts::FRAC_2_PI;
 
+use crate::lanes::{Bits, F64s, Real};
+
 /// Largest `|x|` reduced here: `k · P1` stays exact while `k < 2²⁰` (`P1` has 33 bits).
-const REDUCTION_LIMIT: f64 = 1_647_099.0;
+pub(crate) const REDUCTION_LIMIT: f64 = 1_647_099.0;
 
 /// `1.5 · 2⁵²`: adding it rounds a number below 2⁵¹ in magnitude to the nearest integer
 /// (ties to even), and leaves that integer in the low bits of the sum's mantissa.
@@ -65,25 +67,34 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
     if x.abs() < 0.78 {
         return (sin_kernel(x, 0.0), cos_kernel(x, 0.0));
     }
-    let shifted = x * FRAC_2_PI + ROUNDING_MAGIC;
-    let k = shifted - ROUNDING_MAGIC;
-    let quadrant = shifted.to_bits() & 3;
+    reduced_sin_cos(x)
+}
+
+/// `(sin x, cos x)` by the full reduction, for `|x|` within [`REDUCTION_LIMIT`]: one
+/// source for a scalar and for lanes.
+#[inline(always)]
+fn reduced_sin_cos<R: Real>(x: R) -> (R, R) {
+    let magic = R::splat(ROUNDING_MAGIC);
+    let shifted = x * R::splat(FRAC_2_PI) + magic;
+    let k = shifted - magic;
+    let quadrant = shifted.to_bits() & R::Bits::splat(3);
     // y = x − k π/2 as a double-double (head, tail): k·P1 and k·P2 are exact, and the
     // tail keeps what the head's rounding lost (fdlibm's second reduction step).
-    let t = x - k * P1;
-    let w1 = k * P2;
+    let t = x - k * R::splat(P1);
+    let w1 = k * R::splat(P2);
     let r = t - w1;
-    let w = k * P2_TAIL - ((t - r) - w1);
+    let w = k * R::splat(P2_TAIL) - ((t - r) - w1);
     let head = r - w;
     let tail = (r - head) - w;
     let (s, c) = (sin_kernel(head, tail), cos_kernel(head, tail));
     // Quadrant q: (sin, cos) of x is (s, c), (c, −s), (−s, −c) or (−c, s); chosen with
     // bit operations rather than a four-way branch the predictor cannot learn.
-    let swap = quadrant & 1 == 1;
-    let (sin_x, cos_x) = if swap { (c, s) } else { (s, c) };
+    let one = R::Bits::splat(1);
+    let swap = R::Bits::splat(0).wrapping_sub(quadrant & one);
+    let (sin_x, cos_x) = (R::select(swap, c, s), R::select(swap, s, c));
     let sin_sign = (quadrant >> 1) << 63;
-    let cos_sign = ((quadrant + 1) >> 1 & 1) << 63;
-    (f64::from_bits(sin_x.to_bits() ^ sin_sign), f64::from_bits(cos_x.to_bits() ^ cos_sign))
+    let cos_sign = ((quadrant.wrapping_add(one) >> 1) & one) << 63;
+    (R::from_bits(sin_x.to_bits() ^ sin_sign), R::from_bits(cos_x.to_bits() ^ cos_sign))
 }
 
 /// `sin x`.
@@ -100,26 +111,52 @@ pub fn cos(x: f64) -> f64 {
     sin_cos(x).1
 }
 
-/// `sin(y + tail)` for `|y| ≤ π/4`, `|tail|` below half an ulp of `y`.
-#[inline]
-fn sin_kernel(y: f64, tail: f64) -> f64 {
+/// `sin(y + tail)` for `|y| ≤ π/4`, `|tail|` below half an ulp of `y`; one source for
+/// a scalar and for lanes, so both give the same bits.
+#[inline(always)]
+pub(crate) fn sin_kernel<R: Real>(y: R, tail: R) -> R {
     let z = y * y;
     let w = z * z;
-    let r = (S2 + z * S3) + w * (S4 + z * S5) + w * w * S6;
+    let r = (R::splat(S2) + z * R::splat(S3)) + w * (R::splat(S4) + z * R::splat(S5)) + w * w * R::splat(S6);
     let v = z * y;
-    y - ((z * (0.5 * tail - v * r) - tail) - v * S1)
+    y - ((z * (R::splat(0.5) * tail - v * r) - tail) - v * R::splat(S1))
 }
 
-/// `cos(y + tail)` for `|y| ≤ π/4`, `|tail|` below half an ulp of `y`.
-#[inline]
-fn cos_kernel(y: f64, tail: f64) -> f64 {
+/// `cos(y + tail)` for `|y| ≤ π/4`, `|tail|` below half an ulp of `y`; as [`sin_kernel`].
+#[inline(always)]
+pub(crate) fn cos_kernel<R: Real>(y: R, tail: R) -> R {
     let z = y * y;
     let w = z * z;
-    let r = z * ((C1 + z * C2) + w * (C3 + z * C4) + w * w * (C5 + z * C6));
-    let half_z = 0.5 * z;
-    let one_minus = 1.0 - half_z;
+    let r = z
+        * ((R::splat(C1) + z * R::splat(C2))
+            + w * (R::splat(C3) + z * R::splat(C4))
+            + w * w * (R::splat(C5) + z * R::splat(C6)));
+    let half_z = R::splat(0.5) * z;
+    let one_minus = R::splat(1.0) - half_z;
     // `1 − z/2` rounded, plus what that rounding lost, plus the rest of the series.
-    one_minus + (((1.0 - one_minus) - half_z) + (z * r - y * tail))
+    one_minus + (((R::splat(1.0) - one_minus) - half_z) + (z * r - y * tail))
+}
+
+/// [`sin_cos`] of every lane, the same bits, or `None` when a lane is NaN or beyond the
+/// reduction's range (the caller then takes the scalar path, rarely if ever).
+///
+/// Every lane is reduced: for the small angles [`sin_cos`] does not reduce, the
+/// reduction is exact and gives the same head and a zero tail.
+#[inline(always)]
+#[must_use]
+pub fn sin_cos_lanes(x: F64s) -> Option<(F64s, F64s)> {
+    // NaN fails the comparison, as it fails `sin_cos`'s range test.
+    let in_range = x.abs().lt(F64s::splat(REDUCTION_LIMIT));
+    if !in_range.all() {
+        return None;
+    }
+    // The scalar function's shortcut, when every lane may take it (headings and heading
+    // errors mostly can): the same bits either way, one reduction fewer.
+    if x.abs().lt(F64s::splat(0.78)).all() {
+        let zero = F64s::splat(0.0);
+        return Some((sin_kernel(x, zero), cos_kernel(x, zero)));
+    }
+    Some(reduced_sin_cos(x))
 }
 
 #[cfg(test)]
@@ -195,6 +232,25 @@ mod tests {
             let x = if i.abs() == 10_000 { x - x.signum() * 1e-12 } else { x };
             assert_eq!(sin_cos(x), reduced(x), "{x}");
         }
+    }
+
+    /// Lanes give the bits of the scalar function, in every quadrant and at the
+    /// shortcut's edge; a lane out of range sends the caller to the scalar path.
+    #[test]
+    fn lanes_give_the_scalar_bits() {
+        for i in 0..50_000 {
+            let base = (f64::from(i) - 25_000.0) * 0.000_731;
+            let x = F64s([base, base * 0.01, base * 97.0 + 0.5, -base * 0.37]);
+            let (s, c) = sin_cos_lanes(x).expect("in range");
+            for l in 0..crate::lanes::LANES {
+                let (ss, cs) = sin_cos(x.0[l]);
+                assert_eq!((s.0[l].to_bits(), c.0[l].to_bits()), (ss.to_bits(), cs.to_bits()), "{}", x.0[l]);
+            }
+        }
+        let (s, _) = sin_cos_lanes(F64s([-0.0, 0.0, 0.78, -0.78])).expect("in range");
+        assert!(s.0[0].is_sign_negative() && s.0[1].is_sign_positive());
+        assert!(sin_cos_lanes(F64s([0.0, f64::NAN, 0.0, 0.0])).is_none());
+        assert!(sin_cos_lanes(F64s([0.0, 0.0, 2e6, 0.0])).is_none());
     }
 
     #[test]

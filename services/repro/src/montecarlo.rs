@@ -5,6 +5,7 @@ use std::time::{Duration, Instant};
 use flotilla_core::angle::wrap_angle;
 use flotilla_core::batch::StableTrackingBatch;
 use flotilla_core::control::ErrorPosture;
+use flotilla_core::lanes::{F64s, LANES};
 use flotilla_core::rng::SeedTree;
 use flotilla_core::sim::{FleetSim, FollowerSample, RobotState, SampleSink, SimConfig, SimConfigError};
 use flotilla_core::stats::{EnsembleSeries, RmsTriple, RunningStats, SquareSums};
@@ -15,7 +16,7 @@ use serde::Serialize;
 /// Runs per parallel job. Fixed (not derived from the thread count) so the order in which
 /// floating-point sums are formed, and therefore every bit of the result, does not depend
 /// on how many threads run the jobs.
-const RUNS_PER_JOB: u32 = 4;
+const RUNS_PER_JOB: u32 = 20;
 
 /// How to run an experiment.
 #[derive(Default)]
@@ -227,7 +228,8 @@ fn run_chunk(
 }
 
 /// [`run_chunk`] with the runs stepped together: the same statistics, fed in the same
-/// order (each instant's ensemble sums run by run), so the same bits.
+/// order (each instant's ensemble sums run by run, each run's sums of squares sample by
+/// sample), so the same bits; formed four runs at a time, as the batch hands them.
 fn run_chunk_batched(
     config: &SimConfig,
     seeds: &SeedTree,
@@ -236,20 +238,45 @@ fn run_chunk_batched(
     on_run_done: Option<&(dyn Fn(u64) + Sync)>,
 ) -> Result<ChunkResult, SimConfigError> {
     let n = config.formation.followers().len();
-    let lanes = runs.len();
     let mut batch = StableTrackingBatch::new(config, seeds, u64::from(runs.start)..u64::from(runs.end))?;
-    let mut per_lane = vec![vec![SquareSums::default(); n]; lanes];
-    let (series, max_abs) = (&mut chunk.series, &mut chunk.max_abs);
+    let lanes = batch.runs();
+    let groups = lanes.div_ceil(LANES);
+    // Per group and follower: Σ x², Σ y², Σ θ² in each lane.
+    let mut squares = vec![[F64s::default(); 3]; groups * n];
+    let mut max_abs = vec![[F64s::default(); 3]; n];
+    let series = &mut chunk.series;
     batch.run(|tick, errors| {
         let index = usize::try_from(tick).unwrap_or(usize::MAX);
-        // Run by run, as one FleetSim a run would add them.
-        for (lane, run_followers) in per_lane.iter_mut().enumerate() {
-            let of_lane = errors.iter().skip(lane).step_by(lanes.max(1));
-            record_tick(series, max_abs, run_followers, index, of_lane);
+        for (group, (errors, squares)) in errors.chunks_exact(n).zip(squares.chunks_exact_mut(n)).enumerate()
+        {
+            let mut tick_sums = [F64s::default(); 3];
+            for ((e, sq), m) in errors.iter().zip(squares.iter_mut()).zip(max_abs.iter_mut()) {
+                // θ is wrapped (ErrorLanes): the statistics need no wrap_angle here.
+                for (axis, value) in [e.x, e.y, e.theta].into_iter().enumerate() {
+                    tick_sums[axis] = tick_sums[axis] + value;
+                    sq[axis] = sq[axis] + value * value;
+                    // f64::max's choice: a NaN sample leaves the maximum as it was.
+                    m[axis] = value.abs().max(m[axis]);
+                }
+            }
+            // Run by run, as one FleetSim a run would add them.
+            for lane in 0..LANES.min(lanes - group * LANES) {
+                series.add_sums(index, tick_sums.map(|t| t.0[lane]), n as u64);
+            }
         }
     });
-    for run_followers in per_lane {
-        chunk.finish_run(&run_followers, on_run_done);
+    let samples = config.ticks;
+    for (group, squares) in squares.chunks_exact(n).enumerate() {
+        for lane in 0..LANES.min(lanes - group * LANES) {
+            let run_followers: Vec<SquareSums> =
+                squares.iter().map(|sq| SquareSums::from_sums(samples, sq.map(|s| s.0[lane]))).collect();
+            chunk.finish_run(&run_followers, on_run_done);
+        }
+    }
+    for (total, m) in chunk.max_abs.iter_mut().zip(&max_abs) {
+        for (t, lanes) in total.iter_mut().zip(m) {
+            *t = lanes.0.iter().fold(*t, |acc, &x| acc.max(x));
+        }
     }
     Ok(chunk)
 }

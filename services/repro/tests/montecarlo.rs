@@ -100,17 +100,38 @@ fn ensemble_is_smaller_than_per_run_and_ekf_is_consistent() {
     }
 }
 
-/// Issue 15 made the core faster (its own sine and cosine, sums of squares instead of
-/// Welford in the hot loop, the EKF's products written out): every number moved in its
-/// last bits, and a chaotic closed loop may carry that further. The Table 1 of today must
-/// still be the Table 1 of before within its sampling error: each per-run RMS within four
-/// standard errors of the difference of two estimates (`σ_run √(2 / runs)`, σ_run the
-/// spread of the runs' own RMS), the filter's NEES within 0.05, and the ensemble figures
-/// within 2 %. Compared with the leader's input noise on, as it was then.
+/// Issue 15 made the core faster, and replaced the noise: xoshiro256++ and Box–Muller
+/// instead of ChaCha8 and the ziggurat, so every draw changed. The Table 1 of today must
+/// still be the Table 1 of before within its sampling error, compared with the leader's
+/// input noise on, as it was then:
+/// - each per-run RMS within four standard errors of the difference of two estimates
+///   (`σ_run √(2 / runs)`, σ_run the spread of the runs' own RMS);
+/// - each ensemble figure within four standard deviations of the difference of two
+///   estimates, `4 √2 σ_seed`, σ_seed its spread over 16 seeds of today's code
+///   (`fixtures/table1_sixteen_seeds.csv`: `flotilla-repro sweep` of that scenario with
+///   `--set seed=1:16:16`). An ensemble figure averages the runs at each instant first,
+///   so what remains is a few slow wanders: it moves by up to 20 % from seed to seed at
+///   σ = 0.1, where the per-run figures move by 1 %;
+/// - the filter's NEES within 0.05.
 #[test]
 fn table1_is_statistically_unchanged_by_the_speed_work() {
     let before: serde_json::Value =
         serde_json::from_str(include_str!("fixtures/table1_before_issue_15.json")).unwrap();
+    let seeds = include_str!("fixtures/table1_sixteen_seeds.csv");
+    let header: Vec<&str> = seeds.lines().next().unwrap().split(',').collect();
+    let column = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let seed_spread = |method: &str, level: usize, metric: &str| {
+        let values: Vec<f64> = seeds
+            .lines()
+            .skip(1)
+            .map(|line| line.split(',').collect::<Vec<_>>())
+            .filter(|row| row[column("method")] == method && row[column("level")] == level.to_string())
+            .map(|row| row[column(metric)].parse::<f64>().unwrap())
+            .collect();
+        assert_eq!(values.len(), 16, "{method} {level} {metric}");
+        let mean = values.iter().sum::<f64>() / 16.0;
+        (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / 15.0).sqrt()
+    };
     let text = presets::text("paper-fit").unwrap().replace("input_noise = false", "input_noise = true");
     assert!(text.contains("input_noise = true"), "paper-fit names the leader's noise");
     let scenario = flotilla_scenario::parse(&text, "paper-fit, leader noisy").unwrap();
@@ -131,10 +152,52 @@ fn table1_is_statistically_unchanged_by_the_speed_work() {
         }
         for (axis, value) in axes(&new.ensemble) {
             let was = old["ensemble"][axis].as_f64().unwrap();
-            assert!((value - was).abs() <= 0.02 * was, "{case} ensemble {axis}: {value} against {was}");
+            let metric = if axis == "theta_deg" {
+                "ensemble_theta_deg".to_string()
+            } else {
+                format!("ensemble_{axis}_m")
+            };
+            let bound = 4.0 * std::f64::consts::SQRT_2 * seed_spread(new.method.as_str(), new.level, &metric);
+            assert!((value - was).abs() <= bound, "{case} ensemble {axis}: {value} against {was} (±{bound})");
         }
         if let (Some(was), Some(nees)) = (old["mean_nees"].as_f64(), new.mean_nees) {
             assert!((nees - was).abs() <= 0.05, "{case} NEES {nees} against {was}");
+        }
+    }
+}
+
+/// The batch's step compiled for AVX2 (where the CPU has it) and for the baseline give
+/// the same bits, every tick, at both noise levels and with the scalar fallbacks taken.
+#[test]
+fn the_vector_step_gives_the_same_bits_with_and_without_avx2() {
+    use flotilla_core::batch::StableTrackingBatch;
+    let text = presets::text("paper-fit").unwrap().replace("duration = 240.0", "duration = 5.0");
+    let turning = text
+        .replace("along = -0.003 ", "along = -0.003\nheading = 3.5 ")
+        .replace("amplitude = 0.002", "amplitude = 0.3");
+    for text in [text, turning] {
+        let scenario = flotilla_scenario::parse(&text, "short").unwrap();
+        for level in 0..2 {
+            let config = scenario.sim_config(Method::StableTracking, level).unwrap();
+            let seeds = SeedTree::new(scenario.seed);
+            let trace = |baseline: bool| {
+                let mut batch = StableTrackingBatch::new(&config, &seeds, 3..10).unwrap();
+                let mut bits = Vec::new();
+                let sink = |_: u64, errors: &[flotilla_core::batch::ErrorLanes]| {
+                    for e in errors {
+                        bits.extend([e.x, e.y, e.theta].iter().flat_map(|v| v.0.map(f64::to_bits)));
+                    }
+                };
+                if baseline {
+                    batch.run_baseline(sink)
+                } else {
+                    batch.run(sink)
+                }
+                bits
+            };
+            let (dispatched, baseline) = (trace(false), trace(true));
+            assert!(!dispatched.is_empty());
+            assert!(dispatched == baseline, "level {level}: the two paths differ");
         }
     }
 }
@@ -163,6 +226,13 @@ fn batched_runs_equal_one_simulation_a_run_bit_for_bit() {
             "  { id = \"f3\", distance = 0.28284271247461906, bearing_deg = 0.0 },",
             "  { id = \"f3\", leader = \"f1\", distance = 0.2, bearing_deg = -45.0 },",
         ),
+        // Headings beyond the sine's shortcut, a leader turning through ±π, and followers
+        // starting turned away by more than π: the lanes' reduction and the scalar path
+        // for an error angle that needs wrapping.
+        base.replace("along = -0.003 ", "along = -0.003\nheading = 3.5\nleft = 0.05 ")
+            .replace("theta = 0.0 }", "theta = 2.5 }")
+            .replace("amplitude = 0.002", "amplitude = 0.3")
+            .replace("law = \"paper\"", "law = \"kanayama\""),
     ];
     for (i, text) in variants.iter().enumerate() {
         assert!(i == 0 || *text != base, "variant {i} changed nothing");
