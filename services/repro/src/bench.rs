@@ -109,6 +109,11 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     // batched runs replace (the same bits), in the same run.
     let methods = [
         (flotilla_scenario::Method::StableTracking, Engine::Fastest, "batched runs"),
+        (
+            flotilla_scenario::Method::StableTracking,
+            Engine::BatchBaseline,
+            "batched runs, baseline instructions (no AVX2)",
+        ),
         (flotilla_scenario::Method::StableTracking, Engine::PerRun, "one simulation a run"),
         (flotilla_scenario::Method::Ekf, Engine::Fastest, "one simulation a run"),
     ];

@@ -3,7 +3,7 @@
 use std::time::{Duration, Instant};
 
 use flotilla_core::angle::wrap_angle;
-use flotilla_core::batch::StableTrackingBatch;
+use flotilla_core::batch::{ErrorLanes, StableTrackingBatch};
 use flotilla_core::control::ErrorPosture;
 use flotilla_core::lanes::{F64s, LANES};
 use flotilla_core::rng::SeedTree;
@@ -13,10 +13,15 @@ use flotilla_scenario::{Aggregation, Method, Scenario};
 use rayon::prelude::*;
 use serde::Serialize;
 
-/// Runs per parallel job. Fixed (not derived from the thread count) so the order in which
-/// floating-point sums are formed, and therefore every bit of the result, does not depend
-/// on how many threads run the jobs.
-const RUNS_PER_JOB: u32 = 20;
+/// Runs per parallel job, by the kind of case. Fixed for a case (not derived from the
+/// thread count, nor from the engine) so the order in which floating-point sums are
+/// formed, and therefore every bit of the result, does not depend on how many threads run
+/// the jobs. A case the batch steps takes 20 runs a job, five vectors of four, so what a
+/// tick costs besides the vectors (the leader's command, the ensemble's sums) is spread
+/// over more runs; any other case 4, so jobs stay small and the threads finish together.
+fn runs_per_job(config: &SimConfig) -> u32 {
+    if StableTrackingBatch::supports(config) { 20 } else { 4 }
+}
 
 /// How to run an experiment.
 #[derive(Default)]
@@ -38,6 +43,10 @@ pub enum Engine {
     Fastest,
     /// One [`FleetSim`] a run, always: the reference the batch is checked against.
     PerRun,
+    /// As [`Engine::Fastest`], with the batch's step compiled for the baseline instruction
+    /// set even where the CPU has AVX2 ([`StableTrackingBatch::run_baseline`]): what the
+    /// vectors gain, measured in one run.
+    BatchBaseline,
 }
 
 /// The statistics of one follower over every run of a case.
@@ -214,8 +223,9 @@ fn run_chunk(
         runs: Vec::with_capacity(runs.len()),
         nees: RunningStats::default(),
     };
-    if options.engine == Engine::Fastest && StableTrackingBatch::supports(config) {
-        return run_chunk_batched(config, seeds, runs, chunk, on_run_done);
+    if options.engine != Engine::PerRun && StableTrackingBatch::supports(config) {
+        let baseline = options.engine == Engine::BatchBaseline;
+        return run_chunk_batched(config, seeds, runs, chunk, on_run_done, baseline);
     }
     for run in runs {
         let mut sim = FleetSim::new(config, seeds, u64::from(run))?;
@@ -236,6 +246,7 @@ fn run_chunk_batched(
     runs: std::ops::Range<u32>,
     mut chunk: ChunkResult,
     on_run_done: Option<&(dyn Fn(u64) + Sync)>,
+    baseline: bool,
 ) -> Result<ChunkResult, SimConfigError> {
     let n = config.formation.followers().len();
     let mut batch = StableTrackingBatch::new(config, seeds, u64::from(runs.start)..u64::from(runs.end))?;
@@ -245,7 +256,7 @@ fn run_chunk_batched(
     let mut squares = vec![[F64s::default(); 3]; groups * n];
     let mut max_abs = vec![[F64s::default(); 3]; n];
     let series = &mut chunk.series;
-    batch.run(|tick, errors| {
+    let sink = |tick: u64, errors: &[ErrorLanes]| {
         let index = usize::try_from(tick).unwrap_or(usize::MAX);
         for (group, (errors, squares)) in errors.chunks_exact(n).zip(squares.chunks_exact_mut(n)).enumerate()
         {
@@ -264,7 +275,12 @@ fn run_chunk_batched(
                 series.add_sums(index, tick_sums.map(|t| t.0[lane]), n as u64);
             }
         }
-    });
+    };
+    if baseline {
+        batch.run_baseline(sink)
+    } else {
+        batch.run(sink)
+    }
     let samples = config.ticks;
     for (group, squares) in squares.chunks_exact(n).enumerate() {
         for lane in 0..LANES.min(lanes - group * LANES) {
@@ -295,11 +311,12 @@ pub fn run_experiment(
             cases.push((method, level, scenario.sim_config(method, level)?));
         }
     }
-    let jobs: Vec<(usize, std::ops::Range<u32>)> = (0..cases.len())
-        .flat_map(|case| {
-            (0..runs)
-                .step_by(RUNS_PER_JOB as usize)
-                .map(move |start| (case, start..(start + RUNS_PER_JOB).min(runs)))
+    let jobs: Vec<(usize, std::ops::Range<u32>)> = cases
+        .iter()
+        .enumerate()
+        .flat_map(|(case, (_, _, config))| {
+            let per_job = runs_per_job(config);
+            (0..runs).step_by(per_job as usize).map(move |start| (case, start..(start + per_job).min(runs)))
         })
         .collect();
 
@@ -334,7 +351,7 @@ pub fn run_experiment(
         let mut run_rms = [RunningStats::default(); 3];
         let mut nees = RunningStats::default();
         // Jobs were made case by case, each case split into the same number of chunks.
-        for chunk in chunks.by_ref().take(runs.div_ceil(RUNS_PER_JOB) as usize) {
+        for chunk in chunks.by_ref().take(runs.div_ceil(runs_per_job(config)) as usize) {
             series.merge(&chunk.series);
             for (total, part) in followers.iter_mut().zip(&chunk.followers) {
                 total.merge(part);
