@@ -1,26 +1,33 @@
-//! Several runs of one stable-tracking configuration stepped together, four to a vector.
+//! Several runs of one configuration stepped together, four to a vector.
 //!
 //! The tick protocol and the functions are [`crate::sim::FleetSim`]'s (the waypoint from
-//! the plant's cached heading trigonometry, the error posture, the tracking law, the input
-//! noise, the motors' limits, the integrator), applied to [`crate::lanes`]: each lane is
-//! one run and equals a `FleetSim` run of the same configuration, seed and run number bit
-//! for bit. The state is a structure of arrays — per group of four runs and robot, one
-//! vector per quantity — and a step has no branch that depends on a run: the quadrant of a
-//! sine, a cut at a limit, the choice of a noise sample's quarter circle are all selects.
+//! the plant's cached heading trigonometry, the error posture, the tracking law, an EKF
+//! follower's filter, sensor and late measurements, the input noise, the motors' limits,
+//! the integrator), applied to [`crate::lanes`]: each lane is one run and equals a
+//! `FleetSim` run of the same configuration, seed and run number bit for bit. The state
+//! is a structure of arrays — per group of four runs and robot, one vector per quantity —
+//! and a step has no branch that depends on a run: the quadrant of a sine, a cut at a
+//! limit, the choice of a noise sample's quarter circle are all selects.
 //!
 //! A lane leaves the vector path only where the scalar functions would take a rare branch
 //! the lanes do not have: a heading beyond the sine's reduction range, an error angle that
 //! needs wrapping, a non-finite command. Then that group's robot takes the scalar step of
 //! the same functions for that tick (the `…_scalar` methods), so the bits stay the same.
-//! What the batch saves over `FleetSim` is, besides the vectors, everything a general run
-//! carries per follower and tick (a sample with its estimate and safety outcome, braking,
-//! holds, the schedule, actuator counts).
+//! What happens once a measurement period (a measurement, a Kalman correction) runs lane
+//! by lane through the scalar code (`batch/filter.rs`). What the batch saves over `FleetSim` is,
+//! besides the vectors, everything a general run carries per follower and tick (a sample
+//! with its estimate and safety outcome, braking, holds, the schedule, actuator counts).
+
+mod filter;
+
+use filter::{FilterLanes, estimate_of_lane, nees_lanes, nees_scalar};
 
 use crate::actuator::{ActuatorLimits, max_change};
 use crate::control::{ErrorPosture, StableTracking, TrackingLaw};
 use crate::lanes::{F64s, LANES, U64s};
 use crate::plant::{InputNoise, Integrator};
 use crate::pose::{Pose, Velocity};
+use crate::rng::Purpose as StreamPurpose;
 use crate::rng::{NoiseStream, Purpose, SeedTree, normal_pair, xoshiro256pp};
 use crate::sim::{FilterMode, LeaderMotion, Localisation, SimConfig, SimConfigError};
 use crate::trig::sin_cos_lanes;
@@ -104,11 +111,16 @@ pub struct ErrorLanes {
     /// Heading error, radians, wrapped into `(−π, π]` (as [`crate::angle::wrap_angle`]
     /// leaves it).
     pub theta: F64s,
+    /// An EKF follower's normalised estimation error squared ([`crate::ekf::Estimate::nees`]),
+    /// in the lanes `nees_valid` marks (none for a follower on its true pose).
+    pub nees: F64s,
+    /// All ones in a lane with a NEES value.
+    pub nees_valid: U64s,
 }
 
-/// Runs `runs` of a configuration whose followers all track on their true pose, with no
-/// schedule and the safety filter off ([`StableTrackingBatch::supports`]).
-pub struct StableTrackingBatch {
+/// Runs `runs` of a configuration with no schedule and the safety filter off
+/// ([`RunBatch::supports`]), its followers on their true pose or on an EKF.
+pub struct RunBatch {
     runs: usize,
     groups: usize,
     robots: usize,
@@ -125,6 +137,8 @@ pub struct StableTrackingBatch {
     lanes: Vec<RobotLanes>,
     /// Per group, per follower: index `group * followers + follower`.
     errors: Vec<ErrorLanes>,
+    /// Per group, per follower: the EKF of a follower that localises with one.
+    filters: Vec<Option<FilterLanes>>,
     /// This tick's noise, indexed as `lanes`.
     draws: Vec<Draw>,
     /// Whether the followers' and the leader's noise is zero (no normals to compute).
@@ -132,14 +146,12 @@ pub struct StableTrackingBatch {
     leader_quiet: bool,
 }
 
-impl StableTrackingBatch {
-    /// Whether `config` runs here: every follower on its true pose, no scheduled change,
-    /// the safety filter off.
+impl RunBatch {
+    /// Whether `config` runs here: no scheduled change, the safety filter off (followers
+    /// on their true pose or on an EKF alike).
     #[must_use]
     pub fn supports(config: &SimConfig) -> bool {
-        config.schedule.is_empty()
-            && config.safety.filter == FilterMode::Off
-            && config.followers.iter().all(|f| matches!(f.localisation, Localisation::TruePose))
+        config.schedule.is_empty() && config.safety.filter == FilterMode::Off
     }
 
     /// Runs number `runs` of `config`, one lane each, with the randomness of `seeds`.
@@ -152,8 +164,7 @@ impl StableTrackingBatch {
         config.validate()?;
         if !Self::supports(config) {
             return Err(SimConfigError::Unsupported(
-                "a batch of runs is for stable tracking only: EKF followers, a schedule or the \
-                 safety filter need FleetSim",
+                "a batch of runs has no schedule and no safety filter: those need FleetSim",
             ));
         }
         let count = usize::try_from(runs.end.saturating_sub(runs.start)).unwrap_or(0);
@@ -170,6 +181,30 @@ impl StableTrackingBatch {
                     (robot.v.0[lane], robot.omega.0[lane]) = (state.velocity.v, state.velocity.omega);
                     robot.set_stream(lane, &seeds.stream(run, name, Purpose::InputNoise));
                 }
+            }
+        }
+        let mut filters = Vec::with_capacity(groups * config.followers.len());
+        for group in 0..groups {
+            let run_of = |lane: usize| runs.start + (group * LANES + lane).min(count - 1) as u64;
+            for (f, follower) in config.followers.iter().enumerate() {
+                let Localisation::Ekf(ekf) = follower.localisation else {
+                    filters.push(None);
+                    continue;
+                };
+                let (name, truth) = (names[f + 1], start[f + 1].pose);
+                // FollowerController::new's initial estimate, and the plant's sensor stream.
+                let initial = std::array::from_fn(|lane| {
+                    let mut prior = seeds.stream(run_of(lane), name, StreamPurpose::InitialEstimate);
+                    Pose::new(
+                        truth.x + prior.normal(ekf.initial_sigma_xy),
+                        truth.y + prior.normal(ekf.initial_sigma_xy),
+                        truth.theta + prior.normal(ekf.initial_sigma_theta),
+                    )
+                });
+                let streams = (0..LANES)
+                    .map(|lane| seeds.stream(run_of(lane), name, StreamPurpose::Measurement))
+                    .collect();
+                filters.push(Some(FilterLanes::new(&ekf, config.integrator, config.dt, initial, streams)));
             }
         }
         let slots: Vec<Slot> = config
@@ -192,6 +227,7 @@ impl StableTrackingBatch {
         let draws =
             (0..lanes.len()).map(|i| Draw { leader: i % names.len() == 0, ..Draw::default() }).collect();
         Ok(Self {
+            filters,
             draws,
             quiet: quiet(&config.noise),
             leader_quiet: quiet(&leader_noise),
@@ -221,7 +257,7 @@ impl StableTrackingBatch {
     /// Runs every tick, handing `sink(tick, errors)` each tick's error postures before
     /// the plant steps, as [`crate::sim::SampleSink`] sees them: index
     /// `group * followers + follower`, run `group * LANES + lane` in lane `lane` (lanes of
-    /// runs beyond [`StableTrackingBatch::runs`] are padding).
+    /// runs beyond [`RunBatch::runs`] are padding).
     ///
     /// On an x86-64 CPU with AVX2 the step is compiled for it (a lane vector is one
     /// register); elsewhere for the baseline (two SSE2 registers). The bits are the same
@@ -240,14 +276,14 @@ impl StableTrackingBatch {
         self.run_baseline(sink);
     }
 
-    /// [`StableTrackingBatch::run`] compiled for AVX2.
+    /// [`RunBatch::run`] compiled for AVX2.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     fn run_avx2(&mut self, sink: impl FnMut(u64, &[ErrorLanes])) {
         self.run_baseline(sink);
     }
 
-    /// [`StableTrackingBatch::run`] for the baseline instruction set, whatever the CPU:
+    /// [`RunBatch::run`] for the baseline instruction set, whatever the CPU:
     /// for the test that both give the same bits.
     #[inline(always)]
     pub fn run_baseline(&mut self, mut sink: impl FnMut(u64, &[ErrorLanes])) {
@@ -259,8 +295,20 @@ impl StableTrackingBatch {
                 self.lanes[base].command_v = F64s::splat(leader_command.v);
                 self.lanes[base].command_omega = F64s::splat(leader_command.omega);
                 for f in 0..self.slots.len() {
+                    let filter_index = group * self.slots.len() + f;
+                    if let Some(filter) = self.filters[filter_index].as_mut() {
+                        // The plant's sensor, then the measurements due, before the law.
+                        let (own, leader) =
+                            (&self.lanes[base + f + 1], &self.lanes[base + self.slots[f].leader]);
+                        filter.measure(k, |lane| (own.pose(lane), leader.pose(lane)));
+                        filter.deliver(k);
+                    }
                     if !self.control_lanes(group, f) {
                         self.control_scalar(group, f);
+                    }
+                    if let Some(filter) = self.filters[filter_index].as_mut() {
+                        let own = &self.lanes[base + f + 1];
+                        filter.advance(k, (own.command_v, own.command_omega));
                     }
                 }
             }
@@ -297,15 +345,26 @@ impl StableTrackingBatch {
         let s = bearing_sin * lead.cos + bearing_cos * lead.sin;
         let distance = F64s::splat(slot.distance);
         let (wx, wy) = (lead.x - distance * c, lead.y - distance * s);
-        // ErrorPosture::with_trig; the heading error must need no wrapping.
-        let (dx, dy) = (wx - own.x, wy - own.y);
-        let ex = own.cos * dx + own.sin * dy;
-        let ey = -own.sin * dx + own.cos * dy;
-        let etheta = lead.theta - own.theta;
-        let pi = F64s::splat(std::f64::consts::PI);
-        if !((-pi).lt(etheta) & etheta.compare(pi, |a, b| a <= b)).all() {
+        let waypoint = (wx, wy, lead.theta);
+        let Some((ex, ey, etheta)) = error_lanes(waypoint, (own.x, own.y, own.theta), (own.sin, own.cos))
+        else {
             return false;
-        }
+        };
+        // An EKF follower's law acts on its believed error; its NEES is of this tick's
+        // estimate against the truth.
+        let filter_index = group * self.slots.len() + f;
+        let (law_error, (nees, nees_valid)) = match &self.filters[filter_index] {
+            None => ((ex, ey, etheta), (F64s::default(), U64s::default())),
+            Some(filter) => {
+                let e = &filter.estimate;
+                let Some(believed) = error_lanes(waypoint, (e.x, e.y, e.theta), (filter.sin, filter.cos))
+                else {
+                    return false;
+                };
+                let Some(nees) = nees_lanes(e, (own.x, own.y, own.theta)) else { return false };
+                (believed, nees)
+            }
+        };
         // ReferenceVelocity::reference
         let (vw, ww) = match slot.reference {
             ReferenceVelocity::Leader => (lead.v, lead.omega),
@@ -314,13 +373,14 @@ impl StableTrackingBatch {
             }
         };
         // StableTracking::command
-        let Some((sin_e, cos_e)) = sin_cos_lanes(etheta) else { return false };
+        let (lx, ly, ltheta) = law_error;
+        let Some((sin_e, cos_e)) = sin_cos_lanes(ltheta) else { return false };
         let gains = slot.tracking.gains;
-        let v = vw * cos_e + F64s::splat(gains.kx) * ex;
+        let v = vw * cos_e + F64s::splat(gains.kx) * lx;
         let omega = match slot.tracking.law {
-            TrackingLaw::Paper => ww + vw * ey + F64s::splat(gains.ktheta) * sin_e,
+            TrackingLaw::Paper => ww + vw * ly + F64s::splat(gains.ktheta) * sin_e,
             TrackingLaw::Kanayama => {
-                ww + vw * (F64s::splat(gains.ky) * ey + F64s::splat(gains.ktheta) * sin_e)
+                ww + vw * (F64s::splat(gains.ky) * ly + F64s::splat(gains.ktheta) * sin_e)
             }
         };
         if !(v.all_finite() && omega.all_finite()) {
@@ -340,7 +400,7 @@ impl StableTrackingBatch {
         };
         let own = &mut self.lanes[base + f + 1];
         (own.command_v, own.command_omega) = (v, omega);
-        self.errors[group * self.slots.len() + f] = ErrorLanes { x: ex, y: ey, theta: etheta };
+        self.errors[filter_index] = ErrorLanes { x: ex, y: ey, theta: etheta, nees, nees_valid };
         true
     }
 
@@ -359,10 +419,22 @@ impl StableTrackingBatch {
             let reference = slot.reference.reference(lead.velocity(lane), slot.distance, slot.bearing);
             let own = &mut self.lanes[base + f + 1];
             let error = ErrorPosture::with_trig(&w, &own.pose(lane), own.sin.0[lane], own.cos.0[lane]);
-            let command = slot.tracking.command(&error, reference);
+            let believed = match &self.filters[group * self.slots.len() + f] {
+                None => error,
+                Some(filter) => {
+                    let (estimate, (sin, cos)) = estimate_of_lane(filter, lane);
+                    ErrorPosture::with_trig(&w, &estimate, sin, cos)
+                }
+            };
+            let command = slot.tracking.command(&believed, reference);
             (own.command_v.0[lane], own.command_omega.0[lane]) = (command.v, command.omega);
             let errors = &mut self.errors[group * self.slots.len() + f];
             (errors.x.0[lane], errors.y.0[lane], errors.theta.0[lane]) = (error.x, error.y, error.theta);
+        }
+        if let Some(filter) = &self.filters[group * self.slots.len() + f] {
+            let own = &self.lanes[base + f + 1];
+            let errors = &mut self.errors[group * self.slots.len() + f];
+            (errors.nees, errors.nees_valid) = nees_scalar(&filter.estimate, |lane| own.pose(lane));
         }
     }
 
@@ -384,7 +456,6 @@ impl StableTrackingBatch {
             return false;
         }
         // ActuatorLimits::limit of a finite command.
-        let dt = F64s::splat(self.dt);
         let cut = |x: F64s, max: f64| {
             let max = F64s::splat(max);
             F64s::select(x.gt(max), max, F64s::select(x.lt(-max), -max, x))
@@ -403,20 +474,14 @@ impl StableTrackingBatch {
         let v = rate(cut(noisy_v, v_max), previous_v, max_change(self.actuator.accel_max(), self.dt));
         let omega =
             rate(cut(noisy_omega, omega_max), previous_omega, max_change(self.actuator.alpha_max(), self.dt));
-        // Integrator::step_with_trig
-        let (x, y, theta) = match self.integrator {
-            Integrator::Euler => {
-                (robot.x + v * dt * robot.cos, robot.y + v * dt * robot.sin, robot.theta + omega * dt)
-            }
-            Integrator::ExactArc => {
-                let half = F64s::splat(0.5) * omega * dt;
-                let Some((sin_half, _)) = sin_cos_lanes(half) else { return false };
-                let zero = F64s::splat(0.0);
-                let sinc = F64s::select(half.eq(zero), F64s::splat(1.0), sin_half / half);
-                let chord = v * dt * sinc;
-                let Some((s, c)) = sin_cos_lanes(robot.theta + half) else { return false };
-                (robot.x + chord * c, robot.y + chord * s, robot.theta + F64s::splat(2.0) * half)
-            }
+        let Some((x, y, theta)) = integrate_lanes(
+            self.integrator,
+            self.dt,
+            (robot.x, robot.y, robot.theta),
+            (robot.sin, robot.cos),
+            (v, omega),
+        ) else {
+            return false;
         };
         let Some((sin, cos)) = sin_cos_lanes(theta) else { return false };
         let robot = &mut self.lanes[i];
@@ -446,4 +511,50 @@ impl StableTrackingBatch {
             robot.set_stream(lane, &stream);
         }
     }
+}
+
+/// [`ErrorPosture::with_trig`] in lanes: the error of `pose` (heading `(sin, cos)`) to
+/// `reference`, or `None` where the heading error needs wrapping.
+#[inline(always)]
+fn error_lanes(
+    reference: (F64s, F64s, F64s),
+    pose: (F64s, F64s, F64s),
+    (sin, cos): (F64s, F64s),
+) -> Option<(F64s, F64s, F64s)> {
+    let (dx, dy) = (reference.0 - pose.0, reference.1 - pose.1);
+    let x = cos * dx + sin * dy;
+    let y = -sin * dx + cos * dy;
+    let theta = reference.2 - pose.2;
+    needs_no_wrap(theta).then_some((x, y, theta))
+}
+
+/// Whether every lane is in `(−π, π]`, where [`crate::angle::wrap_angle`] leaves an angle
+/// as it is.
+#[inline(always)]
+fn needs_no_wrap(angle: F64s) -> bool {
+    let pi = F64s::splat(std::f64::consts::PI);
+    ((-pi).lt(angle) & angle.compare(pi, |a, b| a <= b)).all()
+}
+
+/// [`Integrator::step_with_trig`] in lanes, or `None` where a sine needs the scalar path.
+#[inline(always)]
+fn integrate_lanes(
+    integrator: Integrator,
+    dt: f64,
+    (x, y, theta): (F64s, F64s, F64s),
+    (sin, cos): (F64s, F64s),
+    (v, omega): (F64s, F64s),
+) -> Option<(F64s, F64s, F64s)> {
+    let dt = F64s::splat(dt);
+    Some(match integrator {
+        Integrator::Euler => (x + v * dt * cos, y + v * dt * sin, theta + omega * dt),
+        Integrator::ExactArc => {
+            let half = F64s::splat(0.5) * omega * dt;
+            let (sin_half, _) = sin_cos_lanes(half)?;
+            let sinc = F64s::select(half.eq(F64s::splat(0.0)), F64s::splat(1.0), sin_half / half);
+            let chord = v * dt * sinc;
+            let (s, c) = sin_cos_lanes(theta + half)?;
+            (x + chord * c, y + chord * s, theta + F64s::splat(2.0) * half)
+        }
+    })
 }

@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::angle::{angle_diff, wrap_angle};
+use crate::lanes::Real;
 use crate::plant::{InputNoise, Integrator};
 use crate::pose::{Pose, Velocity};
 use crate::sensor::{Measurement, MeasurementModel, range_bearing};
@@ -159,7 +160,7 @@ impl Ekf {
         self.heading_trig = crate::trig::sin_cos(theta);
     }
 
-    fn restore(&mut self, estimate: &Estimate) {
+    pub(crate) fn restore(&mut self, estimate: &Estimate) {
         self.set_state(estimate.pose.x, estimate.pose.y, estimate.pose.theta);
         self.covariance = estimate.covariance;
     }
@@ -175,20 +176,11 @@ impl Ekf {
         // variances along (dt cos θ, dt sin θ, 0) and (0, 0, dt). Only the upper triangle is
         // computed and mirrored, so the covariance stays exactly symmetric.
         let p = &self.covariance;
-        let (a, b) = (-dy, dx);
-        // F P: rows 0 and 1 gain a and b times row 2.
-        let fp0 = [p[(0, 0)] + a * p[(2, 0)], p[(0, 1)] + a * p[(2, 1)], p[(0, 2)] + a * p[(2, 2)]];
-        let fp1 = [p[(1, 0)] + b * p[(2, 0)], p[(1, 1)] + b * p[(2, 1)], p[(1, 2)] + b * p[(2, 2)]];
-        let fp2 = [p[(2, 0)], p[(2, 1)], p[(2, 2)]];
+        let row_major = std::array::from_fn(|i| p[(i / 3, i % 3)]);
         let dt = self.dt;
-        let (mv, mw) = (self.input_variance.0 * dt * dt, self.input_variance.1 * dt * dt);
-        let p00 = fp0[0] + a * fp0[2] + mv * c * c;
-        let p01 = fp0[1] + b * fp0[2] + mv * c * s;
-        let p02 = fp0[2];
-        let p11 = fp1[1] + b * fp1[2] + mv * s * s;
-        let p12 = fp1[2];
-        let p22 = fp2[2] + mw;
-        self.covariance = Matrix3::new(p00, p01, p02, p01, p11, p12, p02, p12, p22);
+        let variance = (self.input_variance.0 * dt * dt, self.input_variance.1 * dt * dt);
+        let q = predicted_covariance(&row_major, (dx, dy), (s, c), variance);
+        self.covariance = Matrix3::new(q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7], q[8]);
         self.set_state(next.x, next.y, next.theta);
     }
 
@@ -247,6 +239,30 @@ impl Ekf {
         self.set_state(state.x, state.y, wrap_angle(state.z));
         Ok(())
     }
+}
+
+/// The prediction's covariance `F P Fᵀ + G M Gᵀ` for a step that moved the pose by
+/// `(dx, dy)` from heading `(sin θ, cos θ)`, with the input variances times `dt²`; `p`
+/// and the result row-major. One source for a filter and for four in lanes
+/// (`batch/filter.rs`), so both give the same bits.
+#[inline(always)]
+pub(crate) fn predicted_covariance<R: Real>(
+    p: &[R; 9],
+    (dx, dy): (R, R),
+    (s, c): (R, R),
+    (mv, mw): (R, R),
+) -> [R; 9] {
+    let (a, b) = (-dy, dx);
+    // F P: rows 0 and 1 gain a and b times row 2.
+    let fp0 = [p[0] + a * p[6], p[1] + a * p[7], p[2] + a * p[8]];
+    let fp1 = [p[3] + b * p[6], p[4] + b * p[7], p[5] + b * p[8]];
+    let p00 = fp0[0] + a * fp0[2] + mv * c * c;
+    let p01 = fp0[1] + b * fp0[2] + mv * c * s;
+    let p02 = fp0[2];
+    let p11 = fp1[1] + b * fp1[2] + mv * s * s;
+    let p12 = fp1[2];
+    let p22 = p[8] + mw;
+    [p00, p01, p02, p01, p11, p12, p02, p12, p22]
 }
 
 /// A measurement with the tick it was taken at.

@@ -18,7 +18,8 @@
 //! - [`shape`] and [`transition`]: the named shapes a formation switches to, and switches
 //!   planned (followers matched to the new slots, each slot moved there smoothly);
 //! - [`sim`]: one deterministic run of a whole fleet, tick by tick, and [`batch`]: several
-//!   stable-tracking runs stepped together, each equal to its `sim` run bit for bit;
+//!   runs stepped together, four to a vector ([`lanes`]), each equal to its `sim` run bit
+//!   for bit;
 //! - [`trig`]: sine and cosine of our own, the same bits on every machine.
 //!
 //! Time is always passed in as a tick count and a step `dt`; randomness is always passed

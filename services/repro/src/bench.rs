@@ -104,19 +104,15 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         median,
     });
 
-    // Each method alone: its cost per follower-step (the stable-tracking step and the EKF
-    // step differ by about two); stable tracking also one simulation a run, the path the
+    // Each method alone: its cost per follower-step, batched (AVX2 where the CPU has it),
+    // batched for the baseline instruction set, and one simulation a run, the path the
     // batched runs replace (the same bits), in the same run.
-    let methods = [
-        (flotilla_scenario::Method::StableTracking, Engine::Fastest, "batched runs"),
-        (
-            flotilla_scenario::Method::StableTracking,
-            Engine::BatchBaseline,
-            "batched runs, baseline instructions (no AVX2)",
-        ),
-        (flotilla_scenario::Method::StableTracking, Engine::PerRun, "one simulation a run"),
-        (flotilla_scenario::Method::Ekf, Engine::Fastest, "one simulation a run"),
-    ];
+    let mut methods = Vec::new();
+    for method in [flotilla_scenario::Method::StableTracking, flotilla_scenario::Method::Ekf] {
+        methods.push((method, Engine::Fastest, "batched runs"));
+        methods.push((method, Engine::BatchBaseline, "batched runs, baseline instructions (no AVX2)"));
+        methods.push((method, Engine::PerRun, "one simulation a run"));
+    }
     for (method, engine, how) in methods {
         eprintln!("{} alone, {how}…", method.as_str());
         let mut s = base.clone();

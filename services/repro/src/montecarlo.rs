@@ -3,9 +3,9 @@
 use std::time::{Duration, Instant};
 
 use flotilla_core::angle::wrap_angle;
-use flotilla_core::batch::{ErrorLanes, StableTrackingBatch};
+use flotilla_core::batch::{ErrorLanes, RunBatch};
 use flotilla_core::control::ErrorPosture;
-use flotilla_core::lanes::{F64s, LANES};
+use flotilla_core::lanes::{F64s, LANES, U64s};
 use flotilla_core::rng::SeedTree;
 use flotilla_core::sim::{FleetSim, FollowerSample, RobotState, SampleSink, SimConfig, SimConfigError};
 use flotilla_core::stats::{EnsembleSeries, RmsTriple, RunningStats, SquareSums};
@@ -20,7 +20,7 @@ use serde::Serialize;
 /// tick costs besides the vectors (the leader's command, the ensemble's sums) is spread
 /// over more runs; any other case 4, so jobs stay small and the threads finish together.
 fn runs_per_job(config: &SimConfig) -> u32 {
-    if StableTrackingBatch::supports(config) { 20 } else { 4 }
+    if RunBatch::supports(config) { 20 } else { 4 }
 }
 
 /// How to run an experiment.
@@ -37,14 +37,14 @@ pub struct RunOptions<'a> {
 /// Which simulation steps an experiment's runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Engine {
-    /// The job's runs stepped together ([`StableTrackingBatch`]) where the case allows it
-    /// (stable tracking, no schedule, no safety filter), one [`FleetSim`] a run otherwise.
+    /// The job's runs stepped together ([`RunBatch`]) where the case allows it
+    /// (no schedule, no safety filter), one [`FleetSim`] a run otherwise.
     #[default]
     Fastest,
     /// One [`FleetSim`] a run, always: the reference the batch is checked against.
     PerRun,
     /// As [`Engine::Fastest`], with the batch's step compiled for the baseline instruction
-    /// set even where the CPU has AVX2 ([`StableTrackingBatch::run_baseline`]): what the
+    /// set even where the CPU has AVX2 ([`RunBatch::run_baseline`]): what the
     /// vectors gain, measured in one run.
     BatchBaseline,
 }
@@ -139,12 +139,37 @@ struct ChunkResult {
     max_abs: Vec<[f64; 3]>,
     /// One pooled statistic per run, in run order.
     runs: Vec<SquareSums>,
-    nees: RunningStats,
+    nees: NeesSum,
+}
+
+/// NEES values summed and counted: the mean is all a case reports. A run's own sum is
+/// formed sample by sample and added to its chunk's run by run, in both engines alike.
+#[derive(Debug, Clone, Copy, Default)]
+struct NeesSum {
+    sum: f64,
+    count: u64,
+}
+
+impl NeesSum {
+    fn merge(&mut self, other: &NeesSum) {
+        self.sum += other.sum;
+        self.count += other.count;
+    }
+
+    fn mean(&self) -> Option<f64> {
+        (self.count > 0).then(|| self.sum / self.count as f64)
+    }
 }
 
 impl ChunkResult {
-    /// Adds a finished run's per-follower statistics, in run order.
-    fn finish_run(&mut self, run_followers: &[SquareSums], on_run_done: Option<&(dyn Fn(u64) + Sync)>) {
+    /// Adds a finished run's per-follower statistics and NEES sum, in run order.
+    fn finish_run(
+        &mut self,
+        run_followers: &[SquareSums],
+        run_nees: &NeesSum,
+        on_run_done: Option<&(dyn Fn(u64) + Sync)>,
+    ) {
+        self.nees.merge(run_nees);
         let mut pooled = SquareSums::default();
         for (total, this_run) in self.followers.iter_mut().zip(run_followers) {
             total.merge(this_run);
@@ -160,6 +185,7 @@ impl ChunkResult {
 struct RunSink<'a> {
     chunk: &'a mut ChunkResult,
     run_followers: Vec<SquareSums>,
+    run_nees: NeesSum,
 }
 
 impl SampleSink for RunSink<'_> {
@@ -173,7 +199,8 @@ impl SampleSink for RunSink<'_> {
             if let Some(estimate) = &sample.estimate
                 && let Some(nees) = estimate.nees(&states[i + 1].pose)
             {
-                chunk.nees.push(nees);
+                self.run_nees.sum += nees;
+                self.run_nees.count += 1;
             }
         }
     }
@@ -221,18 +248,22 @@ fn run_chunk(
         followers: vec![SquareSums::default(); n],
         max_abs: vec![[0.0; 3]; n],
         runs: Vec::with_capacity(runs.len()),
-        nees: RunningStats::default(),
+        nees: NeesSum::default(),
     };
-    if options.engine != Engine::PerRun && StableTrackingBatch::supports(config) {
+    if options.engine != Engine::PerRun && RunBatch::supports(config) {
         let baseline = options.engine == Engine::BatchBaseline;
         return run_chunk_batched(config, seeds, runs, chunk, on_run_done, baseline);
     }
     for run in runs {
         let mut sim = FleetSim::new(config, seeds, u64::from(run))?;
-        let mut sink = RunSink { chunk: &mut chunk, run_followers: vec![SquareSums::default(); n] };
+        let mut sink = RunSink {
+            chunk: &mut chunk,
+            run_followers: vec![SquareSums::default(); n],
+            run_nees: NeesSum::default(),
+        };
         sim.run(&mut sink);
-        let run_followers = sink.run_followers;
-        chunk.finish_run(&run_followers, on_run_done);
+        let (run_followers, run_nees) = (sink.run_followers, sink.run_nees);
+        chunk.finish_run(&run_followers, &run_nees, on_run_done);
     }
     Ok(chunk)
 }
@@ -249,19 +280,25 @@ fn run_chunk_batched(
     baseline: bool,
 ) -> Result<ChunkResult, SimConfigError> {
     let n = config.formation.followers().len();
-    let mut batch = StableTrackingBatch::new(config, seeds, u64::from(runs.start)..u64::from(runs.end))?;
+    let mut batch = RunBatch::new(config, seeds, u64::from(runs.start)..u64::from(runs.end))?;
     let lanes = batch.runs();
     let groups = lanes.div_ceil(LANES);
     // Per group and follower: Σ x², Σ y², Σ θ² in each lane.
     let mut squares = vec![[F64s::default(); 3]; groups * n];
     let mut max_abs = vec![[F64s::default(); 3]; n];
+    // Per group: each lane's NEES sum (in sample order; a lane without a value adds +0,
+    // which changes no sum of these non-negative values) and count.
+    let mut nees = vec![(F64s::default(), U64s::default()); groups];
     let series = &mut chunk.series;
     let sink = |tick: u64, errors: &[ErrorLanes]| {
         let index = usize::try_from(tick).unwrap_or(usize::MAX);
         for (group, (errors, squares)) in errors.chunks_exact(n).zip(squares.chunks_exact_mut(n)).enumerate()
         {
             let mut tick_sums = [F64s::default(); 3];
+            let (nees_sum, nees_count) = &mut nees[group];
             for ((e, sq), m) in errors.iter().zip(squares.iter_mut()).zip(max_abs.iter_mut()) {
+                *nees_sum = *nees_sum + F64s::select(e.nees_valid, e.nees, F64s::default());
+                *nees_count = nees_count.wrapping_add(e.nees_valid & U64s::splat(1));
                 // θ is wrapped (ErrorLanes): the statistics need no wrap_angle here.
                 for (axis, value) in [e.x, e.y, e.theta].into_iter().enumerate() {
                     tick_sums[axis] = tick_sums[axis] + value;
@@ -286,7 +323,12 @@ fn run_chunk_batched(
         for lane in 0..LANES.min(lanes - group * LANES) {
             let run_followers: Vec<SquareSums> =
                 squares.iter().map(|sq| SquareSums::from_sums(samples, sq.map(|s| s.0[lane]))).collect();
-            chunk.finish_run(&run_followers, on_run_done);
+            let (sum, count) = nees[group];
+            chunk.finish_run(
+                &run_followers,
+                &NeesSum { sum: sum.0[lane], count: count.0[lane] },
+                on_run_done,
+            );
         }
     }
     for (total, m) in chunk.max_abs.iter_mut().zip(&max_abs) {
@@ -349,7 +391,7 @@ pub fn run_experiment(
         let mut max_abs = vec![[0.0f64; 3]; n];
         let mut per_run = SquareSums::default();
         let mut run_rms = [RunningStats::default(); 3];
-        let mut nees = RunningStats::default();
+        let mut nees = NeesSum::default();
         // Jobs were made case by case, each case split into the same number of chunks.
         for chunk in chunks.by_ref().take(runs.div_ceil(runs_per_job(config)) as usize) {
             series.merge(&chunk.series);
@@ -393,7 +435,7 @@ pub fn run_experiment(
                     max_abs: RmsTriple { x: m[0], y: m[1], theta_deg: m[2].to_degrees() },
                 })
                 .collect(),
-            mean_nees: (nees.count() > 0).then(|| nees.mean()),
+            mean_nees: nees.mean(),
             follower_steps: u64::from(runs) * config.ticks * n as u64,
             series,
         });

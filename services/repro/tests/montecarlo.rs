@@ -167,25 +167,27 @@ fn table1_is_statistically_unchanged_by_the_speed_work() {
 }
 
 /// The batch's step compiled for AVX2 (where the CPU has it) and for the baseline give
-/// the same bits, every tick, at both noise levels and with the scalar fallbacks taken.
+/// the same bits, every tick, at both noise levels, for both methods, and with the scalar
+/// fallbacks taken.
 #[test]
 fn the_vector_step_gives_the_same_bits_with_and_without_avx2() {
-    use flotilla_core::batch::StableTrackingBatch;
+    use flotilla_core::batch::RunBatch;
     let text = presets::text("paper-fit").unwrap().replace("duration = 240.0", "duration = 5.0");
     let turning = text
         .replace("along = -0.003 ", "along = -0.003\nheading = 3.5 ")
         .replace("amplitude = 0.002", "amplitude = 0.3");
     for text in [text, turning] {
         let scenario = flotilla_scenario::parse(&text, "short").unwrap();
-        for level in 0..2 {
-            let config = scenario.sim_config(Method::StableTracking, level).unwrap();
+        for (method, level) in [(Method::StableTracking, 0), (Method::StableTracking, 1), (Method::Ekf, 1)] {
+            let config = scenario.sim_config(method, level).unwrap();
             let seeds = SeedTree::new(scenario.seed);
             let trace = |baseline: bool| {
-                let mut batch = StableTrackingBatch::new(&config, &seeds, 3..10).unwrap();
+                let mut batch = RunBatch::new(&config, &seeds, 3..10).unwrap();
                 let mut bits = Vec::new();
                 let sink = |_: u64, errors: &[flotilla_core::batch::ErrorLanes]| {
                     for e in errors {
-                        bits.extend([e.x, e.y, e.theta].iter().flat_map(|v| v.0.map(f64::to_bits)));
+                        bits.extend([e.x, e.y, e.theta, e.nees].iter().flat_map(|v| v.0.map(f64::to_bits)));
+                        bits.extend(e.nees_valid.0);
                     }
                 };
                 if baseline {
@@ -197,15 +199,16 @@ fn the_vector_step_gives_the_same_bits_with_and_without_avx2() {
             };
             let (dispatched, baseline) = (trace(false), trace(true));
             assert!(!dispatched.is_empty());
-            assert!(dispatched == baseline, "level {level}: the two paths differ");
+            assert!(dispatched == baseline, "{} level {level}: the two paths differ", method.as_str());
         }
     }
 }
 
-/// The stable-tracking cases run as batches of runs stepped together; a batch must give
-/// what one `FleetSim` a run gives, bit for bit — at both noise levels, with the motors'
-/// acceleration limits binding, Kanayama's law, the waypoint's reference, the exact-arc
-/// integrator and a chained formation, and with a run count that leaves a short last job.
+/// The cases run as batches of runs stepped together; a batch must give what one
+/// `FleetSim` a run gives, bit for bit — both methods at both noise levels, with the
+/// motors' acceleration limits binding, Kanayama's law, the waypoint's reference, the
+/// exact-arc integrator, a chained formation, headings through ±π, the EKF's naive and
+/// on-time fusion and its pose sensor, and with a run count that leaves a short group.
 #[test]
 fn batched_runs_equal_one_simulation_a_run_bit_for_bit() {
     let base = presets::text("paper-fit")
@@ -233,6 +236,12 @@ fn batched_runs_equal_one_simulation_a_run_bit_for_bit() {
             .replace("theta = 0.0 }", "theta = 2.5 }")
             .replace("amplitude = 0.002", "amplitude = 0.3")
             .replace("law = \"paper\"", "law = \"kanayama\""),
+        // The EKF's other paths: a pose sensor fused as if fresh, and fixes on time.
+        base.replace("latency_handling = \"replay\"", "latency_handling = \"naive\"").replace(
+            "measurement = { kind = \"range-bearing\", sigma_range = 0.01, sigma_bearing = 0.05 }",
+            "measurement = { kind = \"pose\", sigma_xy = 0.01, sigma_theta = 0.02 }",
+        ),
+        base.replace("latency = 0.5 ", "latency = 0.0 ").replace("rate_hz = 1.0", "rate_hz = 10.0"),
     ];
     for (i, text) in variants.iter().enumerate() {
         assert!(i == 0 || *text != base, "variant {i} changed nothing");
