@@ -14,9 +14,10 @@
 //! needs wrapping, a non-finite command. Then that group's robot takes the scalar step of
 //! the same functions for that tick (the `…_scalar` methods), so the bits stay the same.
 //! What happens once a measurement period (a measurement, a Kalman correction) runs lane
-//! by lane through the scalar code (`batch/filter.rs`). What the batch saves over `FleetSim` is,
-//! besides the vectors, everything a general run carries per follower and tick (a sample
-//! with its estimate and safety outcome, braking, holds, the schedule, actuator counts).
+//! by lane through the scalar code (`batch/filter.rs`). What the batch saves over
+//! `FleetSim` is, besides the vectors, everything a general run carries per follower and
+//! tick (a sample with its estimate and safety outcome, braking, holds, the schedule,
+//! actuator counts).
 
 mod filter;
 
@@ -27,7 +28,6 @@ use crate::control::{ErrorPosture, StableTracking, TrackingLaw};
 use crate::lanes::{F64s, LANES, U64s};
 use crate::plant::{InputNoise, Integrator};
 use crate::pose::{Pose, Velocity};
-use crate::rng::Purpose as StreamPurpose;
 use crate::rng::{NoiseStream, Purpose, SeedTree, normal_pair, xoshiro256pp};
 use crate::sim::{FilterMode, LeaderMotion, Localisation, SimConfig, SimConfigError};
 use crate::trig::sin_cos_lanes;
@@ -194,16 +194,15 @@ impl RunBatch {
                 let (name, truth) = (names[f + 1], start[f + 1].pose);
                 // FollowerController::new's initial estimate, and the plant's sensor stream.
                 let initial = std::array::from_fn(|lane| {
-                    let mut prior = seeds.stream(run_of(lane), name, StreamPurpose::InitialEstimate);
+                    let mut prior = seeds.stream(run_of(lane), name, Purpose::InitialEstimate);
                     Pose::new(
                         truth.x + prior.normal(ekf.initial_sigma_xy),
                         truth.y + prior.normal(ekf.initial_sigma_xy),
                         truth.theta + prior.normal(ekf.initial_sigma_theta),
                     )
                 });
-                let streams = (0..LANES)
-                    .map(|lane| seeds.stream(run_of(lane), name, StreamPurpose::Measurement))
-                    .collect();
+                let streams =
+                    (0..LANES).map(|lane| seeds.stream(run_of(lane), name, Purpose::Measurement)).collect();
                 filters.push(Some(FilterLanes::new(&ekf, config.integrator, config.dt, initial, streams)));
             }
         }
