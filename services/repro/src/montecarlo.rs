@@ -286,8 +286,9 @@ fn run_chunk_batched(
     // Per group and follower: Σ x², Σ y², Σ θ² in each lane.
     let mut squares = vec![[F64s::default(); 3]; groups * n];
     let mut max_abs = vec![[F64s::default(); 3]; n];
-    // Per group: each lane's NEES sum (in sample order; a lane without a value adds +0,
-    // which changes no sum of these non-negative values) and count.
+    // Per group: each lane's NEES sum (in sample order; a lane without a value adds +0.0,
+    // which leaves unchanged every sum begun at +0.0, a sum that can never be −0.0) and
+    // count.
     let mut nees = vec![(F64s::default(), U64s::default()); groups];
     let series = &mut chunk.series;
     let sink = |tick: u64, errors: &[ErrorLanes]| {
