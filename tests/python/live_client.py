@@ -54,21 +54,25 @@ class Live:
         self.samples = {}  # topic -> decoded samples (dicts of a few fields)
         self.responses = {}  # call id -> ("ok", text) | ("refused", message)
 
-    def pump(self, until, what):
-        """Reads messages until `until()` holds, or fails after the timeout."""
-        deadline = time.monotonic() + self.timeout
+    def pump(self, until, what, timeout=None, must=True):
+        """Reads messages until `until()` holds: True. After the timeout (the client's
+        own unless given) it fails, or returns False when not `must`."""
+        deadline = time.monotonic() + (self.timeout if timeout is None else timeout)
         while not until():
             left = deadline - time.monotonic()
-            if left <= 0:
-                fail(f"timed out waiting for {what}")
             try:
+                if left <= 0:
+                    raise TimeoutError
                 frame = self.ws.recv(timeout=left)
             except TimeoutError:
-                fail(f"timed out waiting for {what}")
+                if must:
+                    fail(f"timed out waiting for {what}")
+                return False
             if isinstance(frame, str):
                 self.on_text(json.loads(frame))
             else:
                 self.on_binary(frame)
+        return True
 
     def on_text(self, msg):
         op = msg.get("op")
@@ -106,7 +110,7 @@ class Live:
 
     def subscribe(self, topics):
         subs = []
-        for i, name in enumerate(topics, start=1):
+        for i, name in enumerate(topics, start=max(self.subscriptions, default=0) + 1):
             channel = self.topic(name)
             if channel["encoding"] != "protobuf" or channel["schemaEncoding"] != "protobuf":
                 fail(f"{name}: encoding {channel['encoding']}/{channel['schemaEncoding']}, not protobuf")
@@ -145,10 +149,18 @@ def main():
         f"the server's info, channels {wanted} and services",
     )
     live.subscribe(wanted)
-    live.pump(
-        lambda: all(len(live.samples.get(t, [])) >= args.samples for t in wanted),
-        f"{args.samples} samples on each of {wanted}",
-    )
+    # The server can refuse a subscription sent just after a channel's advertisement
+    # ("attempted to subscribe to unknown channel", a race in the server, seen once in
+    # many runs), as an app would see it: subscribe again, with new ids, to the topics
+    # still silent, every few seconds until the timeout.
+    deadline = time.monotonic() + args.timeout
+    enough = lambda: all(len(live.samples.get(t, [])) >= args.samples for t in wanted)
+    while not live.pump(enough, "samples", timeout=min(5.0, max(0.0, deadline - time.monotonic())), must=False):
+        if time.monotonic() >= deadline:
+            fail(f"timed out waiting for {args.samples} samples on each of {wanted}")
+        silent = [t for t in wanted if not live.samples.get(t)]
+        if silent:
+            live.subscribe(silent)
     calls = {}
     if not args.read_only:
         calls["set"] = list(live.call(1, "/formation/set", {"shape": args.shape, "spacing": args.spacing}))
