@@ -97,8 +97,6 @@ impl RobotLanes {
 struct Draw {
     normals: (F64s, F64s),
     rng: [U64s; 4],
-    /// Whether the robot is the leader (whose noise may differ).
-    leader: bool,
 }
 
 /// One follower's error posture in the four runs of a group.
@@ -142,8 +140,9 @@ pub struct RunBatch {
     /// This tick's noise, indexed as `lanes`.
     draws: Vec<Draw>,
     /// Whether the followers' and the leader's noise is zero (no normals to compute).
-    quiet: bool,
-    leader_quiet: bool,
+    /// The followers' and the leader's per-step `(σ_v, σ_ω)` ([`InputNoise::per_step`]).
+    sigma: (f64, f64),
+    leader_sigma: (f64, f64),
 }
 
 impl RunBatch {
@@ -222,14 +221,12 @@ impl RunBatch {
             })
             .collect();
         let leader_noise = if config.leader_input_noise { config.noise } else { InputNoise::NONE };
-        let quiet = |noise: &InputNoise| noise.per_step(config.dt) == (0.0, 0.0);
-        let draws =
-            (0..lanes.len()).map(|i| Draw { leader: i % names.len() == 0, ..Draw::default() }).collect();
+        let draws = vec![Draw::default(); lanes.len()];
         Ok(Self {
             filters,
             draws,
-            quiet: quiet(&config.noise),
-            leader_quiet: quiet(&leader_noise),
+            sigma: config.noise.per_step(config.dt),
+            leader_sigma: leader_noise.per_step(config.dt),
             runs: count,
             groups,
             robots: names.len(),
@@ -315,10 +312,10 @@ impl RunBatch {
             // Every robot's noise first, in a pass of its own: the draws are independent
             // of each other and of the state, and apart from the step's long dependent
             // chain they overlap in the pipeline.
-            for (robot, draw) in self.lanes.iter().zip(&mut self.draws) {
+            for (i, (robot, draw)) in self.lanes.iter().zip(&mut self.draws).enumerate() {
                 let mut rng = robot.rng;
                 let (a, b) = (xoshiro256pp(&mut rng), xoshiro256pp(&mut rng));
-                let quiet = if draw.leader { self.leader_quiet } else { self.quiet };
+                let quiet = sigma_of(i, self.robots, self.sigma, self.leader_sigma) == (0.0, 0.0);
                 let normals = if quiet { (F64s::default(), F64s::default()) } else { normal_pair(a, b) };
                 (draw.normals, draw.rng) = (normals, rng);
             }
@@ -441,12 +438,11 @@ impl RunBatch {
     /// `false`, with nothing written, where a lane needs the scalar path.
     #[inline(always)]
     fn plant_lanes(&mut self, i: usize) -> bool {
-        let noise = if i.is_multiple_of(self.robots) { &self.leader_noise } else { &self.noise };
-        let (sigma_v, sigma_omega) = noise.per_step(self.dt);
+        let (sigma_v, sigma_omega) = sigma_of(i, self.robots, self.sigma, self.leader_sigma);
         let robot = &self.lanes[i];
         // InputNoise::apply: one normal pair a step (drawn before), none added when quiet.
-        let Draw { normals: (nv, nw), rng, leader } = self.draws[i];
-        let (noisy_v, noisy_omega) = if (leader && self.leader_quiet) || (!leader && self.quiet) {
+        let Draw { normals: (nv, nw), rng } = self.draws[i];
+        let (noisy_v, noisy_omega) = if (sigma_v, sigma_omega) == (0.0, 0.0) {
             (robot.command_v, robot.command_omega)
         } else {
             (robot.command_v + F64s::splat(sigma_v) * nv, robot.command_omega + F64s::splat(sigma_omega) * nw)
@@ -556,4 +552,10 @@ fn integrate_lanes(
             (x + chord * c, y + chord * s, theta + F64s::splat(2.0) * half)
         }
     })
+}
+
+/// The per-step `(σ_v, σ_ω)` of robot lanes `i` (the leader is robot 0 of each group).
+#[inline(always)]
+fn sigma_of(i: usize, robots: usize, followers: (f64, f64), leader: (f64, f64)) -> (f64, f64) {
+    if i.is_multiple_of(robots) { leader } else { followers }
 }
