@@ -312,16 +312,26 @@ impl RunBatch {
             // Every robot's noise first, in a pass of its own: the draws are independent
             // of each other and of the state, and apart from the step's long dependent
             // chain they overlap in the pipeline.
-            for (i, (robot, draw)) in self.lanes.iter().zip(&mut self.draws).enumerate() {
-                let mut rng = robot.rng;
-                let (a, b) = (xoshiro256pp(&mut rng), xoshiro256pp(&mut rng));
-                let quiet = sigma_of(i, self.robots, self.sigma, self.leader_sigma) == (0.0, 0.0);
-                let normals = if quiet { (F64s::default(), F64s::default()) } else { normal_pair(a, b) };
-                (draw.normals, draw.rng) = (normals, rng);
+            // Robot 0 of each group is the leader (taken group by group: `i % robots` a robot
+            // was an integer division).
+            let quiet = (self.leader_sigma == (0.0, 0.0), self.sigma == (0.0, 0.0));
+            let groups = self.lanes.chunks_exact(self.robots).zip(self.draws.chunks_exact_mut(self.robots));
+            for (robots, draws) in groups {
+                for (r, (robot, draw)) in robots.iter().zip(draws).enumerate() {
+                    let mut rng = robot.rng;
+                    let (a, b) = (xoshiro256pp(&mut rng), xoshiro256pp(&mut rng));
+                    let quiet = if r == 0 { quiet.0 } else { quiet.1 };
+                    let normals = if quiet { (F64s::default(), F64s::default()) } else { normal_pair(a, b) };
+                    (draw.normals, draw.rng) = (normals, rng);
+                }
             }
-            for i in 0..self.lanes.len() {
-                if !self.plant_lanes(i) {
-                    self.plant_scalar(i);
+            for group in 0..self.groups {
+                for robot in 0..self.robots {
+                    let i = group * self.robots + robot;
+                    let sigma = if robot == 0 { self.leader_sigma } else { self.sigma };
+                    if !self.plant_lanes(i, sigma) {
+                        self.plant_scalar(i);
+                    }
                 }
             }
             self.tick += 1;
@@ -379,7 +389,7 @@ impl RunBatch {
                 ww + vw * (F64s::splat(gains.ky) * ly + F64s::splat(gains.ktheta) * sin_e)
             }
         };
-        if !(v.all_finite() && omega.all_finite()) {
+        if !F64s::both_finite(v, omega) {
             return false;
         }
         // VelocityLimits::apply: scaled as a whole, the curvature kept.
@@ -437,8 +447,7 @@ impl RunBatch {
     /// The input noise, the motors' limits and the integration for robot lanes `i`;
     /// `false`, with nothing written, where a lane needs the scalar path.
     #[inline(always)]
-    fn plant_lanes(&mut self, i: usize) -> bool {
-        let (sigma_v, sigma_omega) = sigma_of(i, self.robots, self.sigma, self.leader_sigma);
+    fn plant_lanes(&mut self, i: usize, (sigma_v, sigma_omega): (f64, f64)) -> bool {
         let robot = &self.lanes[i];
         // InputNoise::apply: one normal pair a step (drawn before), none added when quiet.
         let Draw { normals: (nv, nw), rng } = self.draws[i];
@@ -447,7 +456,7 @@ impl RunBatch {
         } else {
             (robot.command_v + F64s::splat(sigma_v) * nv, robot.command_omega + F64s::splat(sigma_omega) * nw)
         };
-        if !(noisy_v.all_finite() && noisy_omega.all_finite()) {
+        if !F64s::both_finite(noisy_v, noisy_omega) {
             return false;
         }
         // ActuatorLimits::limit of a finite command.
@@ -523,12 +532,13 @@ fn error_lanes(
     needs_no_wrap(theta).then_some((x, y, theta))
 }
 
-/// Whether every lane is in `(−π, π]`, where [`crate::angle::wrap_angle`] leaves an angle
-/// as it is.
+/// Whether every lane is in `(−π, π)`, where [`crate::angle::wrap_angle`] leaves an angle
+/// as it is. (It leaves π too; a lane at exactly π takes the scalar path, which gives the
+/// same bits: one comparison of the magnitude is a vector instruction, the two-sided test
+/// was compiled to scalar code.)
 #[inline(always)]
 fn needs_no_wrap(angle: F64s) -> bool {
-    let pi = F64s::splat(std::f64::consts::PI);
-    ((-pi).lt(angle) & angle.compare(pi, |a, b| a <= b)).all()
+    angle.abs().lt(F64s::splat(std::f64::consts::PI)).all()
 }
 
 /// [`Integrator::step_with_trig`] in lanes, or `None` where a sine needs the scalar path.
@@ -552,10 +562,4 @@ fn integrate_lanes(
             (x + chord * c, y + chord * s, theta + F64s::splat(2.0) * half)
         }
     })
-}
-
-/// The per-step `(σ_v, σ_ω)` of robot lanes `i` (the leader is robot 0 of each group).
-#[inline(always)]
-fn sigma_of(i: usize, robots: usize, followers: (f64, f64), leader: (f64, f64)) -> (f64, f64) {
-    if i.is_multiple_of(robots) { leader } else { followers }
 }

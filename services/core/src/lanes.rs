@@ -232,9 +232,21 @@ impl F64s {
     #[inline(always)]
     #[must_use]
     pub fn all_finite(self) -> bool {
-        // Finite: the exponent is not all ones. Summed as a mask so it stays one test.
-        let exponent = U64s::splat(0x7FF0_0000_0000_0000);
-        (self.to_bits() & exponent).compare(exponent, |a, b| a == b).none()
+        self.finite_probe().eq(Self::splat(0.0)).all()
+    }
+
+    /// Whether every lane of both is finite: one vector test for the two.
+    #[inline(always)]
+    #[must_use]
+    pub fn both_finite(a: Self, b: Self) -> bool {
+        (a.finite_probe() + b.finite_probe()).eq(Self::splat(0.0)).all()
+    }
+
+    /// `x − x`: zero where `x` is finite, NaN where it is infinite or NaN. (A test on the
+    /// exponent's bits, lane by lane, was compiled to scalar compares and branches.)
+    #[inline(always)]
+    fn finite_probe(self) -> Self {
+        self - self
     }
 }
 

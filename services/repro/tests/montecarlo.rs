@@ -242,6 +242,9 @@ fn batched_runs_equal_one_simulation_a_run_bit_for_bit() {
             "measurement = { kind = \"pose\", sigma_xy = 0.01, sigma_theta = 0.02 }",
         ),
         base.replace("latency = 0.5 ", "latency = 0.0 ").replace("rate_hz = 1.0", "rate_hz = 10.0"),
+        // Several fixes in flight (latency 35 ticks, one every 10): a replay passes the
+        // stamps of later fixes and rewrites the estimates kept for them.
+        base.replace("latency = 0.5 ", "latency = 0.35 ").replace("rate_hz = 1.0", "rate_hz = 10.0"),
     ];
     for (i, text) in variants.iter().enumerate() {
         assert!(i == 0 || *text != base, "variant {i} changed nothing");

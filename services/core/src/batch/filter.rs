@@ -62,11 +62,10 @@ impl EstimateLanes {
     }
 }
 
-/// A kept tick: the estimate before its command, and the command.
+/// A kept tick's command.
 #[derive(Debug, Clone, Copy)]
 struct Kept {
     tick: u64,
-    estimate: EstimateLanes,
     command: (F64s, F64s),
 }
 
@@ -83,10 +82,15 @@ pub(super) struct FilterLanes {
     dt: f64,
     /// Per-step input variances times `dt²`, as the prediction uses them.
     input_variance_dt2: (f64, f64),
-    /// The last `keep` ticks, a ring: `kept[(oldest + i) % keep]` is the i-th oldest.
-    /// (Written in place: an entry is some 450 bytes, too many to move twice a tick.)
+    /// The commands of the last `keep` ticks, a ring: `kept[(oldest + i) % keep]` is the
+    /// i-th oldest.
     kept: Vec<Kept>,
     oldest: usize,
+    /// The estimates, before their command, of the kept ticks a measurement can be stamped
+    /// with (multiples of `period_ticks`), oldest first. [`crate::ekf::DelayedEkf`] keeps an
+    /// estimate every tick, but a late measurement only ever starts its replay from its
+    /// stamp: keeping the rest (384 bytes a tick) cost more than the step's arithmetic.
+    snapshots: VecDeque<(u64, EstimateLanes)>,
     /// Ticks of history kept ([`crate::ekf::DelayedEkf`]: the latency under replay, else 0).
     keep: u64,
     handling: LatencyHandling,
@@ -95,6 +99,8 @@ pub(super) struct FilterLanes {
     in_flight: VecDeque<(u64, u64, [Measurement; LANES])>,
     model: MeasurementModel,
     period_ticks: u64,
+    /// The first multiple of `period_ticks` not before the last tick asked about.
+    next_measurement_tick: u64,
     /// The measurement streams, one a lane.
     streams: Vec<NoiseStream>,
 }
@@ -130,12 +136,14 @@ impl FilterLanes {
             input_variance_dt2: (sv * sv * dt * dt, sw * sw * dt * dt),
             kept: Vec::with_capacity(usize::try_from(keep).unwrap_or(0).min(1 << 16)),
             oldest: 0,
+            snapshots: VecDeque::new(),
             keep,
             handling: config.latency_handling,
             latency_ticks: config.latency_ticks,
             in_flight: VecDeque::new(),
             model: config.measurement,
             period_ticks: config.period_ticks,
+            next_measurement_tick: 0,
             streams,
         }
     }
@@ -143,7 +151,7 @@ impl FilterLanes {
     /// The sensor's part of tick `tick` ([`crate::sim::Plant::measure`]): a measurement of
     /// each lane's `truth` (and its leader's pose) when one is due, put in flight.
     pub fn measure(&mut self, tick: u64, truth: impl Fn(usize) -> (Pose, Pose)) {
-        if !tick.is_multiple_of(self.period_ticks) {
+        if !self.is_measurement_tick(tick) {
             return;
         }
         let measurements: [Measurement; LANES] = std::array::from_fn(|lane| {
@@ -181,7 +189,10 @@ impl FilterLanes {
         let Some(position) = (0..len).position(|i| self.kept[at(i, self.oldest)].tick == stamp) else {
             return;
         };
-        let mut replay = self.kept[at(position, self.oldest)].estimate;
+        let Some(first_snapshot) = self.snapshots.iter().position(|(tick, _)| *tick == stamp) else {
+            return;
+        };
+        let mut replay = self.snapshots[first_snapshot].1;
         let mut corrected = U64s::default();
         for (lane, m) in measurements.iter().enumerate() {
             self.scalar.restore(&replay.lane(lane));
@@ -194,15 +205,33 @@ impl FilterLanes {
             return;
         }
         let (mut sin, mut cos) = trig_of(replay.theta);
+        // Re-predict to the present, rewriting the kept estimates on the way (the snapshots
+        // from the stamp on are the kept ticks' multiples of the period, in order).
+        let mut snapshot = first_snapshot;
         for i in position..len {
-            let slot = at(i, self.oldest);
-            let Kept { estimate, command, .. } = self.kept[slot];
-            self.kept[slot].estimate = EstimateLanes::select(corrected, &replay, &estimate);
+            let Kept { tick, command } = self.kept[at(i, self.oldest)];
+            if let Some((kept_tick, estimate)) = self.snapshots.get_mut(snapshot)
+                && *kept_tick == tick
+            {
+                *estimate = EstimateLanes::select(corrected, &replay, estimate);
+                snapshot += 1;
+            }
             (replay, sin, cos) = self.predict(&replay, sin, cos, command);
         }
         self.estimate = EstimateLanes::select(corrected, &replay, &self.estimate);
         self.sin = F64s::select(corrected, sin, self.sin);
         self.cos = F64s::select(corrected, cos, self.cos);
+    }
+
+    /// Whether `tick` is a multiple of the measurement period, for ticks asked in order
+    /// (as the run asks them): the next multiple is kept, so a tick costs a comparison
+    /// rather than an integer division.
+    #[inline(always)]
+    fn is_measurement_tick(&mut self, tick: u64) -> bool {
+        while self.next_measurement_tick < tick {
+            self.next_measurement_tick = self.next_measurement_tick.saturating_add(self.period_ticks.max(1));
+        }
+        tick == self.next_measurement_tick
     }
 
     fn set_lane_from_scalar(&mut self, lane: usize) {
@@ -217,12 +246,18 @@ impl FilterLanes {
         // DelayedEkf keeps the ticks `k` with `k + keep ≥ tick + 1`: advanced every tick,
         // that is the last `keep`, so the newest entry replaces the oldest once full.
         if self.keep > 0 {
-            let entry = Kept { tick, estimate: self.estimate, command };
+            let entry = Kept { tick, command };
             if (self.kept.len() as u64) < self.keep {
                 self.kept.push(entry);
             } else {
                 self.kept[self.oldest] = entry;
                 self.oldest = (self.oldest + 1) % self.kept.len();
+            }
+            if self.is_measurement_tick(tick) {
+                self.snapshots.push_back((tick, self.estimate));
+            }
+            while self.snapshots.front().is_some_and(|(kept, _)| kept + self.keep < tick + 1) {
+                self.snapshots.pop_front();
             }
         }
         let current = self.estimate;
@@ -296,8 +331,8 @@ pub(super) fn nees_lanes(estimate: &EstimateLanes, truth: (F64s, F64s, F64s)) ->
     let adj = [d * g - f * f, c * f - b * g, b * f - c * d, a * g - c * c, b * c - a * f, a * d - b * b];
     let det = a * adj[0] + b * adj[1] + c * adj[2];
     let zero = F64s::splat(0.0);
-    let finite = U64s(std::array::from_fn(|lane| 0u64.wrapping_sub(u64::from(det.0[lane].is_finite()))));
-    let valid = !det.eq(zero) & finite;
+    // Finite: `det − det` is zero (a per-lane `is_finite` was compiled to scalar code).
+    let valid = !det.eq(zero) & (det - det).eq(zero);
     let form = adj[0] * x * x
         + adj[3] * y * y
         + adj[5] * t * t
