@@ -77,10 +77,6 @@ impl RobotLanes {
         (self.sin.0[lane], self.cos.0[lane]) = pose.heading_sin_cos();
     }
 
-    fn stream(&self, lane: usize) -> NoiseStream {
-        NoiseStream::from_pair_aligned_state(self.rng.map(|word| word.0[lane]))
-    }
-
     fn set_stream(&mut self, lane: usize, stream: &NoiseStream) {
         // An input-noise stream is only drawn a pair at a time, so it is always aligned.
         if let Some(state) = stream.pair_aligned_state() {
@@ -91,12 +87,11 @@ impl RobotLanes {
     }
 }
 
-/// A robot's input noise for this tick in the four runs of a group: the normals and the
-/// streams' states after them.
+/// A robot's input noise for this tick in the four runs of a group: its two standard
+/// normals (zero, not drawn, for a robot without noise).
 #[derive(Debug, Clone, Copy, Default)]
 struct Draw {
     normals: (F64s, F64s),
-    rng: [U64s; 4],
 }
 
 /// One follower's error posture in the four runs of a group.
@@ -315,14 +310,14 @@ impl RunBatch {
             // Robot 0 of each group is the leader (taken group by group: `i % robots` a robot
             // was an integer division).
             let quiet = (self.leader_sigma == (0.0, 0.0), self.sigma == (0.0, 0.0));
-            let groups = self.lanes.chunks_exact(self.robots).zip(self.draws.chunks_exact_mut(self.robots));
+            // The streams move on here, in place; the plant's step reads only the normals.
+            let groups =
+                self.lanes.chunks_exact_mut(self.robots).zip(self.draws.chunks_exact_mut(self.robots));
             for (robots, draws) in groups {
-                for (r, (robot, draw)) in robots.iter().zip(draws).enumerate() {
-                    let mut rng = robot.rng;
-                    let (a, b) = (xoshiro256pp(&mut rng), xoshiro256pp(&mut rng));
+                for (r, (robot, draw)) in robots.iter_mut().zip(draws).enumerate() {
+                    let (a, b) = (xoshiro256pp(&mut robot.rng), xoshiro256pp(&mut robot.rng));
                     let quiet = if r == 0 { quiet.0 } else { quiet.1 };
-                    let normals = if quiet { (F64s::default(), F64s::default()) } else { normal_pair(a, b) };
-                    (draw.normals, draw.rng) = (normals, rng);
+                    draw.normals = if quiet { (F64s::default(), F64s::default()) } else { normal_pair(a, b) };
                 }
             }
             for group in 0..self.groups {
@@ -450,7 +445,7 @@ impl RunBatch {
     fn plant_lanes(&mut self, i: usize, (sigma_v, sigma_omega): (f64, f64)) -> bool {
         let robot = &self.lanes[i];
         // InputNoise::apply: one normal pair a step (drawn before), none added when quiet.
-        let Draw { normals: (nv, nw), rng } = self.draws[i];
+        let (nv, nw) = self.draws[i].normals;
         let (noisy_v, noisy_omega) = if (sigma_v, sigma_omega) == (0.0, 0.0) {
             (robot.command_v, robot.command_omega)
         } else {
@@ -490,18 +485,19 @@ impl RunBatch {
         let Some((sin, cos)) = sin_cos_lanes(theta) else { return false };
         let robot = &mut self.lanes[i];
         (robot.x, robot.y, robot.theta, robot.sin, robot.cos) = (x, y, theta, sin, cos);
-        (robot.v, robot.omega, robot.rng) = (v, omega, rng);
+        (robot.v, robot.omega) = (v, omega);
         true
     }
 
-    /// [`Self::plant_lanes`] lane by lane, with the scalar functions.
+    /// [`Self::plant_lanes`] lane by lane, with the scalar functions (the normals drawn in
+    /// lanes are the ones each lane's stream gives alone).
     fn plant_scalar(&mut self, i: usize) {
         let noise = if i.is_multiple_of(self.robots) { self.leader_noise } else { self.noise };
+        let (nv, nw) = self.draws[i].normals;
         let robot = &mut self.lanes[i];
         for lane in 0..LANES {
-            let mut stream = robot.stream(lane);
             let command = Velocity::new(robot.command_v.0[lane], robot.command_omega.0[lane]);
-            let noisy = noise.apply(command, self.dt, &mut stream);
+            let noisy = noise.apply_normals(command, self.dt, (nv.0[lane], nw.0[lane]));
             let (applied, _) = self.actuator.limit(noisy, robot.velocity(lane), self.dt);
             let pose = self.integrator.step_with_trig(
                 &robot.pose(lane),
@@ -512,7 +508,6 @@ impl RunBatch {
             );
             robot.set_pose(lane, pose);
             (robot.v.0[lane], robot.omega.0[lane]) = (applied.v, applied.omega);
-            robot.set_stream(lane, &stream);
         }
     }
 }

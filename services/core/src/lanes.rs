@@ -245,7 +245,9 @@ impl F64s {
     /// `x − x`: zero where `x` is finite, NaN where it is infinite or NaN. (A test on the
     /// exponent's bits, lane by lane, was compiled to scalar compares and branches.)
     #[inline(always)]
-    fn finite_probe(self) -> Self {
+    #[must_use]
+    #[allow(clippy::eq_op, reason = "x − x is NaN for an infinite or NaN x: the point")]
+    pub(crate) fn finite_probe(self) -> Self {
         self - self
     }
 }

@@ -108,7 +108,18 @@ impl InputNoise {
             stream.skip_normal_pair();
             return command;
         }
-        let (nv, nw) = (stream.standard_normal(), stream.standard_normal());
+        let normals = (stream.standard_normal(), stream.standard_normal());
+        self.apply_normals(command, dt, normals)
+    }
+
+    /// [`InputNoise::apply`] with its two standard normals drawn already (by a caller that
+    /// draws many robots' at once); with no noise at all, the command unchanged.
+    #[must_use]
+    pub fn apply_normals(&self, command: Velocity, dt: f64, (nv, nw): (f64, f64)) -> Velocity {
+        let (sv, sw) = self.per_step(dt);
+        if sv == 0.0 && sw == 0.0 {
+            return command;
+        }
         Velocity::new(command.v + sv * nv, command.omega + sw * nw)
     }
 }

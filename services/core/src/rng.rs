@@ -126,12 +126,6 @@ impl NoiseStream {
     pub fn pair_aligned_state(&self) -> Option<[u64; 4]> {
         self.spare.is_none().then_some(self.state)
     }
-
-    /// A stream at a state taken from [`NoiseStream::pair_aligned_state`].
-    #[must_use]
-    pub fn from_pair_aligned_state(state: [u64; 4]) -> Self {
-        Self { state, spare: None }
-    }
 }
 
 /// One step of xoshiro256++: the next output, the state moved on. For a `u64` state or

@@ -332,7 +332,7 @@ pub(super) fn nees_lanes(estimate: &EstimateLanes, truth: (F64s, F64s, F64s)) ->
     let det = a * adj[0] + b * adj[1] + c * adj[2];
     let zero = F64s::splat(0.0);
     // Finite: `det − det` is zero (a per-lane `is_finite` was compiled to scalar code).
-    let valid = !det.eq(zero) & (det - det).eq(zero);
+    let valid = !det.eq(zero) & det.finite_probe().eq(zero);
     let form = adj[0] * x * x
         + adj[3] * y * y
         + adj[5] * t * t
