@@ -28,7 +28,7 @@ use crate::control::{ErrorPosture, StableTracking, TrackingLaw};
 use crate::lanes::{F64s, LANES, U64s};
 use crate::plant::{InputNoise, Integrator};
 use crate::pose::{Pose, Velocity};
-use crate::rng::{NoiseStream, Purpose, SeedTree, normal_pair, xoshiro256pp};
+use crate::rng::{NoiseStream, Purpose, SeedTree, normal_pair_lanes};
 use crate::sim::{FilterMode, LeaderMotion, Localisation, SimConfig, SimConfigError};
 use crate::trig::sin_cos_lanes;
 use crate::waypoint::{ReferenceVelocity, waypoint_with_trig};
@@ -78,11 +78,8 @@ impl RobotLanes {
     }
 
     fn set_stream(&mut self, lane: usize, stream: &NoiseStream) {
-        // An input-noise stream is only drawn a pair at a time, so it is always aligned.
-        if let Some(state) = stream.pair_aligned_state() {
-            for (word, w) in self.rng.iter_mut().zip(state) {
-                word.0[lane] = w;
-            }
+        for (word, w) in self.rng.iter_mut().zip(stream.state()) {
+            word.0[lane] = w;
         }
     }
 }
@@ -315,9 +312,13 @@ impl RunBatch {
                 self.lanes.chunks_exact_mut(self.robots).zip(self.draws.chunks_exact_mut(self.robots));
             for (robots, draws) in groups {
                 for (r, (robot, draw)) in robots.iter_mut().zip(draws).enumerate() {
-                    let (a, b) = (xoshiro256pp(&mut robot.rng), xoshiro256pp(&mut robot.rng));
+                    // InputNoise::apply draws nothing for a robot without noise.
                     let quiet = if r == 0 { quiet.0 } else { quiet.1 };
-                    draw.normals = if quiet { (F64s::default(), F64s::default()) } else { normal_pair(a, b) };
+                    draw.normals = if quiet {
+                        (F64s::default(), F64s::default())
+                    } else {
+                        normal_pair_lanes(&mut robot.rng)
+                    };
                 }
             }
             for group in 0..self.groups {

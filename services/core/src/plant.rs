@@ -95,17 +95,14 @@ impl InputNoise {
         (self.scaling.per_step_sigma(self.sigma_v, dt), self.scaling.per_step_sigma(self.sigma_omega, dt))
     }
 
-    /// The input the plant applies for `command`: the command plus one noise draw.
+    /// The input the plant applies for `command`: the command plus one noise draw of two
+    /// standard normals.
     ///
-    /// Two standard normals are drawn whatever the σ, so streams stay aligned between a
-    /// noise-free and a noisy run of the same seed; with no noise at all they are skipped
-    /// as drawn, not computed, and the command is returned unchanged.
+    /// With no noise at all, the command unchanged and nothing drawn: the stream is this
+    /// robot's input noise alone, and a ziggurat's draw has no fixed length to skip by.
     pub fn apply(&self, command: Velocity, dt: f64, stream: &mut NoiseStream) -> Velocity {
         let (sv, sw) = self.per_step(dt);
         if sv == 0.0 && sw == 0.0 {
-            // No noise: the command as it is, the stream moved on as a draw would move it
-            // (two normals are one pair, two `u64`s).
-            stream.skip_normal_pair();
             return command;
         }
         let normals = (stream.standard_normal(), stream.standard_normal());

@@ -8,20 +8,21 @@
 //! experiment see the same noise ("the same input and measurement noise for both
 //! methods").
 //!
-//! Normal draws come in pairs from the Box–Muller transform, with the core's own
-//! logarithm, sine and cosine: plain IEEE arithmetic and bit operations, no table and no
-//! branch. The generator and the transform are written once for a scalar and for
-//! [`crate::lanes`], so a batch of runs drawing four streams at a time in vector registers
-//! gets the numbers each stream gives alone, bit for bit.
+//! Normal draws are the ziggurat's ([`ziggurat`]): a table lookup, a multiply and a
+//! comparison 98.5 % of the time, written for a scalar and for [`crate::lanes`], so a batch
+//! of runs drawing four streams at a time in vector registers gets the numbers each stream
+//! gives alone, bit for bit. Its rare slow path uses the core's own logarithm and
+//! exponential, not the system's, so every machine draws the same numbers.
 //!
-//! Until issue 15 the streams were ChaCha8 with `rand_distr`'s ziggurat normal: every
-//! draw changed when they were replaced, and Table 1 with them, within its sampling error
-//! (README, "How close we get").
+//! Until issue 15 the streams were ChaCha8 with `rand_distr`'s ziggurat normal; its second
+//! round drew normals by the Box–Muller transform, and its third by this ziggurat. Every
+//! draw changed each time, and Table 1 with them, within its sampling error (README,
+//! "How close we get").
 
-use std::f64::consts::FRAC_PI_4;
+pub mod ziggurat;
+mod ziggurat_tables;
 
-use crate::lanes::{Bits, Real};
-use crate::trig::{cos_kernel, sin_kernel};
+use crate::lanes::{Bits, F64s, LANES, Real, U64s};
 
 /// What a stream's numbers are used for; each purpose of each robot has its own stream.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -68,7 +69,7 @@ impl SeedTree {
         if words == [0; 4] {
             words[0] = 1;
         }
-        NoiseStream { state: words, spare: None }
+        NoiseStream { state: words }
     }
 }
 
@@ -76,35 +77,21 @@ impl SeedTree {
 #[derive(Debug, Clone, PartialEq)]
 pub struct NoiseStream {
     state: [u64; 4],
-    /// The second normal of the last Box–Muller pair, until it is drawn.
-    spare: Option<f64>,
 }
 
 impl NoiseStream {
-    /// One draw from the standard normal distribution: the first of a fresh Box–Muller
-    /// pair, or the second of the last one.
+    /// One draw from the standard normal distribution ([`ziggurat`]).
     #[inline]
     pub fn standard_normal(&mut self) -> f64 {
-        if let Some(z) = self.spare.take() {
-            return z;
-        }
-        let (a, b) = (self.next_u64(), self.next_u64());
-        let (first, second) = normal_pair::<f64>(a, b);
-        self.spare = Some(second);
-        first
-    }
-
-    /// The stream moved past the two normals [`NoiseStream::standard_normal`] would draw
-    /// next, without computing them.
-    #[inline]
-    pub fn skip_normal_pair(&mut self) {
-        if self.spare.take().is_some() {
-            // The pending half and the first of a fresh pair, whose second is then pending.
-            let (a, b) = (self.next_u64(), self.next_u64());
-            self.spare = Some(normal_pair::<f64>(a, b).1);
-        } else {
-            self.next_u64();
-            self.next_u64();
+        loop {
+            let bits = self.next_u64();
+            let (x, accepted) = ziggurat::attempt(bits);
+            if accepted {
+                return x;
+            }
+            if let Some(x) = ziggurat::beyond_the_core(bits, x, || self.next_u64()) {
+                return x;
+            }
         }
     }
 
@@ -120,11 +107,16 @@ impl NoiseStream {
         xoshiro256pp(&mut self.state)
     }
 
-    /// The generator's state, for a batch that draws this stream in a lane; `None` while
-    /// half a normal pair is pending (a lane draws whole pairs).
+    /// The generator's state, for a batch that draws this stream in a lane.
     #[must_use]
-    pub fn pair_aligned_state(&self) -> Option<[u64; 4]> {
-        self.spare.is_none().then_some(self.state)
+    pub fn state(&self) -> [u64; 4] {
+        self.state
+    }
+
+    /// A stream at a state taken from [`NoiseStream::state`].
+    #[must_use]
+    pub fn from_state(state: [u64; 4]) -> Self {
+        Self { state }
     }
 }
 
@@ -143,28 +135,39 @@ pub fn xoshiro256pp<B: Bits>(s: &mut [B; 4]) -> B {
     result
 }
 
-/// Two independent standard normals from two uniform `u64`s (Box–Muller).
-///
-/// The radius `√(−2 ln u₁)` takes `u₁ ∈ (0, 1]` from the top 52 bits of `a`. The angle
-/// is uniform on the circle: the top 52 bits of `b` give `φ ∈ [−π/4, π/4)`, where the
-/// polynomial kernels need no reduction, and its two low bits pick which quarter of the
-/// circle it stands for (swap the pair; negate both). The largest |z| is
-/// `√(104 ln 2) ≈ 8.5`.
+/// Two standard normals from each of four streams in lanes, as
+/// [`NoiseStream::standard_normal`] twice gives them from each stream alone. Where both
+/// fall in their layer's core (97 % of lanes, 89 % of vectors) that is one attempt each; a lane that
+/// needs more draws its pair again alone, from where its stream was.
 #[inline(always)]
-pub fn normal_pair<R: Real>(a: R::Bits, b: R::Bits) -> (R, R) {
-    let unit_mantissa = |bits: R::Bits, exponent: u64| R::from_bits(R::Bits::splat(exponent) | (bits >> 12));
-    // [1, 2) from the mantissa, then 2 − that: (0, 1], exactly.
-    let u1 = R::splat(2.0) - unit_mantissa(a, 0x3FF0_0000_0000_0000);
-    let radius = (R::splat(-2.0) * ln_unit(u1)).sqrt();
-    // [2, 4) − 3: [−1, 1), exactly.
-    let u = unit_mantissa(b, 0x4000_0000_0000_0000) - R::splat(3.0);
-    let phi = u * R::splat(FRAC_PI_4);
-    let zero = R::splat(0.0);
-    let (s, c) = (sin_kernel(phi, zero), cos_kernel(phi, zero));
-    let swap = R::Bits::splat(0).wrapping_sub(b & R::Bits::splat(1));
-    let flip = (b & R::Bits::splat(2)) << 62;
-    let radius = R::from_bits(radius.to_bits() ^ flip);
-    (radius * R::select(swap, s, c), radius * R::select(swap, c, s))
+pub fn normal_pair_lanes(rng: &mut [U64s; 4]) -> (F64s, F64s) {
+    let before = *rng;
+    let (a, b) = (xoshiro256pp(rng), xoshiro256pp(rng));
+    let ((first, first_ok), (second, second_ok)) = (ziggurat::attempt_lanes(a), ziggurat::attempt_lanes(b));
+    let accepted = first_ok & second_ok;
+    if accepted.all() {
+        return (first, second);
+    }
+    redraw_lanes(rng, &before, accepted, (first, second))
+}
+
+/// [`normal_pair_lanes`]' lanes outside `accepted`, drawn again one stream at a time.
+#[cold]
+#[inline(never)]
+fn redraw_lanes(
+    rng: &mut [U64s; 4],
+    before: &[U64s; 4],
+    accepted: U64s,
+    (mut first, mut second): (F64s, F64s),
+) -> (F64s, F64s) {
+    for lane in (0..LANES).filter(|&l| accepted.0[l] == 0) {
+        let mut stream = NoiseStream::from_state(before.map(|word| word.0[lane]));
+        (first.0[lane], second.0[lane]) = (stream.standard_normal(), stream.standard_normal());
+        for (word, w) in rng.iter_mut().zip(stream.state()) {
+            word.0[lane] = w;
+        }
+    }
+    (first, second)
 }
 
 // fdlibm's e_log.c, digit for digit: ln 2 in two parts and the minimax coefficients of
@@ -183,6 +186,13 @@ const LG: [f64; 7] = [
     1.531_383_769_920_937_332e-01,
     1.479_819_860_511_658_591e-01,
 ];
+
+/// A uniform number in `(0, 1]` from the top 52 bits: 2 less the mantissa of a number in
+/// `[1, 2)` (exact).
+#[inline(always)]
+fn unit_interval(bits: u64) -> f64 {
+    2.0 - f64::from_bits(0x3FF0_0000_0000_0000 | (bits >> 12))
+}
 
 /// `ln x` for a normal, positive, finite `x` (here `(0, 1]`), by fdlibm's method without
 /// its branches: `x = 2ᵏ (1 + f)` with `1 + f ∈ [√2/2, √2)`, `s = f / (2 + f)`,
@@ -285,24 +295,25 @@ mod tests {
 
     #[test]
     fn lanes_draw_what_each_stream_draws_alone() {
-        use crate::lanes::{F64s, LANES, U64s};
         let tree = SeedTree::new(11);
         let mut alone: Vec<NoiseStream> =
             (0..LANES as u64).map(|run| tree.stream(run, "f1", Purpose::InputNoise)).collect();
         let mut lanes = [U64s::default(); 4];
         for (l, stream) in alone.iter().enumerate() {
-            let state = stream.pair_aligned_state().unwrap();
-            for (word, w) in lanes.iter_mut().zip(state) {
+            for (word, w) in lanes.iter_mut().zip(stream.state()) {
                 word.0[l] = w;
             }
         }
-        for _ in 0..10_000 {
-            let (a, b) = (xoshiro256pp(&mut lanes), xoshiro256pp(&mut lanes));
-            let (z0, z1): (F64s, F64s) = normal_pair(a, b);
+        // 10⁵ pairs: some 11 000 vectors take the slow path, tails and wedges among them.
+        for _ in 0..100_000 {
+            let (z0, z1) = normal_pair_lanes(&mut lanes);
             for (l, stream) in alone.iter_mut().enumerate() {
                 assert_eq!(z0.0[l].to_bits(), stream.standard_normal().to_bits());
                 assert_eq!(z1.0[l].to_bits(), stream.standard_normal().to_bits());
             }
+        }
+        for (l, stream) in alone.iter().enumerate() {
+            assert_eq!(lanes.map(|word| word.0[l]), stream.state());
         }
     }
 
@@ -313,11 +324,14 @@ mod tests {
         let mut s = SeedTree::new(5).stream(1, "h", Purpose::Measurement);
         let n = 1_000_000u32;
         let mut bins = [0u32; 40];
-        let mut beyond_three = 0;
+        let (mut beyond_three, mut in_the_tail) = (0, 0);
         for _ in 0..n {
             let z = s.standard_normal();
             if z.abs() >= 3.0 {
                 beyond_three += 1;
+            }
+            if z.abs() >= 3.654_152_885_361_009 {
+                in_the_tail += 1;
             }
             let bin = ((z + 4.0) / 0.2).floor();
             if (0.0..40.0).contains(&bin) {
@@ -337,6 +351,8 @@ mod tests {
         assert!(chi2 < 79.4, "χ² = {chi2}");
         // P(|z| ≥ 3) = 0.0026998: 2700 expected, σ ≈ 52.
         assert!((beyond_three as f64 - 2699.8).abs() < 5.0 * 52.0, "{beyond_three}");
+        // The ziggurat's tail, beyond R = 3.654: P = 2.580 · 10⁻⁴, 258 expected, σ ≈ 16.
+        assert!((in_the_tail as f64 - 258.0).abs() < 5.0 * 16.1, "{in_the_tail}");
     }
 
     /// Abramowitz and Stegun 7.1.26 (|error| < 1.5 · 10⁻⁷): enough for a histogram.

@@ -100,8 +100,9 @@ fn ensemble_is_smaller_than_per_run_and_ekf_is_consistent() {
     }
 }
 
-/// Issue 15 made the core faster, and replaced the noise: xoshiro256++ and Box–Muller
-/// instead of ChaCha8 and the ziggurat, so every draw changed. The Table 1 of today must
+/// Issue 15 made the core faster, and replaced the noise: xoshiro256++ instead of ChaCha8,
+/// and the core's own ziggurat instead of `rand_distr`'s (Box–Muller in between), so every
+/// draw changed. The Table 1 of today must
 /// still be the Table 1 of before within its sampling error, compared with the leader's
 /// input noise on, as it was then:
 /// - each per-run RMS within four standard errors of the difference of two estimates
