@@ -14,7 +14,7 @@
 //! square root, sine and cosine were a third of a stable-tracking follower-step.
 
 use super::ziggurat_tables::{F, X};
-use super::{ln_unit, unit_interval};
+use super::{LN2_HI, LN2_LO, ln_unit, unit_interval};
 use crate::lanes::{F64s, LANES, U64s};
 
 /// Where the tail begins: `X[1]`.
@@ -75,12 +75,8 @@ pub fn beyond_the_core(bits: u64, x: f64, mut next: impl FnMut() -> u64) -> Opti
     (height < exp_of_negative(-0.5 * x * x)).then_some(x)
 }
 
-// fdlibm's e_exp.c: ln 2 in two parts and the minimax coefficients of its rational
-// approximation (its 1/ln 2 is `LOG2_E`, the same double).
-#[allow(clippy::excessive_precision)]
-const LN2_HI: f64 = 6.931_471_803_691_238_164_90e-01;
-#[allow(clippy::excessive_precision)]
-const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
+// fdlibm's e_exp.c: the minimax coefficients of its rational approximation (its ln 2 in
+// two parts is e_log.c's, `LN2_HI` and `LN2_LO`; its 1/ln 2 is `LOG2_E`, the same double).
 #[allow(clippy::excessive_precision)]
 const P: [f64; 5] = [
     1.666_666_666_666_660_190_37e-01,
