@@ -62,10 +62,16 @@ fn run_writes_table_json_csv_and_figures() {
     assert_eq!(header[..5], ["scenario", "method", "sigma_v", "sigma_omega", "aggregation"]);
     let records: Vec<csv::StringRecord> = csv.records().map(Result::unwrap).collect();
     assert_eq!(records.len(), 8);
-    // CSV and JSON carry the same numbers.
+    // CSV and JSON carry the same numbers. Both files print the shortest digits that
+    // round-trip; serde_json's default parser is best-effort and can land an ulp away on
+    // a 17-digit number (seen: …324653e-4 read as …32466e-4), so the JSON side is read
+    // within an ulp, the CSV side exactly.
     let first_json = json["table_all"][0]["ours"]["y"].as_f64().unwrap();
     let first_csv: f64 = records[0][6].parse().unwrap();
-    assert_eq!(first_json, first_csv);
+    assert!(
+        (first_json - first_csv).abs() <= f64::EPSILON * first_csv.abs(),
+        "JSON {first_json} against CSV {first_csv}"
+    );
 
     for fig in ["fig2_trajectories", "fig3_x_error", "fig4_y_error", "fig5_theta_error"] {
         for ext in ["png", "svg"] {
