@@ -101,24 +101,29 @@ impl InputNoise {
     /// With no noise at all, the command unchanged and nothing drawn: the stream is this
     /// robot's input noise alone, and a ziggurat's draw has no fixed length to skip by.
     pub fn apply(&self, command: Velocity, dt: f64, stream: &mut NoiseStream) -> Velocity {
-        let (sv, sw) = self.per_step(dt);
-        if sv == 0.0 && sw == 0.0 {
+        let sigma = self.per_step(dt);
+        if sigma == (0.0, 0.0) {
             return command;
         }
         let normals = (stream.standard_normal(), stream.standard_normal());
-        self.apply_normals(command, dt, normals)
+        add_noise(command, sigma, normals)
     }
 
     /// [`InputNoise::apply`] with its two standard normals drawn already (by a caller that
     /// draws many robots' at once); with no noise at all, the command unchanged.
     #[must_use]
-    pub fn apply_normals(&self, command: Velocity, dt: f64, (nv, nw): (f64, f64)) -> Velocity {
-        let (sv, sw) = self.per_step(dt);
-        if sv == 0.0 && sw == 0.0 {
+    pub fn apply_normals(&self, command: Velocity, dt: f64, normals: (f64, f64)) -> Velocity {
+        let sigma = self.per_step(dt);
+        if sigma == (0.0, 0.0) {
             return command;
         }
-        Velocity::new(command.v + sv * nv, command.omega + sw * nw)
+        add_noise(command, sigma, normals)
     }
+}
+
+/// `command` plus `σ` times the standard normals, input by input.
+fn add_noise(command: Velocity, (sv, sw): (f64, f64), (nv, nw): (f64, f64)) -> Velocity {
+    Velocity::new(command.v + sv * nv, command.omega + sw * nw)
 }
 
 #[cfg(test)]

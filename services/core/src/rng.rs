@@ -137,8 +137,8 @@ pub fn xoshiro256pp<B: Bits>(s: &mut [B; 4]) -> B {
 
 /// Two standard normals from each of four streams in lanes, as
 /// [`NoiseStream::standard_normal`] twice gives them from each stream alone. Where both
-/// fall in their layer's core (97 % of lanes, 89 % of vectors) that is one attempt each; a lane that
-/// needs more draws its pair again alone, from where its stream was.
+/// fall in their layer's core (97 % of lanes, 89 % of vectors) that is one attempt each;
+/// a lane that needs more draws its pair again alone, from where its stream was.
 #[inline(always)]
 pub fn normal_pair_lanes(rng: &mut [U64s; 4]) -> (F64s, F64s) {
     let before = *rng;

@@ -15,7 +15,7 @@
 
 use super::ziggurat_tables::{F, X};
 use super::{LN2_HI, LN2_LO, ln_unit, unit_interval};
-use crate::lanes::{F64s, LANES, U64s};
+use crate::lanes::{Bits, F64s, LANES, Real, U64s};
 
 /// Where the tail begins: `X[1]`.
 const R: f64 = X[1];
@@ -27,10 +27,10 @@ fn layer(bits: u64) -> usize {
 }
 
 /// `u ∈ [−1, 1)` from the top 52 bits: the mantissa of a number in `[2, 4)`, less 3
-/// (exact).
+/// (exact). For one draw or four lanes.
 #[inline(always)]
-fn signed_unit(bits: u64) -> f64 {
-    f64::from_bits(0x4000_0000_0000_0000 | (bits >> 12)) - 3.0
+fn signed_unit<R: Real>(bits: R::Bits) -> R {
+    R::from_bits(R::Bits::splat(0x4000_0000_0000_0000) | (bits >> 12)) - R::splat(3.0)
 }
 
 /// One attempt from 64 random bits: the point `x` and whether it lies in its layer's core,
@@ -39,7 +39,7 @@ fn signed_unit(bits: u64) -> f64 {
 #[must_use]
 pub fn attempt(bits: u64) -> (f64, bool) {
     let i = layer(bits);
-    let x = signed_unit(bits) * X[i];
+    let x = signed_unit::<f64>(bits) * X[i];
     (x, x.abs() < X[i + 1])
 }
 
@@ -47,7 +47,7 @@ pub fn attempt(bits: u64) -> (f64, bool) {
 #[inline(always)]
 #[must_use]
 pub fn attempt_lanes(bits: U64s) -> (F64s, U64s) {
-    let u = F64s::from_bits(U64s::splat(0x4000_0000_0000_0000) | (bits >> 12)) - F64s::splat(3.0);
+    let u: F64s = signed_unit(bits);
     let i: [usize; LANES] = std::array::from_fn(|l| layer(bits.0[l]));
     let (width, core) = (F64s(i.map(|i| X[i])), F64s(i.map(|i| X[i + 1])));
     let x = u * width;
