@@ -206,7 +206,17 @@ services:
     <<: *peer
     hostname: recorder
     networks: [host-c]
-    command: [flotilla-recorder, record, --out, /recordings]
+    # Rotated as in docker-compose.yml: a new file every FLOTILLA_ROTATE_SECONDS of log time
+    # (default 10 min) or FLOTILLA_ROTATE_MIB (default 256), whichever comes first.
+    command:
+      - flotilla-recorder
+      - record
+      - --out
+      - /recordings
+      - --rotate-seconds
+      - "${FLOTILLA_ROTATE_SECONDS:-600}"
+      - --rotate-mib
+      - "${FLOTILLA_ROTATE_MIB:-256}"
     environment:
       <<: *peer-env
       FLOTILLA_CONNECT: quic/router-c:7447

@@ -28,9 +28,10 @@ out="${FLOTILLA_SOAK_OUT:-$PWD/target/soak/${minutes}min-seed${seed}}"
 # The test builds the image from the release binaries (the ones the compose fleet carries)
 # and drives the fleet with the release operator CLI; build them and the test first, so the
 # fleet never runs beside a compiler: on two cores a real-time fleet next to a build misses
-# its deadlines and the soak would measure the build.
+# its deadlines and the soak would measure the build. The test is built in release too, with
+# the workspace's features, as scripts/test.sh builds it: one build of zenoh for both.
 cargo build --release --workspace --bins --locked
-cargo test -p flotilla-e2e --test fleet_soak --no-run --locked
+cargo test --release --workspace --test fleet_soak --no-run --locked
 while pgrep -x cargo >/dev/null || pgrep -x rustc >/dev/null; do
     echo "soak.sh: waiting for another build to finish (pgrep cargo/rustc)" >&2
     sleep 10
@@ -61,7 +62,7 @@ echo "== soak: $minutes min, seed $seed, revision $revision, report in $out (sta
 status=0
 FLOTILLA_SOAK_MINUTES="$minutes" FLOTILLA_SOAK_SEED="$seed" FLOTILLA_SOAK_OUT="$out" \
     FLOTILLA_IMAGE_PROFILE=release \
-    cargo test -p flotilla-e2e --test fleet_soak --locked -- --nocapture 2>&1 | tee "$out/soak.log" || status=$?
+    cargo test --release --workspace --test fleet_soak --locked -- --nocapture 2>&1 | tee "$out/soak.log" || status=$?
 # The figure is SVG; a PNG beside it when librsvg's converter is installed (Debian:
 # librsvg2-bin), for viewers that show no SVG.
 if command -v rsvg-convert >/dev/null && [[ -f $out/rss.svg ]]; then

@@ -63,13 +63,11 @@ cargo fmt --all --check
 echo "== cargo clippy (${SECONDS} s into the run)"
 cargo clippy --workspace --all-targets --locked -- -D warnings
 
-echo "== cargo build (binaries for the end-to-end tests) (${SECONDS} s into the run)"
-cargo build --workspace --bins --locked
-
-# The compose tests build the fleet's image from the release binaries: the image users
-# run. (FLOTILLA_IMAGE_PROFILE=debug uses the debug ones and saves this build, but with
-# debug binaries the three-host real-time test's far follower never formed: 2026-12-20.)
-echo "== cargo build --release (the binaries the fleet's container image carries) (${SECONDS} s into the run)"
+# One profile for the binaries and the tests: release. The end-to-end tests run the
+# binaries the fleet's image carries (with debug binaries the three-host real-time test's
+# far follower never formed: 2026-12-20), and building zenoh once more in debug would cost
+# about 7 minutes on 2 cores.
+echo "== cargo build --release (the binaries the image carries and the end-to-end tests run) (${SECONDS} s into the run)"
 cargo build --release --workspace --bins --locked
 export FLOTILLA_IMAGE_PROFILE=release
 
@@ -78,5 +76,17 @@ export FLOTILLA_IMAGE_PROFILE=release
 # proptest-regressions/ and re-run first.
 export PROPTEST_RNG_SEED="${PROPTEST_RNG_SEED:-2010}"
 
-echo "== cargo test (${SECONDS} s into the run)"
-cargo test --workspace --locked --no-fail-fast
+status=0
+echo "== cargo test --release (${SECONDS} s into the run)"
+cargo test --release --workspace --locked --no-fail-fast || status=$?
+
+# Release builds wrap on integer overflow and skip debug assertions. The crates that read
+# untrusted input without a network (messages, recordings, scenarios, certificates) and
+# the core's arithmetic are tested again with both checks on; they do not depend on zenoh,
+# so this debug build is small.
+echo "== cargo test, debug (overflow checks) of the crates without a network (${SECONDS} s into the run)"
+cargo test --locked --no-fail-fast -p flotilla-core -p flotilla-proto -p flotilla-record \
+  -p flotilla-scenario -p flotilla-pki || status=$?
+
+echo "== done in ${SECONDS} s (status ${status})"
+exit "$status"

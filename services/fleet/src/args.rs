@@ -404,6 +404,22 @@ pub fn init_tracing() {
     init_tracing_with("info,zenoh=warn");
 }
 
+/// What a long-running service does first in `main`, before any thread starts (the
+/// allocator's arenas are made with the threads): the allocator set to give freed memory
+/// back ([`crate::memory`]), then the service's logs ([`init_tracing`]).
+pub fn init_service_process() {
+    let allocator = crate::memory::bound_allocator_retention();
+    init_tracing();
+    match allocator {
+        crate::memory::AllocatorTuning::Applied { arena_max, mmap_threshold } => {
+            tracing::debug!(arena_max, mmap_threshold, "allocator set to give freed memory back");
+        }
+        crate::memory::AllocatorTuning::Unchanged(why) => {
+            tracing::info!("allocator's defaults kept: {why}");
+        }
+    }
+}
+
 /// Logs of an operator's command: its stderr is the terminal, so zenoh's messages stay out
 /// unless asked for (`-v`: zenoh's warnings, `-vv`: debug); `RUST_LOG` overrides.
 pub fn init_cli_tracing(verbose: u8) {
@@ -435,7 +451,7 @@ where
     F: FnOnce(C) -> Fut,
     Fut: std::future::Future<Output = Result<()>>,
 {
-    init_tracing();
+    init_service_process();
     let config = match validate() {
         Ok(c) => c,
         Err(e) => {

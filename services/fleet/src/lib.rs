@@ -11,7 +11,9 @@
 //! - [`plant`], [`leader`], [`follower`]: each role's run loop, called by its binary and
 //!   by the tests;
 //! - [`run_info`]: the run a fleet plays, as its plant describes it on `run`, checked by
-//!   the recorder and the live analysis before they join.
+//!   the recorder and the live analysis before they join;
+//! - [`memory`]: the allocator's settings that keep a long-running service's memory
+//!   bounded through faults.
 
 pub mod args;
 pub mod conductor;
@@ -19,6 +21,7 @@ pub mod follower;
 pub mod formation;
 pub mod keys;
 pub mod leader;
+pub mod memory;
 pub mod plant;
 pub mod presence;
 pub mod recorder;

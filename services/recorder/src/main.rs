@@ -341,7 +341,7 @@ async fn record_fleet(record: &RecordArgs, prepared: Prepared) -> Result<(), Fai
 fn main() -> ExitCode {
     let matches = Args::command().get_matches();
     let args = Args::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
-    flotilla_fleet::args::init_tracing();
+    flotilla_fleet::args::init_service_process();
     let record = match args.command {
         Command::Recover { input, output } => {
             return match recover(&input, output.as_deref()) {
