@@ -1,7 +1,8 @@
 //! Presence and faults, with real processes killed by SIGKILL: a follower that dies has
 //! its robot stopped by the plant and rejoins when restarted; when the fleet leader dies
 //! the followers brake to a stop and hold, and resume when it returns. Lockstep, so every
-//! assertion is exact about what the plant did.
+//! assertion is exact about what the plant did. And, in real time, a follower left with no
+//! link at all replaces its session and controls again.
 
 #![allow(clippy::unwrap_used)] // test: a panic is the failure report
 
@@ -120,4 +121,45 @@ async fn followers_and_leader_die_and_return() {
         let st = state_at(tick(&back) + 250, id).unwrap();
         assert!(st.velocity.v > 0.2, "{id} moving again: {st:?}");
     }
+}
+
+/// A controller left with no link to any peer opens a new session by itself and controls
+/// its robot again (`flotilla_fleet::reconnect`). Here its peers, the plant and the leader,
+/// are killed and started again once it has. Zenoh does not always dial again after such a
+/// loss (a link the follower did not open through `--connect` is never redialled). The
+/// follower must replace its session after 10 s alone and then control its robot at the
+/// new plant.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_follower_left_without_links_opens_a_new_session() {
+    let scenario = workspace_root().join("tests/scenarios/formation-change.toml");
+    let mut fleet = Fleet::new("alone", scenario.to_str().unwrap(), &[]);
+    let plant_args = ["--mode", "real-time", "--ticks", "0", "--no-wait"];
+    fleet.plant(&plant_args);
+    fleet.leader(&[]);
+    fleet.follower("f1", &[]);
+    let keys = FleetKeys::new(&fleet.name).unwrap();
+    {
+        let session = client(&fleet).await;
+        wait_status(&session, &keys, &fleet, "f1 live", |s| alive(s, "follower/f1") && tick(s) >= 100).await;
+        // The test's own session is a peer too: closed, so that f1 is left alone below.
+        session.close().await.unwrap();
+    }
+    fleet.kill("leader");
+    fleet.kill("plant");
+    let deadline = std::time::Instant::now() + Duration::from_secs(40);
+    while !fleet.log("f1").contains("opening a new session") {
+        assert!(std::time::Instant::now() < deadline, "f1 never replaced its lone session\n{}", fleet.logs());
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    assert!(fleet.is_running("f1"), "f1 exited instead\n{}", fleet.logs());
+    fleet.plant(&plant_args);
+    fleet.leader(&[]);
+    let session = client(&fleet).await;
+    let back = wait_status(&session, &keys, &fleet, "f1 live at the new plant", |s| {
+        alive(s, "follower/f1") && !stopped(s, "f1") && tick(s) >= 100
+    })
+    .await;
+    assert!(fleet.is_running("f1"), "{}", fleet.logs());
+    let log = fleet.log("f1");
+    assert_eq!(log.matches("opening a new session").count(), 1, "one replacement: {back}\n{log}");
 }

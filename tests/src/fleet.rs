@@ -84,12 +84,16 @@ impl Fleet {
         }
     }
 
-    /// Starts `program` with `args` under `label` (its log is `<label>.log`).
+    /// Starts `program` with `args` under `label` (its log is `<label>.log`). It gets
+    /// SIGTERM if the test's thread ends without dropping this fleet (the harness killed,
+    /// say), so no peer outlives its test.
     pub fn spawn(&mut self, label: &str, program: &str, args: &[String]) {
         let log = self.dir.path().join(format!("{label}.log"));
         let out = File::create(&log).unwrap_or_else(|e| panic!("{}: {e}", log.display()));
         let err = out.try_clone().unwrap_or_else(|e| panic!("{e}"));
-        let child = Command::new(binary(program))
+        let mut command = Command::new(binary(program));
+        flotilla_fleet::child::die_with_parent(&mut command);
+        let child = command
             .args(args)
             .env("RUST_LOG", "info,zenoh=warn")
             .stdin(Stdio::null())

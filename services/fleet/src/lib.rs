@@ -12,10 +12,12 @@
 //!   by the tests;
 //! - [`run_info`]: the run a fleet plays, as its plant describes it on `run`, checked by
 //!   the recorder and the live analysis before they join;
+//! - [`reconnect`]: a controller's session replaced when zenoh has left it without a link;
 //! - [`memory`]: the allocator's settings that keep a long-running service's memory
 //!   bounded through faults.
 
 pub mod args;
+pub mod child;
 pub mod conductor;
 pub mod follower;
 pub mod formation;
@@ -24,6 +26,7 @@ pub mod leader;
 pub mod memory;
 pub mod plant;
 pub mod presence;
+pub mod reconnect;
 pub mod recorder;
 pub mod run_info;
 pub mod security;

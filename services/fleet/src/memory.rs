@@ -18,7 +18,7 @@
 //!   and each arena keeps its own free memory. Two arenas bound that (small blocks come from
 //!   each thread's cache, which needs no arena lock).
 //!
-//! With both, the same ten cuts took the follower from 22 to 30 MiB, and the other seven
+//! With both, the same ten cuts took the follower from 22 to 31 MiB, and the other seven
 //! services moved by 0-3 MiB. A user's own `GLIBC_TUNABLES` with `glibc.malloc.` settings
 //! wins: then nothing is changed here.
 
@@ -55,8 +55,9 @@ pub fn bound_allocator_retention() -> AllocatorTuning {
 mod glibc {
     use super::{ARENA_MAX, AllocatorTuning, MMAP_THRESHOLD};
 
-    /// The one place this crate needs `unsafe`: `mallopt`, which the standard library does
-    /// not wrap. The workspace forbids `unsafe`; this crate only denies it, for this module.
+    /// One of the two places this crate needs `unsafe` (the other is `child`): `mallopt`,
+    /// which the standard library does not wrap. The workspace forbids `unsafe`; this crate
+    /// only denies it, for these modules.
     #[allow(unsafe_code)]
     pub(super) fn tune() -> AllocatorTuning {
         // SAFETY: `mallopt` takes two integers and only changes the allocator's parameters;

@@ -435,6 +435,8 @@ pub async fn run(
         .await
         .map_err(|e| anyhow::anyhow!("liveliness token: {e}"))?;
     info!(fleet = keys.root(), robots = ids.len(), total_ticks, mode = ?options.mode, "plant up");
+    let mut audits = spawn_token_audits(&session, &keys, ids.len());
+    let mut audit = TokenAudit::default();
 
     let index_of = |id: &str| ids.iter().position(|n| n == id);
     let dt = config.dt;
@@ -655,6 +657,9 @@ pub async fn run(
                         let sample = sample.map_err(|e| anyhow::anyhow!("liveliness subscriber closed: {e}"))?;
                         on_liveliness(&sample, &keys, &mut conductor, &mut leaving, &shared, &mut warnings);
                     }
+                    Some(tokens) = audits.recv() => {
+                        on_token_audit(&tokens, &keys, &mut audit, &mut conductor, &leaving, &shared, &mut warnings);
+                    }
                     _ = control_rx.changed() => {}
                     () = tokio::time::sleep_until(wake.into()) => {
                         if until.is_some_and(|u| u > now + Duration::from_secs(2))
@@ -830,6 +835,99 @@ fn on_liveliness(
     lock(shared).live = conductor.live().iter().map(|(r, id)| format!("{}/{id}", r.as_str())).collect();
 }
 
+/// How often the plant asks the fleet which liveliness tokens exist.
+const TOKEN_AUDIT_PERIOD: Duration = Duration::from_secs(5);
+/// How long one such question waits for its answers.
+const TOKEN_AUDIT_TIMEOUT: Duration = Duration::from_secs(1);
+
+/// Asks for every token of the fleet every [`TOKEN_AUDIT_PERIOD`], in a task of its own,
+/// and hands each answer (the tokens' keys) to the plant's loop. The task ends with the
+/// loop (the receiver dropped) or the session.
+///
+/// Why: the plant learns who is alive from its liveliness subscriber, and once (a soak,
+/// 2026-12-23) a follower whose starved link had flapped three times never had its token
+/// announced again, though it was back and its commands arrived: the plant held its robot
+/// for minutes. A query is answered by the peers holding tokens, so it finds a token whose
+/// announcement was lost.
+fn spawn_token_audits(
+    session: &Session,
+    keys: &FleetKeys,
+    robots: usize,
+) -> tokio::sync::mpsc::Receiver<Vec<String>> {
+    let (tx, rx) = tokio::sync::mpsc::channel(1);
+    let session = session.clone();
+    let key = keys.alive_all();
+    let keep = robots + crate::conductor::MAX_OTHER_PEERS + 64;
+    tokio::spawn(async move {
+        let mut every = tokio::time::interval(TOKEN_AUDIT_PERIOD);
+        every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        // The first tick is at once; the subscriber's history covers the start.
+        every.tick().await;
+        loop {
+            every.tick().await;
+            match crate::presence::live_tokens(&session, &key, TOKEN_AUDIT_TIMEOUT, keep, |_| true).await {
+                Ok(tokens) => {
+                    if tx.send(tokens).await.is_err() {
+                        return;
+                    }
+                }
+                Err(e) => debug!(error = %e, "token audit not asked"),
+            }
+        }
+    });
+    rx
+}
+
+/// Peers whose tokens the last audit found while the plant did not count them alive.
+#[derive(Debug, Default)]
+struct TokenAudit {
+    unannounced: std::collections::BTreeSet<(Role, String)>,
+}
+
+impl TokenAudit {
+    /// The peers of `found` to count alive now: those not `known` (alive, or leaving within
+    /// the grace) in this audit and in the one before. One audit is not enough: a peer that
+    /// left just as the question was asked may still answer it, but not the next one, five
+    /// seconds (five leases) later.
+    fn missed(
+        &mut self,
+        found: Vec<(Role, String)>,
+        known: impl Fn(&(Role, String)) -> bool,
+    ) -> Vec<(Role, String)> {
+        let unknown: std::collections::BTreeSet<(Role, String)> =
+            found.into_iter().filter(|p| p.0 != Role::Plant && !known(p)).collect();
+        let missed = unknown.intersection(&self.unannounced).cloned().collect();
+        self.unannounced = unknown;
+        missed
+    }
+}
+
+/// Counts alive the peers an audit found twice though their tokens were never announced
+/// to this plant (a `peer-joined` event each, as any join).
+fn on_token_audit(
+    tokens: &[String],
+    keys: &FleetKeys,
+    audit: &mut TokenAudit,
+    conductor: &mut Conductor,
+    leaving: &Leaving,
+    shared: &Mutex<Shared>,
+    warnings: &mut Warnings,
+) {
+    let found = tokens.iter().filter_map(|t| keys.alive_of_str(t)).collect();
+    let missed = audit.missed(found, |p| conductor.live().contains(p) || leaving.holds(&p.0, &p.1));
+    if missed.is_empty() {
+        return;
+    }
+    for (role, id) in &missed {
+        if conductor.on_presence(*role, id, true) {
+            warn!(role = role.as_str(), id, "peer's token found by an audit, never announced: peer alive");
+        } else if let Some(n) = warnings.presence.allow(Instant::now()) {
+            warn!(role = role.as_str(), id, held_back = n, "too many live peers: token ignored");
+        }
+    }
+    lock(shared).live = conductor.live().iter().map(|(r, id)| format!("{}/{id}", r.as_str())).collect();
+}
+
 /// How long a liveliness token must stay gone before its peer counts as gone.
 const PRESENCE_GRACE: Duration = Duration::from_millis(250);
 
@@ -853,6 +951,11 @@ impl Leaving {
         }
         self.since.entry(key).or_insert(now);
         true
+    }
+
+    /// Whether `role/id`'s token went within the grace (not yet told gone).
+    fn holds(&self, role: &Role, id: &str) -> bool {
+        self.since.contains_key(&(*role, id.to_owned()))
     }
 
     /// `role/id`'s token is back; whether it was leaving (so never told gone).
@@ -1232,5 +1335,35 @@ mod tests {
         assert_eq!(leaving.due(t0 + PRESENCE_GRACE), [(Role::Follower, "f2".to_owned())]);
         assert!(leaving.due(t0 + PRESENCE_GRACE * 4).is_empty());
         assert_eq!(leaving.next_deadline(), None);
+    }
+
+    #[test]
+    fn an_audit_counts_alive_a_peer_found_twice_whose_token_was_never_announced() {
+        let peer = |role, id: &str| (role, id.to_owned());
+        let known = [peer(Role::Leader, "leader"), peer(Role::Follower, "f1")];
+        let is_known = |p: &(Role, String)| known.contains(p);
+        let mut audit = TokenAudit::default();
+        let found = || {
+            vec![
+                peer(Role::Plant, "plant"),
+                peer(Role::Leader, "leader"),
+                peer(Role::Follower, "f1"),
+                peer(Role::Follower, "f2"),
+            ]
+        };
+        // Once: f2 may be a peer that left as the question was asked.
+        assert!(audit.missed(found(), is_known).is_empty());
+        // Twice running: f2's token is there and nobody announced it. The plant's own token
+        // and the peers already alive are never "missed".
+        assert_eq!(audit.missed(found(), is_known), [peer(Role::Follower, "f2")]);
+        // Once alive (announced or taken), it is known and not missed again.
+        let now_known = |p: &(Role, String)| known.contains(p) || p.1 == "f2";
+        assert!(audit.missed(found(), now_known).is_empty());
+        // A peer found, then not found, then found again starts over.
+        let mut audit = TokenAudit::default();
+        assert!(audit.missed(found(), is_known).is_empty());
+        assert!(audit.missed(vec![peer(Role::Leader, "leader")], is_known).is_empty());
+        assert!(audit.missed(found(), is_known).is_empty());
+        assert_eq!(audit.missed(found(), is_known), [peer(Role::Follower, "f2")]);
     }
 }

@@ -76,9 +76,10 @@ fn main() -> ExitCode {
             };
             Ok((zenoh_config, keys, config, SeedTree::new(scenario.seed), options))
         },
-        |(zenoh_config, keys, config, seeds, options)| async move {
-            let session = flotilla_fleet::args::open(zenoh_config).await?;
-            follower::run(session, keys, config, seeds, run_index, options).await
+        |(zenoh_config, keys, config, seeds, options)| {
+            flotilla_fleet::reconnect::run_reconnecting(zenoh_config, move |session| {
+                follower::run(session, keys.clone(), config.clone(), seeds, run_index, options.clone())
+            })
         },
     )
 }

@@ -67,9 +67,11 @@ fn main() -> ExitCode {
             let clock_timeout = std::time::Duration::from_millis(args.clock_timeout_ms);
             Ok((zenoh_config, keys, config.formation.leader().to_string(), config.dt, source, clock_timeout))
         },
-        |(zenoh_config, keys, leader_id, dt, source, clock_timeout)| async move {
-            let session = flotilla_fleet::args::open(zenoh_config).await?;
-            leader::run(session, keys, &leader_id, dt, None, source, clock_timeout).await
+        |(zenoh_config, keys, leader_id, dt, source, clock_timeout)| {
+            flotilla_fleet::reconnect::run_reconnecting(zenoh_config, move |session| {
+                let (keys, leader_id, source) = (keys.clone(), leader_id.clone(), source.clone());
+                async move { leader::run(session, keys, &leader_id, dt, None, source, clock_timeout).await }
+            })
         },
     )
 }

@@ -226,40 +226,11 @@ fn sibling(name: &str) -> Result<PathBuf> {
     Ok(path)
 }
 
-/// The one place this crate needs `unsafe`: system calls the standard library does not
-/// wrap. The workspace forbids `unsafe`; this crate only denies it, for this module.
+/// The one place this crate needs `unsafe`: kill(2), which the standard library does not
+/// wrap for a pid. The workspace forbids `unsafe`; this crate only denies it, for this
+/// module.
 #[allow(unsafe_code)]
 mod sys {
-    /// Makes the child started by `command` receive SIGTERM when its parent dies, however
-    /// it dies (a crash, SIGKILL): its peers never outlive `up`.
-    ///
-    /// Linux sends the signal when the *thread* that forked the child ends, so children
-    /// must be started from a thread that lives as long as the process: the runtime's
-    /// `block_on` thread (where `up` and `bench` run) or a worker, never a
-    /// `spawn_blocking` thread, which ends when idle.
-    pub fn die_with_parent(command: &mut tokio::process::Command) {
-        let parent = std::process::id();
-        // SAFETY: the hook runs in the child between fork and exec, where only
-        // async-signal-safe functions may be called: prctl(2) and getppid(2) are plain
-        // system calls, and the error paths build `io::Error`s from an errno, which does
-        // not allocate.
-        unsafe {
-            command.pre_exec(move || {
-                // prctl(2) reads its four arguments as unsigned longs.
-                let (signal, unused): (libc::c_ulong, libc::c_ulong) = (libc::SIGTERM as _, 0);
-                if libc::prctl(libc::PR_SET_PDEATHSIG, signal, unused, unused, unused) != 0 {
-                    return Err(std::io::Error::last_os_error());
-                }
-                // The parent may have died between fork and prctl, before the signal was
-                // armed: the child was reparented already, so it must not start.
-                if u32::try_from(libc::getppid()).ok() != Some(parent) {
-                    return Err(std::io::Error::from_raw_os_error(libc::ESRCH));
-                }
-                Ok(())
-            });
-        }
-    }
-
     /// Sends SIGTERM to the process `pid`.
     pub fn terminate(pid: u32) {
         // Never 0 or negative: those would signal a whole process group.
@@ -282,7 +253,7 @@ mod sys {
 pub fn supervised(program: &Path) -> Command {
     let mut command = Command::new(program);
     command.process_group(0);
-    sys::die_with_parent(&mut command);
+    flotilla_fleet::child::die_with_parent(command.as_std_mut());
     command
 }
 
