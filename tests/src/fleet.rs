@@ -85,8 +85,8 @@ impl Fleet {
     }
 
     /// Starts `program` with `args` under `label` (its log is `<label>.log`). It gets
-    /// SIGTERM if the test's thread ends without dropping this fleet (the harness killed,
-    /// say), so no peer outlives its test.
+    /// SIGTERM if the thread that started it ends before this fleet is dropped (the test
+    /// harness killed, say), so no peer outlives its test.
     pub fn spawn(&mut self, label: &str, program: &str, args: &[String]) {
         let log = self.dir.path().join(format!("{label}.log"));
         let out = File::create(&log).unwrap_or_else(|e| panic!("{}: {e}", log.display()));

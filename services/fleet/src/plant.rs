@@ -841,8 +841,9 @@ const TOKEN_AUDIT_PERIOD: Duration = Duration::from_secs(5);
 const TOKEN_AUDIT_TIMEOUT: Duration = Duration::from_secs(1);
 
 /// Asks for every token of the fleet every [`TOKEN_AUDIT_PERIOD`], in a task of its own,
-/// and hands each answer (the tokens' keys) to the plant's loop. The task ends with the
-/// loop (the receiver dropped) or the session.
+/// and hands each answer (the tokens' keys) to the plant's loop. The task ends as soon as
+/// the loop does (the receiver dropped), so its copy of the session never keeps the
+/// session open after the run.
 ///
 /// Why: the plant learns who is alive from its liveliness subscriber, and once (a soak,
 /// 2026-12-23) a follower whose starved link had flapped three times never had its token
@@ -864,8 +865,17 @@ fn spawn_token_audits(
         // The first tick is at once; the subscriber's history covers the start.
         every.tick().await;
         loop {
-            every.tick().await;
-            match crate::presence::live_tokens(&session, &key, TOKEN_AUDIT_TIMEOUT, keep, |_| true).await {
+            let asked = tokio::select! {
+                () = tx.closed() => return,
+                _ = every.tick() => {
+                    crate::presence::live_tokens(&session, &key, TOKEN_AUDIT_TIMEOUT, keep, |_| true)
+                }
+            };
+            let answer = tokio::select! {
+                () = tx.closed() => return,
+                answer = asked => answer,
+            };
+            match answer {
                 Ok(tokens) => {
                     if tx.send(tokens).await.is_err() {
                         return;
@@ -914,7 +924,7 @@ fn on_token_audit(
     warnings: &mut Warnings,
 ) {
     let found = tokens.iter().filter_map(|t| keys.alive_of_str(t)).collect();
-    let missed = audit.missed(found, |p| conductor.live().contains(p) || leaving.holds(&p.0, &p.1));
+    let missed = audit.missed(found, |p| conductor.live().contains(p) || leaving.holds(p.0, &p.1));
     if missed.is_empty() {
         return;
     }
@@ -954,8 +964,8 @@ impl Leaving {
     }
 
     /// Whether `role/id`'s token went within the grace (not yet told gone).
-    fn holds(&self, role: &Role, id: &str) -> bool {
-        self.since.contains_key(&(*role, id.to_owned()))
+    fn holds(&self, role: Role, id: &str) -> bool {
+        self.since.contains_key(&(role, id.to_owned()))
     }
 
     /// `role/id`'s token is back; whether it was leaving (so never told gone).
