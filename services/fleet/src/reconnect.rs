@@ -28,10 +28,16 @@ pub const ISOLATION_TIMEOUT: Duration = Duration::from_secs(10);
 /// How often the session's links are counted.
 const POLL: Duration = Duration::from_secs(1);
 
-/// Runs `role` on a session opened from `config`. When that session has been alone for
+/// Runs `role` on a session opened from `config`. For a peer (`mode` of
+/// [`crate::args::ZenohMode::Peer`]), when that session has been alone for
 /// [`ISOLATION_TIMEOUT`], `role` is dropped, the session closed, and `role` called again
-/// on a new session. Returns what `role` returns.
-pub async fn run_reconnecting<F, Fut>(config: zenoh::Config, mut role: F) -> Result<()>
+/// on a new session. A client is left to zenoh, which redials every endpoint of a client
+/// whatever closed. Returns what `role` returns.
+pub async fn run_reconnecting<F, Fut>(
+    config: zenoh::Config,
+    mode: crate::args::ZenohMode,
+    mut role: F,
+) -> Result<()>
 where
     F: FnMut(Session) -> Fut,
     Fut: Future<Output = Result<()>>,
@@ -40,6 +46,9 @@ where
     loop {
         let session = crate::args::open(config.clone()).await?;
         sessions += 1;
+        if mode == crate::args::ZenohMode::Client {
+            return role(session).await;
+        }
         tokio::select! {
             result = role(session.clone()) => return result,
             alone = alone_for(&session, ISOLATION_TIMEOUT) => {

@@ -77,9 +77,13 @@ fn main() -> ExitCode {
             Ok((zenoh_config, keys, config, SeedTree::new(scenario.seed), options))
         },
         |(zenoh_config, keys, config, seeds, options)| {
-            flotilla_fleet::reconnect::run_reconnecting(zenoh_config, move |session| {
-                follower::run(session, keys.clone(), config.clone(), seeds, run_index, options.clone())
-            })
+            flotilla_fleet::reconnect::run_reconnecting(
+                zenoh_config,
+                args.common.zenoh_mode,
+                move |session| {
+                    follower::run(session, keys.clone(), config.clone(), seeds, run_index, options.clone())
+                },
+            )
         },
     )
 }

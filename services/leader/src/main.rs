@@ -68,10 +68,14 @@ fn main() -> ExitCode {
             Ok((zenoh_config, keys, config.formation.leader().to_string(), config.dt, source, clock_timeout))
         },
         |(zenoh_config, keys, leader_id, dt, source, clock_timeout)| {
-            flotilla_fleet::reconnect::run_reconnecting(zenoh_config, move |session| {
-                let (keys, leader_id, source) = (keys.clone(), leader_id.clone(), source.clone());
-                async move { leader::run(session, keys, &leader_id, dt, None, source, clock_timeout).await }
-            })
+            flotilla_fleet::reconnect::run_reconnecting(
+                zenoh_config,
+                args.common.zenoh_mode,
+                move |session| {
+                    let (keys, leader_id, source) = (keys.clone(), leader_id.clone(), source.clone());
+                    async move { leader::run(session, keys, &leader_id, dt, None, source, clock_timeout).await }
+                },
+            )
         },
     )
 }
