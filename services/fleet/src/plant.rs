@@ -497,8 +497,7 @@ pub async fn run(
                 warn!(role = role.as_str(), id, "peer gone");
                 conductor.on_presence(*role, id, false);
             }
-            lock(&shared).live =
-                conductor.live().iter().map(|(r, id)| format!("{}/{id}", r.as_str())).collect();
+            publish_live(&conductor, &shared);
         }
         let asked_paused = lock(&shared).paused;
         conductor.set_paused(asked_paused, now);
@@ -832,6 +831,11 @@ fn on_liveliness(
     {
         warn!(role = role.as_str(), id, held_back = n, "too many live peers: token ignored");
     }
+    publish_live(conductor, shared);
+}
+
+/// Puts the conductor's live peers, as `role/id`, in the status.
+fn publish_live(conductor: &Conductor, shared: &Mutex<Shared>) {
     lock(shared).live = conductor.live().iter().map(|(r, id)| format!("{}/{id}", r.as_str())).collect();
 }
 
@@ -935,7 +939,7 @@ fn on_token_audit(
             warn!(role = role.as_str(), id, held_back = n, "too many live peers: token ignored");
         }
     }
-    lock(shared).live = conductor.live().iter().map(|(r, id)| format!("{}/{id}", r.as_str())).collect();
+    publish_live(conductor, shared);
 }
 
 /// How long a liveliness token must stay gone before its peer counts as gone.

@@ -25,6 +25,9 @@ use zenoh::Session;
 /// 90 s to recover.
 pub const ISOLATION_TIMEOUT: Duration = Duration::from_secs(10);
 
+/// How long closing a lone session may take before the new one opens anyway.
+const CLOSE_TIMEOUT: Duration = Duration::from_secs(5);
+
 /// How often the session's links are counted.
 const POLL: Duration = Duration::from_secs(1);
 
@@ -57,8 +60,12 @@ where
                     sessions,
                     "no link to any peer: zenoh will not dial again; opening a new session"
                 );
-                if let Err(e) = session.close().await {
-                    tracing::debug!(error = %e, "closing the lone session");
+                // Bounded: a close that waits on a link which will never answer must not
+                // keep the controller from its new session.
+                match tokio::time::timeout(CLOSE_TIMEOUT, session.close()).await {
+                    Ok(Ok(())) => {}
+                    Ok(Err(e)) => tracing::debug!(error = %e, "closing the lone session"),
+                    Err(_) => tracing::debug!("the lone session did not close within {CLOSE_TIMEOUT:?}"),
                 }
             }
         }
