@@ -8,7 +8,8 @@
 #
 # A peer reaches only its own host's network: it connects to its router and meets its
 # host's other peers through it (gossip); what crosses hosts goes router to router, and only
-# what a peer on the other side subscribed to. Cutting one host off the backbone
+# what a peer on the other side subscribed to. The recorder and the analysis are clients
+# of their host's router (x-client-env). Cutting one host off the backbone
 # (`docker network disconnect <project>_backbone <router-c>`) stops that host's robots only;
 # they rejoin when it is connected again. Build the image first (scripts/build-images.sh).
 #
@@ -21,6 +22,20 @@
 # lockstep), FLOTILLA_TICKS (0: until stopped), FLOTILLA_PAUSED (true: start the clock
 # with `flotilla resume`).
 
+x-env: &fleet-env
+  FLOTILLA_FLEET: ${FLOTILLA_FLEET:-demo}
+  FLOTILLA_SCENARIO: ${FLOTILLA_SCENARIO:-preset:paper-fit}
+  FLOTILLA_PKI: /pki
+  RUST_LOG: ${RUST_LOG:-info,zenoh=warn}
+
+# The recorder and the analysis are Zenoh clients of their host's router, as in
+# docker-compose.yml they are of the plant: the router forwards them every sample it has,
+# so what they hold never depends on a link of their own to each robot (a link made by
+# gossip that zenoh does not make again once lost).
+x-client-env: &client-env
+  <<: *fleet-env
+  FLOTILLA_ZENOH_MODE: client
+
 x-peer: &peer
   image: ${FLOTILLA_IMAGE:-flotilla:local}
   restart: on-failure
@@ -31,11 +46,8 @@ x-peer: &peer
   sysctls:
     net.ipv4.tcp_retries2: "3"
   environment: &peer-env
-    FLOTILLA_FLEET: ${FLOTILLA_FLEET:-demo}
-    FLOTILLA_SCENARIO: ${FLOTILLA_SCENARIO:-preset:paper-fit}
+    <<: *fleet-env
     FLOTILLA_LISTEN: quic/0.0.0.0:7447
-    FLOTILLA_PKI: /pki
-    RUST_LOG: ${RUST_LOG:-info,zenoh=warn}
 
 x-health: &health
   interval: 3s
@@ -156,7 +168,7 @@ services:
     networks: [host-a]
     command: [flotilla-analysis, serve]
     environment:
-      <<: *peer-env
+      <<: *client-env
       FLOTILLA_CONNECT: quic/router-a:7447
     depends_on:
       plant: { condition: service_healthy }
@@ -218,7 +230,7 @@ services:
       - --rotate-mib
       - "${FLOTILLA_ROTATE_MIB:-256}"
     environment:
-      <<: *peer-env
+      <<: *client-env
       FLOTILLA_CONNECT: quic/router-c:7447
     depends_on:
       plant: { condition: service_healthy }

@@ -14,9 +14,10 @@
 #
 # Topology. Docker networks carry no multicast, so every endpoint is explicit: the plant
 # listens on quic/0.0.0.0:7447 (the container's own interfaces: the fleet's network only);
-# every other peer connects to quic/plant:7447 and listens on its own port 7447, and
-# Zenoh's gossip (through the plant) connects the peers to each other, so samples go peer
-# to peer. The plant's port is published on the host's loopback only (FLOTILLA_PORT,
+# the leader and the followers connect to quic/plant:7447 and listen on their own port
+# 7447, and Zenoh's gossip (through the plant) connects those peers to each other, so
+# their samples go peer to peer. The recorder, the analysis and the live view are Zenoh
+# clients of the plant (below: x-client-env): they receive every sample the plant does. The plant's port is published on the host's loopback only (FLOTILLA_PORT,
 # default 7447): host tools join as Zenoh *clients* through it, with the operator's bundle,
 #   flotilla formation set --shape line --spacing 0.3 --pki deploy/pki \
 #       --zenoh-mode client -e quic/127.0.0.1:7447
@@ -28,6 +29,25 @@
 # FLOTILLA_ROTATE_MIB (the recorder starts a new file after 600 s or 256 MiB),
 # FLOTILLA_OPERATOR_PKI, RUST_LOG. More followers: deploy/docker-compose.six.yml (README: "More followers").
 
+x-env: &fleet-env
+  FLOTILLA_FLEET: ${FLOTILLA_FLEET:-demo}
+  FLOTILLA_SCENARIO: ${FLOTILLA_SCENARIO:-preset:paper-fit}
+  FLOTILLA_CONNECT: quic/plant:7447
+  # This service's own bundle, from its own volume (read-only).
+  FLOTILLA_PKI: /pki
+  RUST_LOG: ${RUST_LOG:-info,zenoh=warn}
+
+# The recorder, the analysis and the live view take the fleet's samples as Zenoh clients
+# of the plant: the plant forwards them every sample it receives, so what they hold never
+# depends on links between peers. As peers they needed a link of their own to each robot,
+# made by gossip. The soak found one such link lost and not made again for 45 s after a
+# starved link (zenoh dials again only what it opened through --connect), while the plant
+# still had that robot: 4 491 ticks of its commands and errors missing from the recording.
+# A client has one link, to the plant, which zenoh redials whenever it closes.
+x-client-env: &client-env
+  <<: *fleet-env
+  FLOTILLA_ZENOH_MODE: client
+
 x-peer: &peer
   image: ${FLOTILLA_IMAGE:-flotilla:local}
   networks: [fleet]
@@ -38,14 +58,9 @@ x-peer: &peer
   # write (and zenoh's close of that link) waiting for about 15 minutes.
   sysctls:
     net.ipv4.tcp_retries2: "3"
-  environment:
-    FLOTILLA_FLEET: ${FLOTILLA_FLEET:-demo}
-    FLOTILLA_SCENARIO: ${FLOTILLA_SCENARIO:-preset:paper-fit}
-    FLOTILLA_CONNECT: quic/plant:7447
+  environment: &peer-env
+    <<: *fleet-env
     FLOTILLA_LISTEN: quic/0.0.0.0:7447
-    # This service's own bundle, from its own volume (read-only).
-    FLOTILLA_PKI: /pki
-    RUST_LOG: ${RUST_LOG:-info,zenoh=warn}
 
 x-health: &health
   interval: 3s
@@ -162,6 +177,7 @@ services:
       - "${FLOTILLA_ROTATE_SECONDS:-600}"
       - --rotate-mib
       - "${FLOTILLA_ROTATE_MIB:-256}"
+    environment: *client-env
     depends_on:
       plant: { condition: service_healthy }
     # SIGTERM finishes the file (footer, index, gap counts); give it time to.
@@ -169,21 +185,23 @@ services:
     volumes:
       - ${FLOTILLA_RECORD_DIR:-./recordings}:/recordings
       - pki-recorder:/pki:ro
+    # A client listens on nothing: asked through the plant, which holds its token.
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, recorder/recorder, -e, quic/127.0.0.1:7447]
+      test: [CMD, flotilla, health, recorder/recorder, -e, quic/plant:7447]
 
   analysis:
     <<: *peer
     hostname: analysis
     command: [flotilla-analysis, serve]
+    environment: *client-env
     depends_on:
       plant: { condition: service_healthy }
     volumes:
       - pki-analysis:/pki:ro
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, analysis/analysis, -e, quic/127.0.0.1:7447]
+      test: [CMD, flotilla, health, analysis/analysis, -e, quic/plant:7447]
 
   # The fleet live in the Foxglove app: Open connection → Foxglove WebSocket →
   # ws://127.0.0.1:8765 on the host (FLOTILLA_LIVE_PORT). Published on the host's loopback
@@ -193,6 +211,7 @@ services:
     <<: *peer
     hostname: live
     command: [flotilla-live, --bind, "0.0.0.0:8765"]
+    environment: *client-env
     depends_on:
       plant: { condition: service_healthy }
     volumes:
@@ -201,7 +220,7 @@ services:
       - "127.0.0.1:${FLOTILLA_LIVE_PORT:-8765}:8765"
     healthcheck:
       <<: *health
-      test: [CMD, flotilla, health, live/live, -e, quic/127.0.0.1:7447]
+      test: [CMD, flotilla, health, live/live, -e, quic/plant:7447]
 
 networks:
   fleet:

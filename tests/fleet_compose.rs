@@ -17,8 +17,11 @@
 //!    converges. Crash another follower's process: its restart policy brings it back.
 //! 5. Cut a follower off the network: its robot brakes to a stop while the rest of the
 //!    fleet carries on; reconnect it: it recovers.
-//! 6. `compose down`: the MCAP file on the host is complete, the Python reader opens it and
-//!    `flotilla-analysis report` lists the run's events.
+//! 6. Starve a follower's uplink (a token bucket below its rate) four times: the plant holds
+//!    its robot through, and the recorder, a Zenoh client of the plant, hears it again after.
+//! 7. `compose down`: the MCAP file on the host is complete, the Python reader opens it and
+//!    `flotilla-analysis report` lists the run's events; the starved follower's commands and
+//!    errors run to the end of the file.
 //!
 //! Everything is taken down (containers, network, image) whether the test passes or not.
 
@@ -29,7 +32,7 @@ use std::time::{Duration, Instant};
 
 use flotilla_e2e::compose::{
     ComposeFleet, FOLLOWERS, FORMED, back_in_formation, blocking, client, client_as, docker, events_since,
-    moving, observe, settle, stopped,
+    lift_egress, limit_egress, moving, observe, settle, stopped,
 };
 use flotilla_e2e::refusals::{
     FORGED_TICK, alive, overstep_as_follower, refused_commands, status, strangers_reach_nothing,
@@ -38,6 +41,16 @@ use flotilla_e2e::{binary, run_with_timeout, workspace_root};
 use flotilla_fleet::FleetKeys;
 use flotilla_fleet::args::ZenohMode;
 use flotilla_fleet::keys::Role;
+
+/// Step 6: how often f3's uplink is starved, to what rate (a follower sends about 330
+/// kbit/s in this fleet), for how long each time, and how long it runs free between.
+const STARVATIONS: usize = 4;
+const STARVED_KBIT: u32 = 256;
+const STARVED_FOR: Duration = Duration::from_secs(8);
+const FREE_FOR: Duration = Duration::from_secs(10);
+/// How far before the end of f3's states its commands and errors may end in the file: the
+/// last ticks of a fleet taken down (a second at the compose fleet's 100 Hz).
+const HEARD_TO_THE_END_TICKS: u64 = 100;
 
 /// Step 2: every refusal tried against the compose fleet from the host; returns how many.
 async fn refusals(fleet: &ComposeFleet, operator: &zenoh::Session) -> usize {
@@ -248,7 +261,10 @@ async fn compose_fleet_end_to_end() {
         assert!(Instant::now() < deadline, "follower-f1 was not restarted\n{}", fleet.logs());
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
-    back_in_formation(&observed, &fleet, mark, "peer-joined f1", "f1 did not come back after its crash")
+    // Not `peer-joined f1`: Docker restarts the process within about a second, the old token
+    // vanishes a lease after the kill, and a new one within the plant's grace of that is no
+    // departure (README, "Presence and faults"; the soak's `expected_events` says the same).
+    back_in_formation(&observed, &fleet, mark, "robot-resumed f1", "f1 did not come back after its crash")
         .await;
     eprintln!("kill, restart and crash handled after {:.1} s", started.elapsed().as_secs_f64());
 
@@ -291,9 +307,25 @@ async fn compose_fleet_end_to_end() {
     back_in_formation(&observed, &fleet, mark, "robot-resumed f3", "f3 did not recover after reconnecting")
         .await;
     eprintln!("network cut handled after {:.1} s", started.elapsed().as_secs_f64());
+
+    // 6. Starve f3's uplink, below what it sends, a few times over: the plant holds it
+    //    through, and afterwards the recorder hears it again (checked in the file, step 7).
+    let f3_pid: u32 = fleet.inspect("follower-f3", "{{.State.Pid}}").parse().unwrap();
+    for _ in 0..STARVATIONS {
+        let limited = limit_egress(f3_pid, STARVED_KBIT).unwrap();
+        tokio::time::sleep(STARVED_FOR).await;
+        lift_egress(f3_pid).unwrap_or_else(|e| panic!("lifting {limited}: {e}"));
+        tokio::time::sleep(FREE_FOR).await;
+    }
+    assert!(
+        settle(&observed, Duration::from_secs(30), Duration::from_secs(2), |o| moving(o, "f3")).await,
+        "f3 did not move again after its link was starved\n{}",
+        fleet.logs()
+    );
+    eprintln!("starved link handled after {:.1} s", started.elapsed().as_secs_f64());
     drop(session);
 
-    // 6. Down: the recorder finishes its file on SIGTERM; it needs no recovery.
+    // 7. Down: the recorder finishes its file on SIGTERM; it needs no recovery.
     let out = blocking(move || {
         let out = fleet.down();
         (fleet, out)
@@ -337,6 +369,18 @@ async fn compose_fleet_end_to_end() {
     for topic in ["/clock", "/robot/leader/state", "/robot/f1/state"] {
         assert_eq!(read["first_tick"][topic].as_u64(), Some(0), "{topic} does not start at tick 0: {read}");
     }
+    // The recorder heard f3 to the end, after its starved link, as the plant did: as a
+    // Zenoh peer with a gossip-made link to f3 it once lost f3 for good after such a link
+    // (the soak of 2026-12-24), and this step reproduced that with the earlier compose file.
+    let last = |topic: &str| read["last_tick"][topic].as_u64().unwrap_or(0);
+    for topic in ["/robot/f3/cmd", "/robot/f3/error"] {
+        assert!(
+            last(topic) + HEARD_TO_THE_END_TICKS >= last("/robot/f3/state"),
+            "the recorder lost f3 after its starved link: {topic} ends at tick {}, its states at {}: {read}",
+            last(topic),
+            last("/robot/f3/state")
+        );
+    }
     let report = run_with_timeout(
         Command::new(binary("flotilla-analysis")).args(["report", "--format", "json"]).arg(&file),
         Duration::from_secs(120),
@@ -356,8 +400,8 @@ async fn compose_fleet_end_to_end() {
         "robot-stopped f2",
         "peer-left f2",
         "peer-joined f2",
-        "peer-left f1",
-        "peer-joined f1",
+        "robot-stopped f1",
+        "robot-resumed f1",
         "robot-stopped f3",
         "robot-resumed f3",
     ] {

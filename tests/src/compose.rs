@@ -14,6 +14,60 @@ use flotilla_proto::{decode, v1};
 
 use crate::{free_port, run_with_timeout, workspace_root};
 
+/// Runs `command`, returning its status and output as one text.
+pub fn run_text(command: &mut Command, timeout: Duration) -> Result<String, String> {
+    let out = run_with_timeout(command, timeout);
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
+        .trim()
+        .to_owned();
+    if out.status.success() { Ok(text) } else { Err(format!("{command:?}: {}: {text}", out.status)) }
+}
+
+/// The network interface of the namespace of host process `pid` (the container's one).
+fn interface_of(pid: u32) -> Result<String, String> {
+    let links = run_text(
+        Command::new("nsenter").args(["-t", &pid.to_string(), "-n", "ip", "-o", "link", "show"]),
+        Duration::from_secs(10),
+    )?;
+    // Lines such as `2: eth0@if45: <…>`.
+    links
+        .lines()
+        .filter_map(|l| l.split(':').nth(1))
+        .map(|name| name.trim().split('@').next().unwrap_or("").to_owned())
+        .find(|name| !name.is_empty() && name != "lo")
+        .ok_or_else(|| format!("no interface but lo in the namespace of pid {pid}: {links}"))
+}
+
+/// `tc ARGS` run in the network namespace of host process `pid`.
+fn tc(pid: u32, args: &[&str]) -> Result<String, String> {
+    let pid = pid.to_string();
+    let mut all = vec!["-t", pid.as_str(), "-n", "tc"];
+    all.extend_from_slice(args);
+    run_text(Command::new("nsenter").args(&all), Duration::from_secs(10))
+}
+
+/// Puts a token bucket of `rate_kbit` on the egress of host process `pid`'s container: what
+/// it sends queues (at most 200 ms, then it is dropped) behind the rate, as on a congested
+/// radio link. Returns what was done; [`lift_egress`] takes it off.
+pub fn limit_egress(pid: u32, rate_kbit: u32) -> Result<String, String> {
+    let interface = interface_of(pid)?;
+    let rate = format!("{rate_kbit}kbit");
+    tc(
+        pid,
+        &[
+            "qdisc", "add", "dev", &interface, "root", "tbf", "rate", &rate, "burst", "32kbit", "latency",
+            "200ms",
+        ],
+    )?;
+    Ok(format!("{rate} on {interface} of pid {pid}"))
+}
+
+/// Takes [`limit_egress`]'s limit off again.
+pub fn lift_egress(pid: u32) -> Result<String, String> {
+    let interface = interface_of(pid)?;
+    tc(pid, &["qdisc", "del", "dev", &interface, "root"])
+}
+
 /// The Compose command this machine has: `docker compose` (the plugin) or `docker-compose`.
 fn compose_command() -> Vec<String> {
     let plugin = Command::new("docker").args(["compose", "version"]).output();

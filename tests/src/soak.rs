@@ -28,8 +28,11 @@ use std::time::{Duration, Instant};
 
 use flotilla_proto::{decode, v1};
 
-use crate::compose::{ComposeFleet, FOLLOWERS, FORMED, Observed, docker, host_flotilla, image_profile};
-use crate::{run_with_timeout, workspace_root};
+use crate::compose::{
+    ComposeFleet, FOLLOWERS, FORMED, Observed, docker, host_flotilla, image_profile, lift_egress,
+    limit_egress, run_text,
+};
+use crate::workspace_root;
 
 /// Length of the soak when `FLOTILLA_SOAK_MINUTES` is unset: the test script's short run.
 pub const DEFAULT_MINUTES: f64 = 2.0;
@@ -299,9 +302,10 @@ pub struct Planned {
 pub const SHAPES: [&str; 5] = ["line", "wedge", "diamond", "circle", "square"];
 /// Spacings a formation change picks from, metres.
 pub const SPACINGS: [f64; 3] = [0.25, 0.3, 0.35];
-/// Rates a bandwidth limit picks from, kbit/s: a follower sends about 380 kbit/s (its
-/// command and error sample at 100 Hz to the plant, recorder, analysis and live view,
-/// measured here), so the lower two starve it and the upper two only queue it.
+/// Rates a bandwidth limit picks from, kbit/s: a follower sends about 330 kbit/s (its
+/// command and error sample at 100 Hz, to the plant alone, whose clients the recorder, the
+/// analysis and the live view are; measured here), so the lower two starve it and the
+/// upper two only queue it.
 pub const RATES_KBIT: [u32; 4] = [128, 256, 512, 1024];
 
 /// The faults of a seed, endlessly: rounds of every random kind once, in a seeded order.
@@ -666,37 +670,6 @@ impl FaultRecord {
     }
 }
 
-/// Runs `command`, returning its status and output as one text.
-fn run_text(command: &mut Command, timeout: Duration) -> Result<String, String> {
-    let out = run_with_timeout(command, timeout);
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
-        .trim()
-        .to_owned();
-    if out.status.success() { Ok(text) } else { Err(format!("{command:?}: {}: {text}", out.status)) }
-}
-
-/// The network interface of the namespace of host process `pid` (the container's one).
-fn interface_of(pid: u32) -> Result<String, String> {
-    let links = run_text(
-        Command::new("nsenter").args(["-t", &pid.to_string(), "-n", "ip", "-o", "link", "show"]),
-        Duration::from_secs(10),
-    )?;
-    // Lines such as `2: eth0@if45: <…>`.
-    links
-        .lines()
-        .filter_map(|l| l.split(':').nth(1))
-        .map(|name| name.trim().split('@').next().unwrap_or("").to_owned())
-        .find(|name| !name.is_empty() && name != "lo")
-        .ok_or_else(|| format!("no interface but lo in the namespace of pid {pid}: {links}"))
-}
-
-fn tc(pid: u32, args: &[&str]) -> Result<String, String> {
-    let pid = pid.to_string();
-    let mut all = vec!["-t", pid.as_str(), "-n", "tc"];
-    all.extend_from_slice(args);
-    run_text(Command::new("nsenter").args(&all), Duration::from_secs(10))
-}
-
 /// Injects one fault; returns what was done, or why it could not be.
 fn inject(target: &Target, planned: &Planned, formation: Option<(&str, f64)>) -> Result<String, String> {
     let container = target.container(&planned.service);
@@ -737,21 +710,10 @@ fn inject(target: &Target, planned: &Planned, formation: Option<(&str, f64)>) ->
         }
         FaultKind::BandwidthLimit => {
             let pid = pid_of()?;
-            let interface = interface_of(pid)?;
-            let rate = format!("{}kbit", planned.rate_kbit);
-            // A token bucket on the container's egress: its commands and error samples
-            // queue (at most 200 ms, then they are dropped) behind the rate.
-            tc(
-                pid,
-                &[
-                    "qdisc", "add", "dev", &interface, "root", "tbf", "rate", &rate, "burst", "32kbit",
-                    "latency", "200ms",
-                ],
-            )?;
+            let limited = limit_egress(pid, planned.rate_kbit)?;
             std::thread::sleep(planned.hold);
-            let lifted = tc(pid, &["qdisc", "del", "dev", &interface, "root"]);
-            lifted.map_err(|e| format!("lifting the limit: {e}"))?;
-            Ok(format!("{rate} on {interface} of pid {pid} for {:.1} s", planned.hold.as_secs_f64()))
+            lift_egress(pid).map_err(|e| format!("lifting the limit: {e}"))?;
+            Ok(format!("{limited} for {:.1} s", planned.hold.as_secs_f64()))
         }
         FaultKind::FormationChange => {
             let (shape, spacing) = formation.unwrap_or(("line", 0.3));
