@@ -17,10 +17,11 @@
 use std::process::Command;
 use std::time::Duration;
 
-use flotilla_e2e::fleet::{Fleet, client, get_text};
+use flotilla_e2e::fleet::{Fleet, client, common_args, get_text, open_as};
 use flotilla_e2e::recording::{mcap_files, read_mcap};
 use flotilla_e2e::{binary, run_with_timeout, wait_with_timeout, workspace_root};
 use flotilla_fleet::FleetKeys;
+use flotilla_fleet::args::ZenohMode;
 
 async fn status(session: &zenoh::Session, keys: &FleetKeys) -> serde_json::Value {
     serde_json::from_str(&get_text(session, &format!("{}/control/status", keys.root()), None).await).unwrap()
@@ -255,11 +256,20 @@ async fn a_recorder_whose_disk_fills_tells_the_fleet_and_exits_with_the_cause() 
         eprintln!("skipped: no /dev/full");
         return;
     }
-    let mut fleet = Fleet::new("disk-full", "preset:paper-fit", &[]);
+    // Secured, as a user's fleet is: the policy lets only the plant send on `events`, so
+    // the recorder tells the plant on its own key and the plant tells the fleet. The
+    // operator listens as a Zenoh client of the plant, as `flotilla` on a host does: it
+    // hears only what the plant took in.
+    let mut fleet = Fleet::secure("disk-full", "preset:paper-fit", &[]);
     fleet.plant(&["--mode", "real-time", "--ticks", "0", "--no-wait"]);
     fleet.leader(&[]);
     fleet.followers(&[]);
-    let session = client(&fleet).await;
+    let pki = fleet.pki().unwrap().to_path_buf();
+    let session = open_as(
+        &common_args(&fleet.name, &fleet.endpoint(), ZenohMode::Client, Some(&pki)),
+        "operator/operator",
+    )
+    .await;
     let keys = FleetKeys::new(&fleet.name).unwrap();
     let events = session.declare_subscriber(keys.events()).await.unwrap();
     // The recording's file is a link to /dev/full (its folder is an ordinary one, so the
@@ -268,7 +278,7 @@ async fn a_recorder_whose_disk_fills_tells_the_fleet_and_exits_with_the_cause() 
     std::fs::create_dir_all(&out).unwrap();
     std::os::unix::fs::symlink("/dev/full", out.join("full.mcap")).unwrap();
     let out = out.display().to_string();
-    fleet.recorder(&["--out", &out, "--file", "full.mcap", "--overwrite", "--id", "full"]);
+    fleet.recorder(&["--out", &out, "--file", "full.mcap", "--overwrite"]);
     let code = fleet.exit_code("recorder", Duration::from_secs(60));
     let log = fleet.log("recorder");
     assert!(code.is_some_and(|c| c != 0), "{log}");
@@ -278,6 +288,7 @@ async fn a_recorder_whose_disk_fills_tells_the_fleet_and_exits_with_the_cause() 
         let event = flotilla_fleet::wire::decode_sample::<flotilla_proto::v1::FleetEvent>(&sample).unwrap();
         if event.kind_name() == "recorder-failed" {
             assert!(event.detail.contains("No space left on device"), "{}", event.describe());
+            assert_eq!(event.subject, "recorder", "{}", event.describe());
             told = true;
             break;
         }

@@ -16,6 +16,7 @@
 //! | `run` | queryable: JSON, the run the plant plays (fleet, scenario name, source, TOML text and its SHA-256, method, noise level, run index, clock mode, total ticks, dt, seed; see [`crate::run_info`]) | plant |
 //! | `events` | `FleetEvent` | plant, when a peer joins or leaves, a robot stops or moves again, the formation changes, the clock pauses or resumes |
 //! | `recorder/ack` | `RecorderAck` | recorder, once it holds every sample of a tick |
+//! | `recorder/<id>/failed` | `FleetEvent` (`recorder-failed`) | recorder `id`, when its recording fails; the plant says it on `events` |
 //! | `analysis/rms`, `analysis/summary` | queryable / JSON | live analysis |
 //! | `alive/<role>/<id>` | liveliness token | every peer |
 
@@ -204,6 +205,29 @@ impl FleetKeys {
         format!("{}/recorder/ack", self.root)
     }
 
+    /// `recorder/<id>/failed`: recorder `id` says why its recording failed; the plant tells
+    /// the fleet on `events`. A key per recorder, so the access-control policy lets each
+    /// recorder speak for itself only.
+    #[must_use]
+    pub fn recorder_failed(&self, id: &str) -> String {
+        format!("{}/recorder/{id}/failed", self.root)
+    }
+
+    /// `recorder/*/failed`: every recorder's.
+    #[must_use]
+    pub fn recorder_failures(&self) -> String {
+        format!("{}/recorder/*/failed", self.root)
+    }
+
+    /// The recorder id in a `recorder/<id>/failed` key of this fleet (`None` for an id not
+    /// of 1–64 characters from `[A-Za-z0-9_-]`).
+    #[must_use]
+    pub fn recorder_of_failure<'k>(&self, key: &'k str) -> Option<&'k str> {
+        let rest = key.strip_prefix(self.root.as_str())?.strip_prefix("/recorder/")?;
+        let id = rest.strip_suffix("/failed")?;
+        is_valid_robot_id(id).then_some(id)
+    }
+
     /// `alive/<role>/<id>`.
     #[must_use]
     pub fn alive(&self, role: Role, id: &str) -> String {
@@ -258,6 +282,11 @@ mod tests {
         assert_eq!(k.robot_of(&key), Some("f3"));
         let key = KeyExpr::try_from("flotilla/other/robot/f3/state").unwrap();
         assert_eq!(k.robot_of(&key), None);
+        assert_eq!(k.recorder_failed("r1"), "flotilla/demo/recorder/r1/failed");
+        assert_eq!(k.recorder_of_failure(&k.recorder_failed("r1")), Some("r1"));
+        assert_eq!(k.recorder_of_failure("flotilla/demo/recorder/a/b/failed"), None);
+        assert_eq!(k.recorder_of_failure("flotilla/demo/recorder/ack"), None);
+        assert_eq!(k.recorder_of_failure("flotilla/other/recorder/r1/failed"), None);
         let key = KeyExpr::try_from("flotilla/demo/alive/leader/leader").unwrap();
         assert_eq!(k.alive_of(&key), Some((Role::Leader, "leader".into())));
         assert!(FleetKeys::new("a/b").is_err());

@@ -403,6 +403,11 @@ pub async fn run(
         .declare_subscriber(keys.recorder_ack())
         .await
         .map_err(|e| anyhow::anyhow!("recorder ack subscriber: {e}"))?;
+    let recorder_failures = session
+        .declare_subscriber(keys.recorder_failures())
+        .await
+        .map_err(|e| anyhow::anyhow!("recorder failure subscriber: {e}"))?;
+    let mut failures_told = FailuresTold::default();
     // Room for every token a fleet can hold at once: the history (the tokens already
     // there, for a plant that restarts in a running fleet) is delivered inside the
     // declaration, before anything takes it out, so a smaller channel would hold the
@@ -652,6 +657,10 @@ pub async fn run(
                         let sample = sample.map_err(|e| anyhow::anyhow!("ack subscriber closed: {e}"))?;
                         on_ack(&sample, &mut conductor, &shared, &mut warnings);
                     }
+                    sample = recorder_failures.recv_async() => {
+                        let sample = sample.map_err(|e| anyhow::anyhow!("recorder failure subscriber closed: {e}"))?;
+                        on_recorder_failure(&sample, &keys, &mut failures_told, &shared, &mut warnings);
+                    }
                     sample = liveliness.recv_async() => {
                         let sample = sample.map_err(|e| anyhow::anyhow!("liveliness subscriber closed: {e}"))?;
                         on_liveliness(&sample, &keys, &mut conductor, &mut leaving, &shared, &mut warnings);
@@ -721,6 +730,77 @@ fn on_ack(
             lock(shared).refusals.malformed += 1;
             if let Some(n) = warnings.ack.allow(Instant::now()) {
                 warn!(held_back = n, "malformed recorder acknowledgement ignored");
+            }
+        }
+    }
+}
+
+/// The longest reason of a recorder's failure the plant repeats, in bytes.
+const FAILURE_DETAIL_MAX: usize = 1024;
+/// How often one recorder's failure is told at most.
+const FAILURE_EVERY: Duration = Duration::from_secs(1);
+/// How many recorders' last failures are remembered (for [`FAILURE_EVERY`]).
+const FAILURES_REMEMBERED: usize = 64;
+
+/// When each recorder's failure was last told: a recorder that says so in a loop (or a
+/// peer of an insecure fleet using made-up ids) makes at most one event a second per id,
+/// for a bounded number of ids.
+#[derive(Debug, Default)]
+struct FailuresTold {
+    last: BTreeMap<String, Instant>,
+}
+
+impl FailuresTold {
+    /// Whether `id`'s failure at `now` is to be told.
+    fn allow(&mut self, id: &str, now: Instant) -> bool {
+        if self.last.get(id).is_some_and(|t| now.saturating_duration_since(*t) < FAILURE_EVERY) {
+            return false;
+        }
+        if self.last.len() >= FAILURES_REMEMBERED && !self.last.contains_key(id) {
+            // Forget the longest-told one: a new id is never refused for want of room.
+            if let Some(oldest) = self.last.iter().min_by_key(|(_, t)| **t).map(|(k, _)| k.clone()) {
+                self.last.remove(&oldest);
+            }
+        }
+        self.last.insert(id.to_owned(), now);
+        true
+    }
+}
+
+/// `detail` cut to at most `max` bytes, at a character boundary, with a mark if cut.
+fn clipped(detail: &str, max: usize) -> String {
+    if detail.len() <= max {
+        return detail.to_owned();
+    }
+    let mut end = max;
+    while !detail.is_char_boundary(end) {
+        end -= 1;
+    }
+    format!("{}…", &detail[..end])
+}
+
+/// A recorder's failure, on its own key: told to the fleet as a `recorder-failed` event
+/// about the recorder the key names (not whatever the message says).
+fn on_recorder_failure(
+    sample: &zenoh::sample::Sample,
+    keys: &FleetKeys,
+    told: &mut FailuresTold,
+    shared: &Mutex<Shared>,
+    warnings: &mut Warnings,
+) {
+    let id = keys.recorder_of_failure(sample.key_expr().as_str());
+    let event = decode_sample::<v1::FleetEvent>(sample);
+    match (id, event) {
+        (Some(id), Ok(event)) if event.kind() == v1::FleetEventKind::RecorderFailed => {
+            if told.allow(id, Instant::now()) {
+                let detail = clipped(&event.detail, FAILURE_DETAIL_MAX);
+                lock(shared).event(v1::FleetEventKind::RecorderFailed, id, Role::Recorder.as_str(), detail);
+            }
+        }
+        _ => {
+            lock(shared).refusals.malformed += 1;
+            if let Some(n) = warnings.ack.allow(Instant::now()) {
+                warn!(key = %sample.key_expr(), held_back = n, "malformed recorder failure ignored");
             }
         }
     }
@@ -1307,6 +1387,27 @@ fn at_most(names: &[String], shown: usize) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_recorder_failure_is_told_once_a_second_per_recorder_for_a_bounded_number_of_recorders() {
+        let t0 = Instant::now();
+        let mut told = FailuresTold::default();
+        assert!(told.allow("r1", t0));
+        assert!(!told.allow("r1", t0 + Duration::from_millis(999)), "twice within the second");
+        assert!(told.allow("r2", t0 + Duration::from_millis(10)), "another recorder is not held back");
+        assert!(told.allow("r1", t0 + Duration::from_secs(1)));
+        for i in 0..1000 {
+            assert!(told.allow(&format!("made-up-{i}"), t0 + Duration::from_secs(2)));
+        }
+        assert_eq!(told.last.len(), FAILURES_REMEMBERED);
+    }
+
+    #[test]
+    fn a_failure_detail_is_clipped_at_a_character_boundary() {
+        assert_eq!(clipped("disk full", 1024), "disk full");
+        assert_eq!(clipped("ééé", 3), "é…");
+        assert_eq!(clipped(&"x".repeat(5000), FAILURE_DETAIL_MAX).len(), FAILURE_DETAIL_MAX + '…'.len_utf8());
+    }
 
     #[test]
     fn a_long_list_of_names_is_cut_with_a_count() {

@@ -312,7 +312,10 @@ pub async fn run<S: SampleSink>(
         .await
         .map_err(|e| anyhow!("separation subscriber: {e}"))?;
     let mut ack = MessagePublisher::<v1::RecorderAck>::declare(&session, keys.recorder_ack()).await?;
-    let mut event_pub = MessagePublisher::<v1::FleetEvent>::declare(&session, keys.events()).await?;
+    // A failure goes to the plant on this recorder's own key (the policy gives `events` to
+    // the plant alone); the plant tells the fleet.
+    let mut event_pub =
+        MessagePublisher::<v1::FleetEvent>::declare(&session, keys.recorder_failed(&options.id)).await?;
     // Declared once every subscriber is: a plant that waits for this token starts no tick
     // this service would miss.
     let _token = match options.announce {
@@ -569,7 +572,7 @@ pub async fn run<S: SampleSink>(
         _ => None,
     };
     if let Some(cause) = failure.as_ref().filter(|_| recording) {
-        // Tell the fleet (and any other recorder) before leaving.
+        // Tell the plant, which tells the fleet (and any other recorder), before leaving.
         let mut event = v1::FleetEvent::about(
             v1::FleetEventKind::RecorderFailed,
             &options.id,

@@ -204,9 +204,14 @@ pub fn rights(ids: &FleetIdentities) -> Vec<Rights> {
                     vec![],
                     vec![format!("alive/follower/{id}")],
                 ),
-                Role::Recorder => {
-                    (strings(&["recorder/ack"]), vec![], vec![], vec![format!("alive/recorder/{id}")])
-                }
+                // Its failure on a key of its own: the plant tells the fleet on `events`,
+                // which no one but the plant may send.
+                Role::Recorder => (
+                    vec!["recorder/ack".to_owned(), format!("recorder/{id}/failed")],
+                    vec![],
+                    vec![],
+                    vec![format!("alive/recorder/{id}")],
+                ),
                 Role::Analysis => (
                     strings(&["analysis/summary"]),
                     vec![],
@@ -420,5 +425,16 @@ mod tests {
         assert!(operator.query.contains(&"formation".to_owned()) && operator.token.is_empty());
         let all = r.iter().find(|r| r.identity.role() == Role::Followers).unwrap();
         assert_eq!(all.token, ["alive/follower/f1", "alive/follower/f2"]);
+    }
+
+    #[test]
+    fn a_recorder_tells_its_own_failure_and_only_the_plant_sends_events() {
+        let r = rights(&ids());
+        let recorder = r.iter().find(|r| r.identity.role() == Role::Recorder).unwrap();
+        let id = recorder.identity.id();
+        assert_eq!(recorder.put, ["recorder/ack".to_owned(), format!("recorder/{id}/failed")]);
+        for other in r.iter().filter(|r| !matches!(r.identity.role(), Role::Plant | Role::Router)) {
+            assert!(!other.put.iter().any(|k| k == "events"), "{} may send events", other.identity);
+        }
     }
 }
