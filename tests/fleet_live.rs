@@ -16,6 +16,12 @@ use flotilla_e2e::fleet::{Fleet, get_text, session_as};
 use flotilla_e2e::{free_port, run_with_timeout, wait_until, workspace_root};
 use serde_json::Value;
 
+/// The channels the live view must show (and the recording hold).
+const LIVE_CHANNELS: [&str; 7] =
+    ["/tf", "/clock", "/scene", "/robot/f1/error", "/robot/f1/state", "/robot/f1/pose", "/robot/leader/cmd"];
+/// Ticks the fleet runs at least before the recorder is stopped.
+const RECORDED_TICKS: u64 = 300;
+
 fn python(script: &str, args: &[String], timeout: Duration) -> std::process::Output {
     let path = workspace_root().join("tests/python").join(script);
     run_with_timeout(Command::new("python3").arg(path).args(args), timeout)
@@ -42,7 +48,12 @@ async fn foxglove_client_sees_the_fleet_live_and_changes_its_formation() {
     assert!(fleet.is_running("live"), "the live view ended:\n{}", fleet.logs());
 
     let url = format!("ws://127.0.0.1:{port}");
-    let args = ["--url", &url, "--robot", "f1", "--shape", "column", "--spacing", "0.25"].map(str::to_owned);
+    // Every channel checked below, waited for: the live view advertises one at its first
+    // message, and a fast client can be done with its calls before the first scene.
+    let channels = LIVE_CHANNELS.join(",");
+    let args =
+        ["--url", &url, "--robot", "f1", "--shape", "column", "--spacing", "0.25", "--channels", &channels]
+            .map(str::to_owned);
     let out = python("live_client.py", &args, Duration::from_secs(120));
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
@@ -56,15 +67,7 @@ async fn foxglove_client_sees_the_fleet_live_and_changes_its_formation() {
     // The channels and schemas of a recording.
     let topics: BTreeSet<String> =
         report["topics"].as_array().unwrap().iter().map(|t| t.as_str().unwrap().to_owned()).collect();
-    for topic in [
-        "/tf",
-        "/clock",
-        "/scene",
-        "/robot/f1/error",
-        "/robot/f1/state",
-        "/robot/f1/pose",
-        "/robot/leader/cmd",
-    ] {
+    for topic in LIVE_CHANNELS {
         assert!(topics.contains(topic), "no {topic} among {topics:?}");
     }
     assert_eq!(report["schemas"]["/robot/f1/error"], "flotilla.v1.TrackingErrorSample");
@@ -116,6 +119,19 @@ async fn foxglove_client_sees_the_fleet_live_and_changes_its_formation() {
     let formation = get_text(&session, &keys.formation(), None).await;
     assert!(changed(&Value::String(formation.clone())), "{formation}");
     assert!(fleet.log("live").contains("service call"), "{}", fleet.log("live"));
+
+    // Enough of the run on record for the one-ulp change below (f1's 50th state): on a fast
+    // machine the client is done within half a second of the first tick.
+    let status = format!("{}/control/status", keys.root());
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    loop {
+        let now: Value = serde_json::from_str(&get_text(&session, &status, None).await).unwrap();
+        if now["tick"].as_u64().unwrap_or(0) >= RECORDED_TICKS {
+            break;
+        }
+        assert!(std::time::Instant::now() < deadline, "the fleet did not reach tick {RECORDED_TICKS}: {now}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
 
     // The recording of this run has every channel the live view showed.
     drop(session);

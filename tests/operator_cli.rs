@@ -36,6 +36,9 @@ fn wait_status(
     panic!("timed out waiting for {what}");
 }
 
+/// Ticks of `up_then_talk_to_the_running_fleet`'s lockstep run.
+const RUN_TICKS: u64 = 20_000;
+
 #[test]
 fn up_then_talk_to_the_running_fleet() {
     let port = free_port().to_string();
@@ -44,7 +47,17 @@ fn up_then_talk_to_the_running_fleet() {
     let fleet = format!("cli-{}", std::process::id());
     let logs = tempfile::tempdir().unwrap();
     let up = Command::new(binary("flotilla"))
-        .args(["up", "--preset", "paper-fit", "--ticks", "3000", "--fleet", &fleet, "--port", &port])
+        .args([
+            "up",
+            "--preset",
+            "paper-fit",
+            "--ticks",
+            &RUN_TICKS.to_string(),
+            "--fleet",
+            &fleet,
+            "--port",
+            &port,
+        ])
         .args(["--log-dir", logs.path().to_str().unwrap(), "--one-process"])
         .args(["--record-dir", logs.path().join("recordings").to_str().unwrap()])
         .stdin(Stdio::null())
@@ -55,6 +68,16 @@ fn up_then_talk_to_the_running_fleet() {
     let common = ["--fleet", fleet.as_str(), "--connect", endpoint.as_str()];
 
     wait_status(&common, "the fleet running", |s| s["tick"].as_u64().unwrap() > 100);
+    // Paused first: a lockstep run went at 2 000 ticks/s here (2026-12-24), and 3 000 ticks
+    // ended before the commands below (each a process and a session of its own) were done;
+    // paused, it leaves the cores to them.
+    let o = flotilla(&[&["stop"], &common[..]].concat());
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let paused = wait_status(&common, "paused", |s| s["paused"] == true);
+    std::thread::sleep(Duration::from_millis(500));
+    let still = wait_status(&common, "paused", |s| s["paused"] == true);
+    assert_eq!(paused["tick"], still["tick"], "the clock stands still while paused");
+
     let o = flotilla(&[&["formation", "set", "--shape", "line", "--spacing", "0.3"], &common[..]].concat());
     assert!(o.status.success(), "{}", text(&o.stderr));
     let f: serde_json::Value = serde_json::from_str(&text(&o.stdout)).unwrap();
@@ -80,12 +103,6 @@ fn up_then_talk_to_the_running_fleet() {
         all["followers"].as_array().unwrap().iter().map(|f| &f["transition"]["start_tick"]).collect();
     assert!(starts.iter().all(|s| *s == starts[0] && s.is_u64()), "{all}");
 
-    let o = flotilla(&[&["stop"], &common[..]].concat());
-    assert!(o.status.success());
-    let paused = wait_status(&common, "paused", |s| s["paused"] == true);
-    std::thread::sleep(Duration::from_millis(500));
-    let still = wait_status(&common, "paused", |s| s["paused"] == true);
-    assert_eq!(paused["tick"], still["tick"], "the clock stands still while paused");
     assert!(flotilla(&[&["resume"], &common[..]].concat()).status.success());
 
     let out = wait_with_timeout(up, Duration::from_secs(240), "flotilla up");
@@ -99,7 +116,7 @@ fn up_then_talk_to_the_running_fleet() {
         // `up` watches the run as a client of the plant; a follower's first samples can
         // leave before the plant has told it about that subscriber (the recording, gated by
         // the recorder's acknowledgements, holds every one: tests/fleet_record.rs).
-        assert!((2990..=3000).contains(&samples), "{line}");
+        assert!((RUN_TICKS - 10..=RUN_TICKS).contains(&samples), "{line}");
     }
     // `up` recorded the run by default: one complete file.
     let files: Vec<_> =

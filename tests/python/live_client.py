@@ -139,6 +139,12 @@ def main():
     ap.add_argument("--shape", default="line")
     ap.add_argument("--spacing", type=float, default=0.3)
     ap.add_argument("--read-only", action="store_true", help="call no service")
+    ap.add_argument(
+        "--channels",
+        default="",
+        help="comma-separated topics that must all be advertised before the report (the server "
+        "advertises a channel once it has a first message for it: /scene, say, a few ticks in)",
+    )
     args = ap.parse_args()
 
     live = Live(args.url, args.timeout)
@@ -169,6 +175,8 @@ def main():
         calls["unknown"] = list(live.call(4, "/formation/get", {"robot": "nobody"}))
         # A hostile client: a request that is not a JSON object, refused by the live view itself.
         calls["malformed"] = list(live.call(5, "/formation/set", None, raw=b"[1, \xff"))
+    expected = [t for t in args.channels.split(",") if t]
+    live.pump(lambda: all(live.topic(t) for t in expected), f"the channels {expected}")
     live.ws.close()
 
     errors = [s for _, s in live.samples[error_topic]]

@@ -76,6 +76,12 @@ const LIVELINESS_WAIT: Duration = Duration::from_millis(500);
 /// How long an operator command waits for the fleet before it says why nothing answered.
 const ANSWER_WITHIN: Duration = Duration::from_secs(2);
 
+/// How long a command waits for its first link before it says nothing answers: zenoh's
+/// open timeout here (3 s). A second was too short beside a lockstep fleet that keeps both
+/// cores busy: the QUIC handshake with the plant then took longer, and `flotilla stop`
+/// said no fleet ran where one did (2026-12-24).
+const LINK_WITHIN: Duration = Duration::from_secs(3);
+
 /// Opens a session as the operator; with no endpoint given, connects to a local `flotilla
 /// up` fleet.
 pub(crate) async fn session(common: &CommonArgs) -> Result<FleetLink> {
@@ -98,10 +104,10 @@ async fn session_as(common: &CommonArgs, who: &Identity) -> Result<FleetLink> {
 }
 
 impl FleetLink {
-    /// Waits (briefly) for a link to any other Zenoh node: false when nothing answers on
-    /// the endpoints at all.
+    /// Waits (briefly: [`LINK_WITHIN`]) for a link to any other Zenoh node: false when
+    /// nothing answers on the endpoints at all.
     async fn connected(&self) -> bool {
-        let deadline = tokio::time::Instant::now() + Duration::from_millis(1000);
+        let deadline = tokio::time::Instant::now() + LINK_WITHIN;
         loop {
             let info = self.session.info();
             if info.peers_zid().await.next().is_some() || info.routers_zid().await.next().is_some() {
