@@ -25,6 +25,7 @@ use flotilla_core::pose::Velocity;
 use flotilla_core::rng::SeedTree;
 use flotilla_core::sim::{Plant, ScheduledAction, ScheduledChange, SimConfig};
 use flotilla_proto::{ClockMode, ClockTick, Stamp, Stamped, WireMessage, v1};
+use flotilla_record::limits::{MAX_TEXT_BYTES, clip};
 use serde::Serialize;
 use tokio::sync::watch;
 use tracing::{debug, info, warn};
@@ -735,8 +736,6 @@ fn on_ack(
     }
 }
 
-/// The longest reason of a recorder's failure the plant repeats, in bytes.
-const FAILURE_DETAIL_MAX: usize = 1024;
 /// How often one recorder's failure is told at most.
 const FAILURE_EVERY: Duration = Duration::from_secs(1);
 /// How many recorders' last failures are remembered (for [`FAILURE_EVERY`]).
@@ -767,18 +766,6 @@ impl FailuresTold {
     }
 }
 
-/// `detail` cut to at most `max` bytes, at a character boundary, with a mark if cut.
-fn clipped(detail: &str, max: usize) -> String {
-    if detail.len() <= max {
-        return detail.to_owned();
-    }
-    let mut end = max;
-    while !detail.is_char_boundary(end) {
-        end -= 1;
-    }
-    format!("{}…", &detail[..end])
-}
-
 /// A recorder's failure, on its own key: told to the fleet as a `recorder-failed` event
 /// about the recorder the key names (not whatever the message says).
 fn on_recorder_failure(
@@ -793,7 +780,8 @@ fn on_recorder_failure(
     match (id, event) {
         (Some(id), Ok(event)) if event.kind() == v1::FleetEventKind::RecorderFailed => {
             if told.allow(id, Instant::now()) {
-                let detail = clipped(&event.detail, FAILURE_DETAIL_MAX);
+                // Cut as the recording cuts an event's text.
+                let detail = clip(&event.detail, MAX_TEXT_BYTES);
                 lock(shared).event(v1::FleetEventKind::RecorderFailed, id, Role::Recorder.as_str(), detail);
             }
         }
@@ -1404,9 +1392,9 @@ mod tests {
 
     #[test]
     fn a_failure_detail_is_clipped_at_a_character_boundary() {
-        assert_eq!(clipped("disk full", 1024), "disk full");
-        assert_eq!(clipped("ééé", 3), "é…");
-        assert_eq!(clipped(&"x".repeat(5000), FAILURE_DETAIL_MAX).len(), FAILURE_DETAIL_MAX + '…'.len_utf8());
+        assert_eq!(clip("disk full", 1024), "disk full");
+        assert_eq!(clip("ééé", 3), "é…");
+        assert_eq!(clip(&"x".repeat(5000), MAX_TEXT_BYTES).len(), MAX_TEXT_BYTES + '…'.len_utf8());
     }
 
     #[test]

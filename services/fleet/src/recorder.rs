@@ -312,10 +312,16 @@ pub async fn run<S: SampleSink>(
         .await
         .map_err(|e| anyhow!("separation subscriber: {e}"))?;
     let mut ack = MessagePublisher::<v1::RecorderAck>::declare(&session, keys.recorder_ack()).await?;
+    // Only a recorder acknowledges ticks and tells the fleet when it fails.
+    let recording = options.role == Role::Recorder;
     // A failure goes to the plant on this recorder's own key (the policy gives `events` to
     // the plant alone); the plant tells the fleet.
-    let mut event_pub =
-        MessagePublisher::<v1::FleetEvent>::declare(&session, keys.recorder_failed(&options.id)).await?;
+    let mut event_pub = match recording {
+        true => Some(
+            MessagePublisher::<v1::FleetEvent>::declare(&session, keys.recorder_failed(&options.id)).await?,
+        ),
+        false => None,
+    };
     // Declared once every subscriber is: a plant that waits for this token starts no tick
     // this service would miss.
     let _token = match options.announce {
@@ -323,8 +329,6 @@ pub async fn run<S: SampleSink>(
         false => None,
     };
     info!(id = options.id, role = options.role.as_str(), "up");
-    // Only a recorder acknowledges ticks and tells the fleet when it fails.
-    let recording = options.role == Role::Recorder;
     let robot_count = options.robot_ids.len();
     let mut ticks: TickAssembly<TickCounts> = TickAssembly::new(ClockRules::default(), options.run);
     let mut log = Throttle::new(Duration::from_secs(1));
@@ -571,7 +575,7 @@ pub async fn run<S: SampleSink>(
         (Ok(()), Err(e)) => Some(format!("cannot finish the recording: {}", with_causes(e))),
         _ => None,
     };
-    if let Some(cause) = failure.as_ref().filter(|_| recording) {
+    if let (Some(cause), Some(event_pub)) = (failure.as_ref(), event_pub.as_mut()) {
         // Tell the plant, which tells the fleet (and any other recorder), before leaving.
         let mut event = v1::FleetEvent::about(
             v1::FleetEventKind::RecorderFailed,
